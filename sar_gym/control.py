@@ -1,0 +1,119 @@
+"""The decentralized leader-follower controller (paper, Section IV).
+
+The edge inputs U (eq. (proposed_future_control)) and the recursive follower law (Section IV-B) are
+the kernel's own functions, so the integrator, the environments and these helpers apply one law.
+:func:`force_matrix_form` is the paper's matrix form, eq. (proposed_controller), kept separately in
+numpy because the two forms are meant to be checked against each other.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sar_gym import kernel
+from sar_gym.dynamics import SARSystem
+
+__all__ = [
+    "projection",
+    "edge_control",
+    "force_matrix_form",
+    "force_recursive",
+    "decentralized_forces",
+]
+
+Array = NDArray[np.float64]
+
+
+def projection(Qe: ArrayLike) -> Array:
+    """P_j = I - r_ej r_ej^T / l_j^2 for every edge, shape (..., n-1, d, d) (Section IV-C).
+
+    |r_ej|^2 stands for l_j^2 (they are equal on the constraint manifold), so P_j r_ej = 0 exactly.
+    """
+    Qe = np.asarray(Qe, dtype=float)
+    rr = np.sum(Qe**2, axis=-1)[..., None, None]
+    eye = np.eye(Qe.shape[-1])
+    return eye - Qe[..., :, None] * Qe[..., None, :] / rr
+
+
+def _per_edge(k: ArrayLike, B: int, ne: int, name: str) -> Array:
+    k = np.asarray(k, dtype=float)
+    try:
+        return np.ascontiguousarray(np.broadcast_to(k, (B, ne)) if k.ndim < 2 else k)
+    except ValueError:
+        raise ValueError(f"{name} must be a scalar or have shape ({ne},), got {k.shape}") from None
+
+
+def edge_control(
+    Qe: ArrayLike,
+    Qe_dot: ArrayLike,
+    Qe_d: ArrayLike,
+    Qe_d_dot: ArrayLike,
+    Qe_d_ddot: ArrayLike,
+    kc: ArrayLike,
+    kv: ArrayLike,
+) -> Array:
+    """U with u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d), eq. (proposed_future_control).
+
+    e_c,j = r_ej - r_ej,d and e_v,j = ṙ_ej - ṙ_ej,d. With a constant desired shape this is
+    eq. (final_control_u). Arrays are (n-1, d) or batched (B, n-1, d); gains scalar or per edge.
+    """
+    arrs = [np.asarray(X, dtype=float) for X in (Qe, Qe_dot, Qe_d, Qe_d_dot, Qe_d_ddot)]
+    single = arrs[0].ndim == 2
+    arrs = [np.ascontiguousarray(np.broadcast_to(X, np.broadcast_shapes(*(a.shape for a in arrs))))
+            for X in arrs]
+    arrs = [X[None] if single else X for X in arrs]
+    B, ne, d = arrs[0].shape
+    U = np.empty((B, ne, d))
+    zeros_w = np.zeros((B, ne, d))
+    zeros_s = np.zeros((B, ne))
+    lengths = np.sqrt(np.sum(arrs[0][0] ** 2, axis=-1))  # only used by the tangential input s
+    kernel.edge_inputs(*arrs, _per_edge(kc, B, ne, "kc"), _per_edge(kv, B, ne, "kv"), zeros_w,
+                       zeros_s, lengths, U)
+    return U[0] if single else U
+
+
+def force_matrix_form(system: SARSystem, U: ArrayLike, f_l: ArrayLike) -> Array:
+    """F = M(1_n f_l^T / m_1 + G + H^T U), eq. (proposed_controller), in matrix form.
+
+    With each u_j ⊥ r_ej, lambda does not depend on F (Proposition 1), f_1 = f_l + m_1 g e_2, and
+    the edge dynamics become Q̈_e = -L_e Lambda Q_e + U (eq. (leader_follower)).
+    """
+    U = np.asarray(U, dtype=float)
+    f_l = np.asarray(f_l, dtype=float)
+    ones = np.ones((system.n_nodes, 1))
+    inner = ones * f_l[..., None, :] / system.masses[0] + system.G + system.tree.head_matrix.T @ U
+    return system.masses[:, None] * inner
+
+
+def force_recursive(system: SARSystem, U: ArrayLike, f_l: ArrayLike) -> Array:
+    """The recursive follower law of Section IV-B, walked from the root:
+
+    f_1 = f_l + m_1 g e_2,  f_i = f̄_i + m_i g e_2,  f̄_i = m_i (f̄_k / m_k + u_j), e_j = (v_k, v_i).
+    """
+    U = np.asarray(U, dtype=float)
+    f_l = np.asarray(f_l, dtype=float)
+    single = U.ndim == 2
+    Ub = np.ascontiguousarray(U[None] if single else U)
+    fb = np.ascontiguousarray(np.broadcast_to(f_l, (Ub.shape[0], Ub.shape[-1])))
+    F = np.empty((Ub.shape[0], system.n_nodes, Ub.shape[-1]))
+    kernel.recursive_forces(Ub, fb, system.tree.parents, system.tree.order, system.masses,
+                            system.gravity, F)
+    return F[0] if single else F
+
+
+def decentralized_forces(
+    system: SARSystem,
+    Q: ArrayLike,
+    Qdot: ArrayLike,
+    Qe_d: ArrayLike,
+    Qe_d_dot: ArrayLike,
+    Qe_d_ddot: ArrayLike,
+    f_l: ArrayLike,
+    kc: ArrayLike,
+    kv: ArrayLike,
+) -> Array:
+    """The paper's feedback law end to end, eq. (feedback_control): state in, F out."""
+    U = edge_control(system.edge_coordinates(Q), system.edge_coordinates(Qdot), Qe_d, Qe_d_dot,
+                     Qe_d_ddot, kc, kv)
+    return force_recursive(system, U, f_l)

@@ -1,0 +1,221 @@
+"""The dynamics of a SAR system (paper, Section III): Theorem 1 and Corollary 1.
+
+:class:`SARSystem` is the array-in/array-out face of the physics. It validates its inputs and calls
+the compiled kernel (:mod:`sar_gym.kernel`), so every user of the dynamics shares one
+implementation. Every method accepts one configuration, Q of shape (n, d), or a batch (B, n, d).
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sar_gym import kernel
+from sar_gym.graph import Tree
+
+__all__ = ["SARSystem"]
+
+Array = NDArray[np.float64]
+
+
+class SARSystem:
+    """Point masses on the nodes of an arborescence, joined by massless rods on its edges.
+
+    Args:
+        tree: the underlying graph G (node 0 is the leader).
+        masses: m_i > 0, shape (n,).
+        lengths: l_j > 0, shape (n-1,); rod j joins the tail and head of edge j.
+        gravity: g >= 0, acting along -e_d (the last axis points up).
+        dim: d, the dimension of the space. The paper is planar (d = 2); the equations hold for
+            any d, which the paper names as future work.
+
+    Raises:
+        ValueError: on non-positive or non-finite masses or lengths, wrong shapes, or a bad tree.
+    """
+
+    def __init__(
+        self,
+        tree: Tree | list[int],
+        masses: ArrayLike,
+        lengths: ArrayLike,
+        gravity: float = 9.81,
+        dim: int = 2,
+    ) -> None:
+        if not isinstance(tree, Tree):
+            tree = Tree(tree)
+        self.tree = tree
+        n = tree.n_nodes
+        m = np.array(masses, dtype=float)
+        ell = np.array(lengths, dtype=float)
+        if ell.ndim == 0:
+            ell = np.full(n - 1, float(ell))
+        if m.shape != (n,):
+            raise ValueError(f"masses must have shape ({n},) for {n} nodes, got {m.shape}")
+        if ell.shape != (n - 1,):
+            raise ValueError(f"lengths must have shape ({n - 1},) for {n - 1} rods, got {ell.shape}")
+        if not np.all(np.isfinite(m)) or np.any(m <= 0):
+            raise ValueError(f"masses must be finite and > 0, got {m}")
+        if not np.all(np.isfinite(ell)) or np.any(ell <= 0):
+            raise ValueError(f"lengths must be finite and > 0, got {ell}")
+        if not (np.isfinite(gravity) and gravity >= 0):
+            raise ValueError(f"gravity must be finite and >= 0, got {gravity}")
+        if int(dim) != dim or dim < 1:
+            raise ValueError(f"dim must be a positive integer, got {dim}")
+        m.flags.writeable = False
+        ell.flags.writeable = False
+        self.masses = m
+        self.lengths = ell
+        self.gravity = float(gravity)
+        self.dim = int(dim)
+        # Kernel-ready constants.
+        self._parents = tree.parents
+        self._order = tree.order
+        self._inv_m = 1.0 / m
+
+    # -- constant matrices --------------------------------------------------------------------
+    @property
+    def n_nodes(self) -> int:
+        return self.tree.n_nodes
+
+    @property
+    def n_edges(self) -> int:
+        return self.tree.n_edges
+
+    @cached_property
+    def M(self) -> Array:
+        """M = diagM(m), the constant mass matrix (Section III-D)."""
+        return np.diag(self.masses)
+
+    @cached_property
+    def G(self) -> Array:
+        """G = [0_n  g 1_n], the generalized gravity matrix (n, d) (Section III-D)."""
+        G = np.zeros((self.n_nodes, self.dim))
+        G[:, -1] = self.gravity
+        return G
+
+    @cached_property
+    def L_e(self) -> Array:
+        """L_e = D^T M^-1 D, the node-weighted edge Laplacian of Theorem 1 (positive definite)."""
+        L = self.tree.edge_laplacian(self._inv_m)
+        L.flags.writeable = False
+        return L
+
+    @property
+    def total_mass(self) -> float:
+        return float(self.masses.sum())
+
+    # -- validation ---------------------------------------------------------------------------
+    def _check(self, X: ArrayLike, name: str, rows: int | None = None) -> tuple[Array, bool]:
+        """As float array with a batch axis; second value says whether the input was unbatched."""
+        rows = self.n_nodes if rows is None else rows
+        A = np.asarray(X, dtype=float)
+        if A.shape[-2:] != (rows, self.dim) or A.ndim not in (2, 3):
+            raise ValueError(
+                f"{name} must have shape ({rows}, {self.dim}) or (B, {rows}, {self.dim}), "
+                f"got {A.shape}"
+            )
+        if not np.all(np.isfinite(A)):
+            raise ValueError(f"{name} must be finite, got NaN or inf")
+        single = A.ndim == 2
+        return np.ascontiguousarray(A[None] if single else A), single
+
+    def _states(self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None):
+        Qb, single = self._check(Q, "Q")
+        Qdb, _ = self._check(Qdot, "Qdot")
+        Fb = np.zeros_like(Qb) if F is None else self._check(F, "F")[0]
+        B = max(len(Qb), len(Qdb), len(Fb))
+        shape = (B, self.n_nodes, self.dim)
+        try:
+            Qb, Qdb, Fb = (np.ascontiguousarray(np.broadcast_to(X, shape)) for X in (Qb, Qdb, Fb))
+        except ValueError:
+            raise ValueError(
+                f"batch sizes of Q, Qdot and F differ: {len(Qb)}, {len(Qdb)}, {len(Fb)}"
+            ) from None
+        return Qb, Qdb, Fb, single and B == 1
+
+    # -- Section III ---------------------------------------------------------------------------
+    def edge_coordinates(self, Q: ArrayLike) -> Array:
+        """Q_e = D^T Q, eq. (Qe): row j is r_ej. Also maps Q̇ to Q̇_e."""
+        Qb, single = self._check(Q, "Q")
+        Qe = Qb[:, 1:] - Qb[:, self._parents[1:]]
+        return Qe[0] if single else Qe
+
+    def accelerations(
+        self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
+    ) -> tuple[Array, Array]:
+        """Theorem 1: returns (Q̈, lambda).
+
+        lambda = (L_e ⊙ Q_e Q_e^T)^-1 diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T)   (eq. (Lambda))
+        Q̈ = -M^-1 L_w Q + M^-1 F - G, L_w = D Lambda D^T                    (eq. (consensus))
+
+        F defaults to zero (the passive system). Q must be on or near the constraint manifold
+        (every |r_ej| > 0); otherwise J is singular and a ValueError is raised.
+        """
+        Qb, Qdb, Fb, single = self._states(Q, Qdot, F)
+        B = Qb.shape[0]
+        Qdd = np.empty_like(Qb)
+        lam = np.empty((B, self.n_edges))
+        status = np.empty(B, dtype=np.int64)
+        kernel.accelerations(Qb, Qdb, Fb, self._parents, self._inv_m, self.L_e, self.gravity,
+                             Qdd, lam, status)
+        if np.any(status != kernel.OK):
+            raise ValueError(f"cannot solve for lambda: {kernel.STATUS_MESSAGES[kernel.SINGULAR]}")
+        return (Qdd[0], lam[0]) if single else (Qdd, lam)
+
+    def multipliers(self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None) -> Array:
+        """lambda of eq. (Lambda), the rod tensions over their lengths (lambda_j l_j is a force)."""
+        return self.accelerations(Q, Qdot, F)[1]
+
+    def edge_accelerations(
+        self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
+    ) -> Array:
+        """Corollary 1, eq. (edge): Q̈_e = -L_e Lambda Q_e + D^T M^-1 F."""
+        Qb, Qdb, Fb, single = self._states(Q, Qdot, F)
+        lam = np.atleast_2d(self.multipliers(Qb, Qdb, Fb))
+        Qe = self.edge_coordinates(Qb)
+        MinvF = Fb * self._inv_m[:, None]
+        DtMinvF = MinvF[:, 1:] - MinvF[:, self._parents[1:]]
+        Qedd = -np.einsum("jk,bk,bkd->bjd", self.L_e, lam, Qe) + DtMinvF
+        return Qedd[0] if single else Qedd
+
+    def constraint_forces(
+        self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
+    ) -> Array:
+        """Gamma = L_w Q = D Lambda D^T Q, eq. (Gamma_thm): the rods' forces on the nodes."""
+        Qb, Qdb, Fb, single = self._states(Q, Qdot, F)
+        lam = np.atleast_2d(self.multipliers(Qb, Qdb, Fb))
+        D = self.tree.incidence
+        Gamma = np.einsum("ij,bj,bjd->bid", D, lam, self.edge_coordinates(Qb))
+        return Gamma[0] if single else Gamma
+
+    def energy(self, Q: ArrayLike, Qdot: ArrayLike) -> Array | float:
+        """Total energy: kinetic 1/2 sum m_i |q̇_i|^2 plus gravity's sum m_i g y_i."""
+        Qb, Qdb, _, single = self._states(Q, Qdot)
+        E = 0.5 * np.einsum("i,bid->b", self.masses, Qdb**2) + self.gravity * (
+            Qb[..., -1] @ self.masses
+        )
+        return float(E[0]) if single else E
+
+    def constraint_residual(self, Q: ArrayLike) -> Array | float:
+        """max_j | |r_ej| - l_j |, how far Q is from the constraints h_j = 0 of eq. (hol)."""
+        Qb, single = self._check(Q, "Q")
+        res = np.max(np.abs(np.linalg.norm(self.edge_coordinates(Qb), axis=-1) - self.lengths), -1)
+        return float(res[0]) if single else res
+
+    def J(self, Q: ArrayLike) -> Array:
+        """J = L_e ⊙ Q_e Q_e^T, the matrix of eq. (Lambda) (positive definite, Theorem 1)."""
+        Qe = self.edge_coordinates(Q)
+        return self.L_e * (Qe @ np.swapaxes(Qe, -1, -2))
+
+    def min_eig_J(self, Q: ArrayLike) -> Array | float:
+        """sigma(J), the smallest eigenvalue of J, which bounds the residual field (eq. (bound))."""
+        ev = np.linalg.eigvalsh(self.J(Q))[..., 0]
+        return float(ev) if np.ndim(ev) == 0 else ev
+
+    def __repr__(self) -> str:
+        return (
+            f"SARSystem({self.tree!r}, masses={self.masses.tolist()}, "
+            f"lengths={self.lengths.tolist()}, gravity={self.gravity}, dim={self.dim})"
+        )

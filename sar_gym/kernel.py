@@ -1,0 +1,381 @@
+"""The one physics kernel: numba-compiled, batched over a leading axis.
+
+Everything that moves a SAR system goes through here: :class:`~sar_gym.dynamics.SARSystem`,
+:func:`~sar_gym.simulate.simulate`, the environments and the baseline controller. Arrays are plain
+and unbatched inside the ``_one`` functions; the public entry points loop over a leading batch axis
+so that one implementation serves a single system (B = 1) and a vector of systems.
+
+Notation (paper, Sections II-IV): node coordinates Q (n, d), edge coordinates Q_e = D^T Q
+(n-1, d), edge j = (parents[j+1], j+1) with head j+1, mass matrix M, node-weighted edge Laplacian
+L_e = D^T M^-1 D, multipliers lambda, J = L_e ⊙ Q_e Q_e^T. The last coordinate axis points up, so
+gravity G = [0 ... 0, g] in every row.
+
+Status codes returned per system: ``OK`` (0), ``NONFINITE`` (1, the state or a force became NaN or
+inf) and ``SINGULAR`` (2, J was not positive definite: a rod of zero length).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+OK, NONFINITE, SINGULAR = 0, 1, 2
+STATUS_MESSAGES = {
+    OK: "ok",
+    NONFINITE: "the state or a force became non-finite (NaN or inf)",
+    SINGULAR: "J = L_e ⊙ Q_e Q_e^T is not positive definite (a rod has collapsed to zero length)",
+}
+
+# A position projection stops once every |h_j| / l_j^2 is below this (h_j of eq. (hol)).
+_PROJECTION_TOL = 1e-15
+_PROJECTION_ITERS = 4
+
+
+@njit(cache=True)
+def edge_coordinates_one(Q, parents, Qe):
+    """Q_e = D^T Q, eq. (Qe): row j is r_ej = r_head - r_tail. Also used for velocities."""
+    for j in range(Qe.shape[0]):
+        i = j + 1
+        k = parents[i]
+        for a in range(Q.shape[1]):
+            Qe[j, a] = Q[i, a] - Q[k, a]
+
+
+@njit(cache=True)
+def _assemble_J(Qe, Le, J):
+    """Lower triangle of J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)); L_e's zeros are skipped."""
+    ne, d = Qe.shape
+    for j in range(ne):
+        for k in range(j + 1):
+            w = Le[j, k]
+            if w != 0.0:
+                s = 0.0
+                for a in range(d):
+                    s += Qe[j, a] * Qe[k, a]
+                J[j, k] = w * s
+            else:
+                J[j, k] = 0.0
+
+
+@njit(cache=True)
+def _cholesky(J):
+    """In-place lower Cholesky factor of the SPD matrix J; False if J is not positive definite."""
+    ne = J.shape[0]
+    for j in range(ne):
+        s = J[j, j]
+        for p in range(j):
+            s -= J[j, p] * J[j, p]
+        if not s > 0.0:  # also catches NaN
+            return False
+        s = np.sqrt(s)
+        J[j, j] = s
+        for i in range(j + 1, ne):
+            t = J[i, j]
+            for p in range(j):
+                t -= J[i, p] * J[j, p]
+            J[i, j] = t / s
+    return True
+
+
+@njit(cache=True)
+def _cho_solve(L, x):
+    """Solve (L L^T) y = x in place, L from :func:`_cholesky`."""
+    ne = L.shape[0]
+    for i in range(ne):
+        t = x[i]
+        for p in range(i):
+            t -= L[i, p] * x[p]
+        x[i] = t / L[i, i]
+    for i in range(ne - 1, -1, -1):
+        t = x[i]
+        for p in range(i + 1, ne):
+            t -= L[p, i] * x[p]
+        x[i] = t / L[i, i]
+
+
+@njit(cache=True)
+def multipliers_one(Qe, Qed, F, parents, inv_m, Le, J, lam):
+    """lambda of eq. (Lambda), Theorem 1, written into ``lam``; returns False if J is singular.
+
+    (L_e ⊙ Q_e Q_e^T) lambda = diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T). Row j of D^T M^-1 F is
+    f_head/m_head - f_tail/m_tail.
+    """
+    ne, d = Qe.shape
+    for j in range(ne):
+        i = j + 1
+        k = parents[i]
+        b = 0.0
+        for a in range(d):
+            b += (F[i, a] * inv_m[i] - F[k, a] * inv_m[k]) * Qe[j, a] + Qed[j, a] * Qed[j, a]
+        lam[j] = b
+    _assemble_J(Qe, Le, J)
+    if not _cholesky(J):
+        return False
+    _cho_solve(J, lam)
+    return True
+
+
+@njit(cache=True)
+def accelerations_one(Q, Qd, F, parents, inv_m, Le, g, Qe, Qed, J, lam, Qdd):
+    """Theorem 1: lambda in closed form, then Q̈ = -M^-1 L_w Q + M^-1 F - G (eq. (consensus)).
+
+    Gamma = L_w Q = D Lambda Q_e (eq. (Gamma)) adds +lambda_j r_ej at the head of edge j and
+    -lambda_j r_ej at its tail. Returns False if J is singular.
+    """
+    n, d = Q.shape
+    edge_coordinates_one(Q, parents, Qe)
+    edge_coordinates_one(Qd, parents, Qed)
+    if not multipliers_one(Qe, Qed, F, parents, inv_m, Le, J, lam):
+        return False
+    for i in range(n):
+        for a in range(d):
+            Qdd[i, a] = F[i, a] * inv_m[i]
+        Qdd[i, d - 1] -= g
+    for j in range(n - 1):
+        i = j + 1
+        k = parents[i]
+        for a in range(d):
+            f = lam[j] * Qe[j, a]
+            Qdd[i, a] -= inv_m[i] * f
+            Qdd[k, a] += inv_m[k] * f
+    return True
+
+
+@njit(cache=True)
+def edge_inputs_one(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
+    """U of Section IV: u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d + w_j) + s_j n̂_j.
+
+    eq. (proposed_future_control) with two extra inputs an agent can drive: w_j, projected like the
+    PD term, and s_j along n̂_j = r_ej rotated by +90 degrees over l_j (planar systems only; pass
+    s = 0 otherwise). P_j = I - r_ej r_ej^T / l_j^2 is applied with |r_ej|^2 in place of l_j^2,
+    equal on the constraint manifold, so that u_j ⊥ r_ej holds exactly also at RK stages off it
+    (Proposition 1).
+    """
+    ne, d = Qe.shape
+    for j in range(ne):
+        rr = 0.0
+        ra = 0.0
+        for a in range(d):
+            v = (
+                -kc[j] * (Qe[j, a] - Rd[j, a])
+                - kv[j] * (Qed[j, a] - Rd_dot[j, a])
+                + Rd_ddot[j, a]
+                + W[j, a]
+            )
+            U[j, a] = v
+            rr += Qe[j, a] * Qe[j, a]
+            ra += Qe[j, a] * v
+        c = ra / rr
+        for a in range(d):
+            U[j, a] -= c * Qe[j, a]
+        if s[j] != 0.0:
+            U[j, 0] -= s[j] * Qe[j, 1] / lengths[j]
+            U[j, 1] += s[j] * Qe[j, 0] / lengths[j]
+
+
+@njit(cache=True)
+def recursive_forces_one(U, f_l, parents, order, m, g, F):
+    """The decentralized follower law, Section IV-B: f_i = f̄_i + m_i g e_2 with
+    f̄_i = m_i (f̄_k / m_k + u_j) for edge e_j = (v_k, v_i), and f̄_1 = f_l at the leader.
+
+    Walks the tree from the root; each node uses only its upstream node's force and its own edge's
+    input. Equals the matrix form F = M(1 f_l^T / m_1 + G + H^T U), eq. (proposed_controller).
+    F holds f̄ until the last loop adds gravity compensation.
+    """
+    n, d = F.shape
+    for a in range(d):
+        F[0, a] = f_l[a]
+    for p in range(1, n):
+        i = order[p]
+        k = parents[i]
+        for a in range(d):
+            F[i, a] = m[i] * (F[k, a] / m[k] + U[i - 1, a])
+    for i in range(n):
+        F[i, d - 1] += m[i] * g
+
+
+@njit(cache=True)
+def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
+    """Mass-weighted projection onto the position and velocity constraints; False if J is singular.
+
+    Positions: Newton on h_j(Q) = 0 (eq. (hol)) along internal constraint forces,
+    Q <- Q - M^-1 D diag(mu) Q_e with J mu = diagV(Q_e Q_e^T - l^2)/2. Velocities: the constraint
+    of eq. (vel_const) is linear, so one solve J nu = diagV(Q_e Q̇_e^T) is exact. Both corrections
+    are internal forces, so the centre of mass and the total momentum are unchanged.
+    """
+    ne, d = Qe.shape
+    factored = False
+    for _ in range(_PROJECTION_ITERS):
+        edge_coordinates_one(Q, parents, Qe)
+        worst = 0.0
+        for j in range(ne):
+            rr = 0.0
+            for a in range(d):
+                rr += Qe[j, a] * Qe[j, a]
+            c = 0.5 * (rr - lengths[j] * lengths[j])
+            mu[j] = c
+            worst = max(worst, abs(c) / (lengths[j] * lengths[j]))
+        if factored and worst < _PROJECTION_TOL:
+            break
+        _assemble_J(Qe, Le, J)
+        if not _cholesky(J):
+            return False
+        factored = True
+        _cho_solve(J, mu)
+        for j in range(ne):
+            i = j + 1
+            k = parents[i]
+            for a in range(d):
+                f = mu[j] * Qe[j, a]
+                Q[i, a] -= inv_m[i] * f
+                Q[k, a] += inv_m[k] * f
+    edge_coordinates_one(Q, parents, Qe)
+    edge_coordinates_one(Qd, parents, Qed)
+    for j in range(ne):
+        w = 0.0
+        for a in range(d):
+            w += Qe[j, a] * Qed[j, a]
+        mu[j] = w
+    _cho_solve(J, mu)  # J from the last Newton step: O(|h|) away from J(Q), itself O(h^5)
+    for j in range(ne):
+        i = j + 1
+        k = parents[i]
+        for a in range(d):
+            f = mu[j] * Qe[j, a]
+            Qd[i, a] -= inv_m[i] * f
+            Qd[k, a] += inv_m[k] * f
+    return True
+
+
+@njit(cache=True)
+def _all_finite(X):
+    for v in X.ravel():
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order, m,
+         inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, Qdd):
+    """Right-hand side at stage sample ``idx``: the force law, then Theorem 1."""
+    if controlled:
+        edge_coordinates_one(Q, parents, Qe)
+        edge_coordinates_one(Qd, parents, Qed)
+        edge_inputs_one(Qe, Qed, Rd[idx], Rd_dot[idx], Rd_ddot[idx], kc, kv, W, s, lengths, U)
+        recursive_forces_one(U, f_l[idx], parents, order, m, g, F)
+    else:
+        F[:] = 0.0
+    return accelerations_one(Q, Qd, F, parents, inv_m, Le, g, Qe, Qed, J, lam, Qdd)
+
+
+@njit(cache=True)
+def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv,
+                  W, s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec):
+    """Advance one system ``n_steps`` RK4 steps of size ``h``, projecting after each step.
+
+    Exogenous inputs are sampled at the RK4 stage times: index 2k is t_k, 2k+1 is t_k + h/2, so
+    ``f_l`` has shape (2 n_steps + 1, d) and ``Rd`` (2 n_steps + 1, n-1, d). The controller is
+    evaluated at every stage, as the continuous-time law of the paper. Every ``record_every`` steps
+    (and at the end) the state, F and lambda are written to the ``*_rec`` arrays. On failure the
+    state is left at the last good step and the status code is returned.
+    """
+    n, d = Q.shape
+    ne = n - 1
+    Qe = np.empty((ne, d))
+    Qed = np.empty((ne, d))
+    J = np.empty((ne, ne))
+    U = np.empty((ne, d))
+    F = np.empty((n, d))
+    lam = np.empty(ne)
+    kq = np.empty((4, n, d))
+    kv_ = np.empty((4, n, d))
+    Qt = np.empty((n, d))
+    Qdt = np.empty((n, d))
+    r = 0
+    for step in range(n_steps + 1):
+        idx = 2 * step
+        ok = _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order,
+                  m, inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, kv_[0])
+        if not ok:
+            return SINGULAR
+        if not (_all_finite(F) and _all_finite(kv_[0])):
+            return NONFINITE
+        if step % record_every == 0 or step == n_steps:
+            if r < Q_rec.shape[0]:
+                Q_rec[r] = Q
+                Qd_rec[r] = Qd
+                F_rec[r] = F
+                lam_rec[r] = lam
+            r += 1
+        if step == n_steps:
+            break
+        kq[0] = Qd
+        for stage in range(1, 4):
+            c = 0.5 * h if stage < 3 else h
+            for i in range(n):
+                for a in range(d):
+                    Qt[i, a] = Q[i, a] + c * kq[stage - 1, i, a]
+                    Qdt[i, a] = Qd[i, a] + c * kv_[stage - 1, i, a]
+            kq[stage] = Qdt
+            sidx = idx + 1 if stage < 3 else idx + 2
+            ok = _rhs(Qt, Qdt, sidx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents,
+                      order, m, inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, kv_[stage])
+            if not ok:
+                return SINGULAR
+        for i in range(n):
+            for a in range(d):
+                Qt[i, a] = Q[i, a] + h / 6.0 * (
+                    kq[0, i, a] + 2.0 * kq[1, i, a] + 2.0 * kq[2, i, a] + kq[3, i, a])
+                Qdt[i, a] = Qd[i, a] + h / 6.0 * (
+                    kv_[0, i, a] + 2.0 * kv_[1, i, a] + 2.0 * kv_[2, i, a] + kv_[3, i, a])
+        if not project_one(Qt, Qdt, parents, inv_m, Le, lengths, Qe, Qed, J, lam):
+            return SINGULAR
+        if not (_all_finite(Qt) and _all_finite(Qdt)):
+            return NONFINITE
+        Q[:] = Qt
+        Qd[:] = Qdt
+    return OK
+
+
+@njit(cache=True)
+def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W,
+              s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec, status):
+    """Batched :func:`integrate_one`: every per-system array has a leading axis of size B.
+
+    Q, Qd: (B, n, d), updated in place. f_l: (B, S, d); Rd, Rd_dot, Rd_ddot: (B, S, n-1, d) with
+    S = 2 n_steps + 1; kc, kv, s: (B, n-1); W: (B, n-1, d). Records: (B, R, ...). status: (B,).
+    """
+    for b in range(Q.shape[0]):
+        status[b] = integrate_one(
+            Q[b], Qd[b], h, n_steps, record_every, controlled, f_l[b], Rd[b], Rd_dot[b],
+            Rd_ddot[b], kc[b], kv[b], W[b], s[b], parents, order, m, inv_m, Le, lengths, g,
+            Q_rec[b], Qd_rec[b], F_rec[b], lam_rec[b])
+
+
+@njit(cache=True)
+def accelerations(Q, Qd, F, parents, inv_m, Le, g, Qdd, lam, status):
+    """Batched :func:`accelerations_one` over a leading axis: Q, Qd, F, Qdd (B, n, d); lam (B, n-1)."""
+    B, n, d = Q.shape
+    Qe = np.empty((n - 1, d))
+    Qed = np.empty((n - 1, d))
+    J = np.empty((n - 1, n - 1))
+    for b in range(B):
+        ok = accelerations_one(Q[b], Qd[b], F[b], parents, inv_m, Le, g, Qe, Qed, J, lam[b],
+                               Qdd[b])
+        status[b] = OK if ok else SINGULAR
+
+
+@njit(cache=True)
+def edge_inputs(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
+    """Batched :func:`edge_inputs_one`: all arrays with a leading axis B; lengths (n-1,)."""
+    for b in range(Qe.shape[0]):
+        edge_inputs_one(Qe[b], Qed[b], Rd[b], Rd_dot[b], Rd_ddot[b], kc[b], kv[b], W[b], s[b],
+                        lengths, U[b])
+
+
+@njit(cache=True)
+def recursive_forces(U, f_l, parents, order, m, g, F):
+    """Batched :func:`recursive_forces_one`: U (B, n-1, d), f_l (B, d), F (B, n, d)."""
+    for b in range(U.shape[0]):
+        recursive_forces_one(U[b], f_l[b], parents, order, m, g, F[b])

@@ -1,0 +1,150 @@
+"""Closed-loop simulation of a scenario: :func:`simulate` -> :class:`Trajectory`.
+
+The paper's controller is evaluated inside the integrator at every RK4 stage, as the
+continuous-time law of Section IV; after every step the state is projected back onto the rod
+constraints (see :func:`sar_gym.kernel.project_one`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sar_gym import kernel
+from sar_gym.scenarios import Scenario
+
+__all__ = ["Trajectory", "SimulationError", "simulate", "stage_inputs"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Samples of a run at t_k = k dt.
+
+    Attributes:
+        t: (T,) sample times.
+        Q, Qdot: (T, n, d) node positions and velocities.
+        Qe, Qe_dot: (T, n-1, d) edge coordinates D^T Q and their rates.
+        Qe_desired: (T, n-1, d) the desired edge coordinates Q_e,d(t).
+        F: (T, n, d) the applied forces; lam: (T, n-1) the multipliers of eq. (Lambda).
+        edge_error: (T, n-1) |r_ej - r_ej,d|.
+        leader_force: (T, d) f_l(t).
+        scenario: the scenario that was run.
+    """
+
+    t: Array
+    Q: Array
+    Qdot: Array
+    Qe: Array
+    Qe_dot: Array
+    Qe_desired: Array
+    F: Array
+    lam: Array
+    edge_error: Array
+    leader_force: Array
+    scenario: Scenario
+
+    def at(self, time: float) -> int:
+        """Index of the sample nearest to ``time``."""
+        return int(np.argmin(np.abs(self.t - time)))
+
+
+class SimulationError(RuntimeError):
+    """The integration failed (non-finite state or singular J); ``.trajectory`` holds the samples
+    up to the failure."""
+
+    def __init__(self, message: str, trajectory: Trajectory) -> None:
+        super().__init__(message)
+        self.trajectory = trajectory
+
+
+def stage_inputs(scenario: Scenario, t0: float, h: float, n_steps: int):
+    """The exogenous inputs at the RK4 stage times t0 + k h/2, k = 0..2 n_steps.
+
+    Returns (f_l, Q_e,d, Q̇_e,d, Q̈_e,d) with shapes (S, d) and (S, n-1, d), S = 2 n_steps + 1.
+    """
+    ts = t0 + 0.5 * h * np.arange(2 * n_steps + 1)
+    Rd, Rd_dot, Rd_ddot = scenario.desired(ts)
+    return scenario.leader_force(ts), Rd, Rd_dot, Rd_ddot
+
+
+def simulate(
+    scenario: Scenario,
+    duration: float,
+    dt: float,
+    *,
+    substeps: int = 1,
+    controlled: bool = True,
+) -> Trajectory:
+    """Integrate ``scenario`` for ``duration`` seconds and sample every ``dt``.
+
+    Args:
+        scenario: the system, task, gains and initial state.
+        duration: seconds to simulate; must be a whole number of ``dt``.
+        dt: the sampling period; the RK4 step is ``dt / substeps``.
+        substeps: RK4 steps per sample.
+        controlled: True applies the decentralized controller of eq. (feedback_control) with the
+            scenario's f_l(t); False leaves the system passive (F = 0, gravity only).
+
+    Raises:
+        ValueError: on a bad duration, dt or substeps.
+        SimulationError: if the state becomes non-finite or J singular (with the partial run).
+    """
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be finite and > 0, got {dt}")
+    if not (np.isfinite(duration) and duration >= 0):
+        raise ValueError(f"duration must be finite and >= 0, got {duration}")
+    n_samples = round(duration / dt)
+    if abs(n_samples * dt - duration) > 1e-9 * max(1.0, duration):
+        raise ValueError(f"duration {duration} is not a whole number of dt = {dt}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps}")
+    system = scenario.system
+    n, d, ne = system.n_nodes, system.dim, system.n_edges
+    h = dt / substeps
+    n_steps = n_samples * substeps
+    f_l, Rd, Rd_dot, Rd_ddot = stage_inputs(scenario, 0.0, h, n_steps)
+
+    Q = np.array(scenario.Q0, dtype=float)[None].copy()
+    Qd = np.array(scenario.Qdot0, dtype=float)[None].copy()
+    R = n_samples + 1
+    Q_rec = np.full((1, R, n, d), np.nan)
+    Qd_rec = np.full((1, R, n, d), np.nan)
+    F_rec = np.full((1, R, n, d), np.nan)
+    lam_rec = np.full((1, R, ne), np.nan)
+    status = np.zeros(1, dtype=np.int64)
+    gains = np.ones((1, ne))
+    kernel.integrate(
+        Q, Qd, h, n_steps, substeps, controlled, f_l[None], Rd[None], Rd_dot[None],
+        Rd_ddot[None], scenario.kc * gains, scenario.kv * gains, np.zeros((1, ne, d)),
+        np.zeros((1, ne)), system.tree.parents, system.tree.order, system.masses,
+        1.0 / system.masses, system.L_e, system.lengths, system.gravity,
+        Q_rec, Qd_rec, F_rec, lam_rec, status,
+    )
+    filled = int(np.sum(np.isfinite(lam_rec[0, :, 0])))
+    traj = _trajectory(scenario, dt, Q_rec[0, :filled], Qd_rec[0, :filled], F_rec[0, :filled],
+                       lam_rec[0, :filled])
+    if status[0] != kernel.OK:
+        raise SimulationError(
+            f"simulation of {scenario.name} failed at t = {traj.t[-1] if filled else 0.0:.4f} s: "
+            f"{kernel.STATUS_MESSAGES[int(status[0])]}",
+            traj,
+        )
+    return traj
+
+
+def _trajectory(scenario: Scenario, dt: float, Q: Array, Qd: Array, F: Array,
+                lam: Array) -> Trajectory:
+    parents = scenario.system.tree.parents
+    t = dt * np.arange(len(Q))
+    Qe = Q[:, 1:] - Q[:, parents[1:]]
+    Qe_dot = Qd[:, 1:] - Qd[:, parents[1:]]
+    Qe_desired = scenario.desired(t)[0]
+    return Trajectory(
+        t=t, Q=Q, Qdot=Qd, Qe=Qe, Qe_dot=Qe_dot, Qe_desired=Qe_desired, F=F, lam=lam,
+        edge_error=np.linalg.norm(Qe - Qe_desired, axis=-1), leader_force=scenario.leader_force(t),
+        scenario=scenario,
+    )
