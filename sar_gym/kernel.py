@@ -30,8 +30,12 @@ STATUS_MESSAGES = {
 _PROJECTION_TOL = 1e-15
 _PROJECTION_ITERS = 4
 
+# numpy's error model: no Python-style zero-division checks in the hot loops; FMA contraction.
+_jit = njit(cache=True, error_model="numpy", fastmath={"contract"})
+_jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
 
-@njit(cache=True)
+
+@_jit_inline
 def edge_coordinates_one(Q, parents, Qe):
     """Q_e = D^T Q, eq. (Qe): row j is r_ej = r_head - r_tail. Also used for velocities."""
     for j in range(Qe.shape[0]):
@@ -41,7 +45,7 @@ def edge_coordinates_one(Q, parents, Qe):
             Qe[j, a] = Q[i, a] - Q[k, a]
 
 
-@njit(cache=True)
+@_jit_inline
 def _assemble_J(Qe, Le, J):
     """Lower triangle of J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)); L_e's zeros are skipped."""
     ne, d = Qe.shape
@@ -57,9 +61,12 @@ def _assemble_J(Qe, Le, J):
                 J[j, k] = 0.0
 
 
-@njit(cache=True)
+@_jit_inline
 def _cholesky(J):
-    """In-place lower Cholesky factor of the SPD matrix J; False if J is not positive definite."""
+    """In-place lower Cholesky factor of the SPD matrix J; False if J is not positive definite.
+
+    The diagonal holds 1 / L_jj, so that the solves multiply instead of divide.
+    """
     ne = J.shape[0]
     for j in range(ne):
         s = J[j, j]
@@ -67,33 +74,33 @@ def _cholesky(J):
             s -= J[j, p] * J[j, p]
         if not s > 0.0:  # also catches NaN
             return False
-        s = np.sqrt(s)
-        J[j, j] = s
+        inv = 1.0 / np.sqrt(s)
+        J[j, j] = inv
         for i in range(j + 1, ne):
             t = J[i, j]
             for p in range(j):
                 t -= J[i, p] * J[j, p]
-            J[i, j] = t / s
+            J[i, j] = t * inv
     return True
 
 
-@njit(cache=True)
+@_jit_inline
 def _cho_solve(L, x):
-    """Solve (L L^T) y = x in place, L from :func:`_cholesky`."""
+    """Solve (L L^T) y = x in place, L from :func:`_cholesky` (reciprocal diagonal)."""
     ne = L.shape[0]
     for i in range(ne):
         t = x[i]
         for p in range(i):
             t -= L[i, p] * x[p]
-        x[i] = t / L[i, i]
+        x[i] = t * L[i, i]
     for i in range(ne - 1, -1, -1):
         t = x[i]
         for p in range(i + 1, ne):
             t -= L[p, i] * x[p]
-        x[i] = t / L[i, i]
+        x[i] = t * L[i, i]
 
 
-@njit(cache=True)
+@_jit_inline
 def multipliers_one(Qe, Qed, F, parents, inv_m, Le, J, lam):
     """lambda of eq. (Lambda), Theorem 1, written into ``lam``; returns False if J is singular.
 
@@ -115,16 +122,25 @@ def multipliers_one(Qe, Qed, F, parents, inv_m, Le, J, lam):
     return True
 
 
-@njit(cache=True)
+@_jit
 def accelerations_one(Q, Qd, F, parents, inv_m, Le, g, Qe, Qed, J, lam, Qdd):
     """Theorem 1: lambda in closed form, then Q̈ = -M^-1 L_w Q + M^-1 F - G (eq. (consensus)).
 
-    Gamma = L_w Q = D Lambda Q_e (eq. (Gamma)) adds +lambda_j r_ej at the head of edge j and
-    -lambda_j r_ej at its tail. Returns False if J is singular.
+    Returns False if J is singular. See :func:`accelerations_from_edges`.
     """
-    n, d = Q.shape
     edge_coordinates_one(Q, parents, Qe)
     edge_coordinates_one(Qd, parents, Qed)
+    return accelerations_from_edges(Qe, Qed, F, parents, inv_m, Le, g, J, lam, Qdd)
+
+
+@_jit_inline
+def accelerations_from_edges(Qe, Qed, F, parents, inv_m, Le, g, J, lam, Qdd):
+    """Theorem 1 given Q_e = D^T Q and Q̇_e: lambda by eq. (Lambda), then eq. (consensus).
+
+    Gamma = L_w Q = D Lambda Q_e (eq. (Gamma)) adds +lambda_j r_ej at the head of edge j and
+    -lambda_j r_ej at its tail.
+    """
+    n, d = F.shape
     if not multipliers_one(Qe, Qed, F, parents, inv_m, Le, J, lam):
         return False
     for i in range(n):
@@ -141,7 +157,7 @@ def accelerations_one(Q, Qd, F, parents, inv_m, Le, g, Qe, Qed, J, lam, Qdd):
     return True
 
 
-@njit(cache=True)
+@_jit_inline
 def edge_inputs_one(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
     """U of Section IV: u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d + w_j) + s_j n̂_j.
 
@@ -173,8 +189,8 @@ def edge_inputs_one(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
             U[j, 1] += s[j] * Qe[j, 0] / lengths[j]
 
 
-@njit(cache=True)
-def recursive_forces_one(U, f_l, parents, order, m, g, F):
+@_jit_inline
+def recursive_forces_one(U, f_l, parents, order, m, inv_m, g, F):
     """The decentralized follower law, Section IV-B: f_i = f̄_i + m_i g e_2 with
     f̄_i = m_i (f̄_k / m_k + u_j) for edge e_j = (v_k, v_i), and f̄_1 = f_l at the leader.
 
@@ -189,12 +205,12 @@ def recursive_forces_one(U, f_l, parents, order, m, g, F):
         i = order[p]
         k = parents[i]
         for a in range(d):
-            F[i, a] = m[i] * (F[k, a] / m[k] + U[i - 1, a])
+            F[i, a] = m[i] * (F[k, a] * inv_m[k] + U[i - 1, a])
     for i in range(n):
         F[i, d - 1] += m[i] * g
 
 
-@njit(cache=True)
+@_jit_inline
 def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
     """Mass-weighted projection onto the position and velocity constraints; False if J is singular.
 
@@ -247,7 +263,7 @@ def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
     return True
 
 
-@njit(cache=True)
+@_jit
 def _all_finite(X):
     for v in X.ravel():
         if not np.isfinite(v):
@@ -255,21 +271,21 @@ def _all_finite(X):
     return True
 
 
-@njit(cache=True)
+@_jit_inline
 def _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order, m,
          inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, Qdd):
     """Right-hand side at stage sample ``idx``: the force law, then Theorem 1."""
+    edge_coordinates_one(Q, parents, Qe)
+    edge_coordinates_one(Qd, parents, Qed)
     if controlled:
-        edge_coordinates_one(Q, parents, Qe)
-        edge_coordinates_one(Qd, parents, Qed)
         edge_inputs_one(Qe, Qed, Rd[idx], Rd_dot[idx], Rd_ddot[idx], kc, kv, W, s, lengths, U)
-        recursive_forces_one(U, f_l[idx], parents, order, m, g, F)
+        recursive_forces_one(U, f_l[idx], parents, order, m, inv_m, g, F)
     else:
         F[:] = 0.0
-    return accelerations_one(Q, Qd, F, parents, inv_m, Le, g, Qe, Qed, J, lam, Qdd)
+    return accelerations_from_edges(Qe, Qed, F, parents, inv_m, Le, g, J, lam, Qdd)
 
 
-@njit(cache=True)
+@_jit
 def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv,
                   W, s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec):
     """Advance one system ``n_steps`` RK4 steps of size ``h``, projecting after each step.
@@ -299,9 +315,9 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
                   m, inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, kv_[0])
         if not ok:
             return SINGULAR
-        if not (_all_finite(F) and _all_finite(kv_[0])):
-            return NONFINITE
         if step % record_every == 0 or step == n_steps:
+            if not (_all_finite(F) and _all_finite(lam)):
+                return NONFINITE
             if r < Q_rec.shape[0]:
                 Q_rec[r] = Q
                 Qd_rec[r] = Qd
@@ -338,7 +354,7 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
     return OK
 
 
-@njit(cache=True)
+@_jit
 def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W,
               s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec, status):
     """Batched :func:`integrate_one`: every per-system array has a leading axis of size B.
@@ -353,7 +369,7 @@ def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_d
             Q_rec[b], Qd_rec[b], F_rec[b], lam_rec[b])
 
 
-@njit(cache=True)
+@_jit
 def accelerations(Q, Qd, F, parents, inv_m, Le, g, Qdd, lam, status):
     """Batched :func:`accelerations_one` over a leading axis: Q, Qd, F, Qdd (B, n, d); lam (B, n-1)."""
     B, n, d = Q.shape
@@ -366,7 +382,7 @@ def accelerations(Q, Qd, F, parents, inv_m, Le, g, Qdd, lam, status):
         status[b] = OK if ok else SINGULAR
 
 
-@njit(cache=True)
+@_jit
 def edge_inputs(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
     """Batched :func:`edge_inputs_one`: all arrays with a leading axis B; lengths (n-1,)."""
     for b in range(Qe.shape[0]):
@@ -374,8 +390,9 @@ def edge_inputs(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
                         lengths, U[b])
 
 
-@njit(cache=True)
+@_jit
 def recursive_forces(U, f_l, parents, order, m, g, F):
     """Batched :func:`recursive_forces_one`: U (B, n-1, d), f_l (B, d), F (B, n, d)."""
+    inv_m = 1.0 / m
     for b in range(U.shape[0]):
-        recursive_forces_one(U[b], f_l[b], parents, order, m, g, F[b])
+        recursive_forces_one(U[b], f_l[b], parents, order, m, inv_m, g, F[b])

@@ -62,11 +62,15 @@ class EdgeAngleShape:
         """(Q_e,d, Q̇_e,d, Q̈_e,d) at t, each of shape t.shape + (n-1, 2)."""
         phi, w, a = self.angles(t)
         ell = self.lengths
-        radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
-        tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
-        r = ell[:, None] * radial
-        r_dot = (ell * w)[..., None] * tangent
-        r_ddot = (ell * a)[..., None] * tangent - (ell * w**2)[..., None] * radial
+        c, s = np.cos(phi), np.sin(phi)  # radial unit vector (c, s); tangent (-s, c)
+        r = np.empty(phi.shape + (2,))
+        r[..., 0], r[..., 1] = ell * c, ell * s
+        lw, lw2 = ell * w, ell * w * w
+        r_dot = np.empty_like(r)
+        r_dot[..., 0], r_dot[..., 1] = -lw * s, lw * c
+        la = ell * a
+        r_ddot = np.empty_like(r)
+        r_ddot[..., 0], r_ddot[..., 1] = -la * s - lw2 * c, la * c - lw2 * s
         return r, r_dot, r_ddot
 
 
