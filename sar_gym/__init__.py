@@ -16,13 +16,13 @@ from sar_gym.simulate import SimulationError, Trajectory, simulate
 __version__ = "0.1.0"
 
 __all__ = [
-    "Tree",
     "SARSystem",
     "Scenario",
-    "Trajectory",
     "SimulationError",
-    "simulate",
+    "Trajectory",
+    "Tree",
     "control",
     "scenarios",
+    "simulate",
     "trajectories",
 ]

@@ -15,11 +15,11 @@ from sar_gym import kernel
 from sar_gym.dynamics import SARSystem
 
 __all__ = [
-    "projection",
+    "decentralized_forces",
     "edge_control",
     "force_matrix_form",
     "force_recursive",
-    "decentralized_forces",
+    "projection",
 ]
 
 Array = NDArray[np.float64]

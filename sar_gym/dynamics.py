@@ -54,7 +54,7 @@ class SARSystem:
         if m.shape != (n,):
             raise ValueError(f"masses must have shape ({n},) for {n} nodes, got {m.shape}")
         if ell.shape != (n - 1,):
-            raise ValueError(f"lengths must have shape ({n - 1},) for {n - 1} rods, got {ell.shape}")
+            raise ValueError(f"lengths must have shape ({n - 1},), one per rod, got {ell.shape}")
         if not np.all(np.isfinite(m)) or np.any(m <= 0):
             raise ValueError(f"masses must be finite and > 0, got {m}")
         if not np.all(np.isfinite(ell)) or np.any(ell <= 0):

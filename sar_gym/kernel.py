@@ -47,7 +47,7 @@ def edge_coordinates_one(Q, parents, Qe):
 
 @_jit_inline
 def _assemble_J(Qe, Le, J):
-    """Lower triangle of J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)); L_e's zeros are skipped."""
+    """Lower triangle of J = L_e ⊙ Q_e Q_e^T, the matrix of eq. (Lambda); skips L_e's zeros."""
     ne, d = Qe.shape
     for j in range(ne):
         for k in range(j + 1):
@@ -371,7 +371,7 @@ def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_d
 
 @_jit
 def accelerations(Q, Qd, F, parents, inv_m, Le, g, Qdd, lam, status):
-    """Batched :func:`accelerations_one` over a leading axis: Q, Qd, F, Qdd (B, n, d); lam (B, n-1)."""
+    """Batched :func:`accelerations_one`: Q, Qd, F, Qdd (B, n, d); lam (B, n-1)."""
     B, n, d = Q.shape
     Qe = np.empty((n - 1, d))
     Qed = np.empty((n - 1, d))

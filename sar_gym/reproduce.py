@@ -60,7 +60,9 @@ def plot_edges(tr: Trajectory, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def plot_frames(tr: Trajectory, path: Path, times: tuple[float, ...] = (0.0, 1.0, 3.0, 6.0)) -> None:
+def plot_frames(
+    tr: Trajectory, path: Path, times: tuple[float, ...] = (0.0, 1.0, 3.0, 6.0)
+) -> None:
     """The robot at a few instants: rods, masses (leader in red), the desired shape ghosted."""
     import matplotlib.pyplot as plt
 

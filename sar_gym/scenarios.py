@@ -17,7 +17,7 @@ from sar_gym.dynamics import SARSystem
 from sar_gym.graph import Tree
 from sar_gym.trajectories import EdgeAngleShape, SinusoidalForce, flapping
 
-__all__ = ["Scenario", "two_link", "five_link", "chain", "star", "random_tree", "nodes_from_edges"]
+__all__ = ["Scenario", "chain", "five_link", "nodes_from_edges", "random_tree", "star", "two_link"]
 
 Array = NDArray[np.float64]
 
@@ -115,7 +115,7 @@ def chain(n_links: int = 5, *, length: float = 0.1, mass: float = 0.1, leader_ma
     It starts straight along +x at rest; the leader gets no force.
     """
     n_links = _links(n_links)
-    tree = Tree([-1] + list(range(n_links)))
+    tree = Tree([-1, *list(range(n_links))])
     ell = np.full(n_links, float(length))
     masses = np.r_[leader_mass, np.full(n_links, float(mass))]
     system = SARSystem(tree, masses, ell)

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from sar_gym import kernel
 from sar_gym.scenarios import Scenario
 
-__all__ = ["Trajectory", "SimulationError", "simulate", "stage_inputs"]
+__all__ = ["SimulationError", "Trajectory", "simulate", "stage_inputs"]
 
 Array = NDArray[np.float64]
 
@@ -125,8 +125,9 @@ def simulate(
         Q_rec, Qd_rec, F_rec, lam_rec, status,
     )
     filled = int(np.sum(np.isfinite(lam_rec[0, :, 0])))
+    every = 2 * substeps  # stage samples at the recorded times t_k = k dt
     traj = _trajectory(scenario, dt, Q_rec[0, :filled], Qd_rec[0, :filled], F_rec[0, :filled],
-                       lam_rec[0, :filled])
+                       lam_rec[0, :filled], Rd[::every][:filled], f_l[::every][:filled])
     if status[0] != kernel.OK:
         raise SimulationError(
             f"simulation of {scenario.name} failed at t = {traj.t[-1] if filled else 0.0:.4f} s: "
@@ -136,15 +137,13 @@ def simulate(
     return traj
 
 
-def _trajectory(scenario: Scenario, dt: float, Q: Array, Qd: Array, F: Array,
-                lam: Array) -> Trajectory:
+def _trajectory(scenario: Scenario, dt: float, Q: Array, Qd: Array, F: Array, lam: Array,
+                Qe_desired: Array, f_l: Array) -> Trajectory:
     parents = scenario.system.tree.parents
-    t = dt * np.arange(len(Q))
     Qe = Q[:, 1:] - Q[:, parents[1:]]
     Qe_dot = Qd[:, 1:] - Qd[:, parents[1:]]
-    Qe_desired = scenario.desired(t)[0]
     return Trajectory(
-        t=t, Q=Q, Qdot=Qd, Qe=Qe, Qe_dot=Qe_dot, Qe_desired=Qe_desired, F=F, lam=lam,
-        edge_error=np.linalg.norm(Qe - Qe_desired, axis=-1), leader_force=scenario.leader_force(t),
+        t=dt * np.arange(len(Q)), Q=Q, Qdot=Qd, Qe=Qe, Qe_dot=Qe_dot, Qe_desired=Qe_desired, F=F,
+        lam=lam, edge_error=np.linalg.norm(Qe - Qe_desired, axis=-1), leader_force=f_l,
         scenario=scenario,
     )

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["EdgeAngleShape", "SinusoidalForce", "flapping", "constant_shape"]
+__all__ = ["EdgeAngleShape", "SinusoidalForce", "constant_shape", "flapping"]
 
 Array = NDArray[np.float64]
 
@@ -28,7 +28,7 @@ def _row(x: ArrayLike, size: int, name: str) -> Array:
 
 @dataclass(frozen=True)
 class EdgeAngleShape:
-    """r_ej,d(t) = l_j (cos phi_j(t), sin phi_j(t)) with phi_j(t) = phi0_j + A_j cos(omega t + psi_j).
+    """r_ej,d(t) = l_j (cos phi_j, sin phi_j), phi_j(t) = phi0_j + A_j cos(omega t + psi_j).
 
     Every desired edge has its rod's length, so ||r_ej,d|| = l_j as Problem 1 requires. A = 0 gives
     a constant shape; one omega with per-edge phases psi_j gives a travelling wave; the paper's
@@ -63,7 +63,7 @@ class EdgeAngleShape:
         phi, w, a = self.angles(t)
         ell = self.lengths
         c, s = np.cos(phi), np.sin(phi)  # radial unit vector (c, s); tangent (-s, c)
-        r = np.empty(phi.shape + (2,))
+        r = np.empty((*phi.shape, 2))
         r[..., 0], r[..., 1] = ell * c, ell * s
         lw, lw2 = ell * w, ell * w * w
         r_dot = np.empty_like(r)
