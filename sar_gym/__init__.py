@@ -9,14 +9,19 @@ The core is pure and array-in/array-out: :class:`Tree` (Section II) -> :class:`S
 
 from sar_gym import control, scenarios, trajectories
 from sar_gym.dynamics import SARSystem
+from sar_gym.envs import SAREnv, SARVectorEnv, register_envs
 from sar_gym.graph import Tree
 from sar_gym.scenarios import Scenario
 from sar_gym.simulate import SimulationError, Trajectory, simulate
 
 __version__ = "0.1.0"
 
+register_envs()
+
 __all__ = [
+    "SAREnv",
     "SARSystem",
+    "SARVectorEnv",
     "Scenario",
     "SimulationError",
     "Trajectory",

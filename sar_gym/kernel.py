@@ -286,28 +286,53 @@ def _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents
 
 
 @_jit
+def workspace_size(n, d):
+    """Floats of scratch memory :func:`integrate_one` needs for n nodes in d dimensions."""
+    return (n - 1) * (3 * d + n - 1 + 1) + n * d * 11
+
+
+@_jit_inline
+def _workspace(work, n, d):
+    """Views into one flat scratch array, so that the hot loop never allocates."""
+    ne = n - 1
+    o = 0
+    Qe = work[o:o + ne * d].reshape((ne, d))
+    o += ne * d
+    Qed = work[o:o + ne * d].reshape((ne, d))
+    o += ne * d
+    U = work[o:o + ne * d].reshape((ne, d))
+    o += ne * d
+    J = work[o:o + ne * ne].reshape((ne, ne))
+    o += ne * ne
+    lam = work[o:o + ne]
+    o += ne
+    F = work[o:o + n * d].reshape((n, d))
+    o += n * d
+    kq = work[o:o + 4 * n * d].reshape((4, n, d))
+    o += 4 * n * d
+    kv_ = work[o:o + 4 * n * d].reshape((4, n, d))
+    o += 4 * n * d
+    Qt = work[o:o + n * d].reshape((n, d))
+    o += n * d
+    Qdt = work[o:o + n * d].reshape((n, d))
+    return Qe, Qed, U, J, lam, F, kq, kv_, Qt, Qdt
+
+
+@_jit
 def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv,
-                  W, s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec):
+                  W, s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec,
+                  work):
     """Advance one system ``n_steps`` RK4 steps of size ``h``, projecting after each step.
 
     Exogenous inputs are sampled at the RK4 stage times: index 2k is t_k, 2k+1 is t_k + h/2, so
     ``f_l`` has shape (2 n_steps + 1, d) and ``Rd`` (2 n_steps + 1, n-1, d). The controller is
     evaluated at every stage, as the continuous-time law of the paper. Every ``record_every`` steps
     (and at the end) the state, F and lambda are written to the ``*_rec`` arrays. On failure the
-    state is left at the last good step and the status code is returned.
+    state is left at the last good step and the status code is returned. ``work`` is scratch
+    memory of :func:`workspace_size` floats.
     """
     n, d = Q.shape
-    ne = n - 1
-    Qe = np.empty((ne, d))
-    Qed = np.empty((ne, d))
-    J = np.empty((ne, ne))
-    U = np.empty((ne, d))
-    F = np.empty((n, d))
-    lam = np.empty(ne)
-    kq = np.empty((4, n, d))
-    kv_ = np.empty((4, n, d))
-    Qt = np.empty((n, d))
-    Qdt = np.empty((n, d))
+    Qe, Qed, U, J, lam, F, kq, kv_, Qt, Qdt = _workspace(work, n, d)
     r = 0
     for step in range(n_steps + 1):
         idx = 2 * step
@@ -362,11 +387,12 @@ def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_d
     Q, Qd: (B, n, d), updated in place. f_l: (B, S, d); Rd, Rd_dot, Rd_ddot: (B, S, n-1, d) with
     S = 2 n_steps + 1; kc, kv, s: (B, n-1); W: (B, n-1, d). Records: (B, R, ...). status: (B,).
     """
+    work = np.empty(workspace_size(Q.shape[1], Q.shape[2]))
     for b in range(Q.shape[0]):
         status[b] = integrate_one(
             Q[b], Qd[b], h, n_steps, record_every, controlled, f_l[b], Rd[b], Rd_dot[b],
             Rd_ddot[b], kc[b], kv[b], W[b], s[b], parents, order, m, inv_m, Le, lengths, g,
-            Q_rec[b], Qd_rec[b], F_rec[b], lam_rec[b])
+            Q_rec[b], Qd_rec[b], F_rec[b], lam_rec[b], work)
 
 
 @_jit

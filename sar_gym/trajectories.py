@@ -1,21 +1,66 @@
 """Desired edge trajectories Q_e,d(t) and leader forces f_l(t), with exact derivatives.
 
-All are small picklable callables, vectorised over time: given t of shape (T,) (or a scalar) a
-shape returns (Q_e,d, Q̇_e,d, Q̈_e,d), each (T, n-1, 2), and a force returns (T, 2). The integrator
+Both are small picklable callables, vectorised over time: given t of any shape a shape returns
+(Q_e,d, Q̇_e,d, Q̈_e,d), each t.shape + (n-1, 2), and a force returns t.shape + (2,). The integrator
 samples them at its RK4 stage times, so the feed-forward r̈_ej,d of eq. (proposed_future_control)
-is exact rather than finite-differenced.
+is exact rather than finite-differenced. The formulas live in the compiled ``*_at`` functions, which
+the environments call directly from their compiled step.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["EdgeAngleShape", "SinusoidalForce", "constant_shape", "flapping"]
 
 Array = NDArray[np.float64]
+
+
+@njit(cache=True, error_model="numpy")
+def edge_angles_at(t, lengths, phi0, amp, omega, phase, r, r_dot, r_ddot):
+    """r_ej,d = l_j (cos phi_j, sin phi_j), phi_j = phi0_j + A_j cos(omega t + psi_j), and its
+    exact first and second time derivatives, written into (n-1, 2) arrays."""
+    for j in range(lengths.shape[0]):
+        c_arg = np.cos(omega * t + phase[j])
+        s_arg = np.sin(omega * t + phase[j])
+        phi = phi0[j] + amp[j] * c_arg
+        w = -amp[j] * omega * s_arg
+        a = -amp[j] * omega * omega * c_arg
+        c, s = np.cos(phi), np.sin(phi)  # radial (c, s); tangent (-s, c)
+        ell = lengths[j]
+        r[j, 0] = ell * c
+        r[j, 1] = ell * s
+        r_dot[j, 0] = -ell * w * s
+        r_dot[j, 1] = ell * w * c
+        r_ddot[j, 0] = -ell * (a * s + w * w * c)
+        r_ddot[j, 1] = ell * (a * c - w * w * s)
+
+
+@njit(cache=True, error_model="numpy")
+def sinusoids_at(t, amp, omega, phase, offset, out):
+    """f(t) = offset + sum_k amp_k cos(omega_k t + phase_k), written into ``out`` (d,)."""
+    for a in range(out.shape[0]):
+        out[a] = offset[a]
+    for k in range(amp.shape[0]):
+        c = np.cos(omega[k] * t + phase[k])
+        for a in range(out.shape[0]):
+            out[a] += amp[k, a] * c
+
+
+@njit(cache=True)
+def _edge_angles_many(ts, lengths, phi0, amp, omega, phase, r, r_dot, r_ddot):
+    for i in range(ts.shape[0]):
+        edge_angles_at(ts[i], lengths, phi0, amp, omega, phase, r[i], r_dot[i], r_ddot[i])
+
+
+@njit(cache=True)
+def _sinusoids_many(ts, amp, omega, phase, offset, out):
+    for i in range(ts.shape[0]):
+        sinusoids_at(ts[i], amp, omega, phase, offset, out[i])
 
 
 def _row(x: ArrayLike, size: int, name: str) -> Array:
@@ -26,7 +71,7 @@ def _row(x: ArrayLike, size: int, name: str) -> Array:
     return v
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class EdgeAngleShape:
     """r_ej,d(t) = l_j (cos phi_j, sin phi_j), phi_j(t) = phi0_j + A_j cos(omega t + psi_j).
 
@@ -37,41 +82,31 @@ class EdgeAngleShape:
 
     lengths: Array
     phi0: Array
-    amplitude: Array = field(default=None)  # type: ignore[assignment]
-    omega: float = 0.0
-    phase: Array = field(default=None)  # type: ignore[assignment]
+    amplitude: Array
+    omega: float
+    phase: Array
 
-    def __post_init__(self) -> None:
-        ne = np.asarray(self.lengths).size
-        object.__setattr__(self, "lengths", _row(self.lengths, ne, "lengths"))
-        object.__setattr__(self, "phi0", _row(self.phi0, ne, "phi0"))
-        for name in ("amplitude", "phase"):
-            value = getattr(self, name)
-            object.__setattr__(self, name, _row(0.0 if value is None else value, ne, name))
+    def __init__(self, lengths: ArrayLike, phi0: ArrayLike, amplitude: ArrayLike = 0.0,
+                 omega: float = 0.0, phase: ArrayLike = 0.0) -> None:
+        ne = np.asarray(lengths).size
+        object.__setattr__(self, "lengths", _row(lengths, ne, "lengths"))
+        object.__setattr__(self, "phi0", _row(phi0, ne, "phi0"))
+        object.__setattr__(self, "amplitude", _row(amplitude, ne, "amplitude"))
+        object.__setattr__(self, "omega", float(omega))
+        object.__setattr__(self, "phase", _row(phase, ne, "phase"))
 
-    def angles(self, t: ArrayLike) -> tuple[Array, Array, Array]:
-        """(phi, phi_dot, phi_ddot), each of shape t.shape + (n-1,)."""
-        arg = self.omega * np.asarray(t, dtype=float)[..., None] + self.phase
-        c, s = np.cos(arg), np.sin(arg)
-        phi = self.phi0 + self.amplitude * c
-        phi_dot = -self.amplitude * self.omega * s
-        phi_ddot = -self.amplitude * self.omega**2 * c
-        return phi, phi_dot, phi_ddot
+    @property
+    def n_edges(self) -> int:
+        return self.lengths.size
 
     def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
         """(Q_e,d, Q̇_e,d, Q̈_e,d) at t, each of shape t.shape + (n-1, 2)."""
-        phi, w, a = self.angles(t)
-        ell = self.lengths
-        c, s = np.cos(phi), np.sin(phi)  # radial unit vector (c, s); tangent (-s, c)
-        r = np.empty((*phi.shape, 2))
-        r[..., 0], r[..., 1] = ell * c, ell * s
-        lw, lw2 = ell * w, ell * w * w
-        r_dot = np.empty_like(r)
-        r_dot[..., 0], r_dot[..., 1] = -lw * s, lw * c
-        la = ell * a
-        r_ddot = np.empty_like(r)
-        r_ddot[..., 0], r_ddot[..., 1] = -la * s - lw2 * c, la * c - lw2 * s
-        return r, r_dot, r_ddot
+        t = np.asarray(t, dtype=float)
+        ts = np.ascontiguousarray(t.reshape(-1))
+        out = [np.empty((ts.size, self.n_edges, 2)) for _ in range(3)]
+        _edge_angles_many(ts, self.lengths, self.phi0, self.amplitude, self.omega, self.phase,
+                          *out)
+        return tuple(X.reshape((*t.shape, self.n_edges, 2)) for X in out)
 
 
 def constant_shape(Qe_d: ArrayLike) -> EdgeAngleShape:
@@ -92,21 +127,41 @@ def flapping(lengths: ArrayLike) -> EdgeAngleShape:
     return EdgeAngleShape(lengths, base + sign * np.pi / 16, sign * 3 * np.pi / 16, np.pi)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class SinusoidalForce:
-    """f_l(t) = offset + amplitude * cos(omega t + phase), the leader's open-loop input.
+    """f_l(t) = offset + sum_k amplitude_k cos(omega_k t + phase_k), the leader's open-loop input.
 
-    The paper's two-link f_l = (0, 0.5 cos pi t) and five-link f_l = (0, sin 2 pi t) are both of
-    this form (sin x = cos(x - pi/2)). ``amplitude = 0`` gives no leader force.
+    The paper's two-link f_l = (0, 0.5 cos pi t) and five-link f_l = (0, sin 2 pi t) are one
+    component each (sin x = cos(x - pi/2)); ``amplitude = 0`` gives no leader force. A few random
+    components make the smooth random forces of the environments.
+
+    Args:
+        amplitude: (d,) for one component or (K, d) for K components.
+        omega, phase: scalars or (K,).
+        offset: (d,), a constant part; zero by default.
     """
 
     amplitude: Array
-    omega: float = 0.0
-    phase: float = 0.0
-    offset: Array | None = None
+    omega: Array
+    phase: Array
+    offset: Array
+
+    def __init__(self, amplitude: ArrayLike, omega: ArrayLike = 0.0, phase: ArrayLike = 0.0,
+                 offset: ArrayLike | None = None) -> None:
+        amp = np.atleast_2d(np.asarray(amplitude, dtype=float))
+        K, d = amp.shape
+        off = np.zeros(d) if offset is None else np.asarray(offset, dtype=float)
+        values = {"amplitude": amp, "omega": _row(omega, K, "omega"),
+                  "phase": _row(phase, K, "phase"), "offset": _row(off, d, "offset")}
+        if not np.all(np.isfinite(amp)):
+            raise ValueError(f"amplitude must be finite, got {amp}")
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
 
     def __call__(self, t: ArrayLike) -> Array:
-        t = np.asarray(t, dtype=float)[..., None]
-        amp = np.asarray(self.amplitude, dtype=float)
-        off = 0.0 if self.offset is None else np.asarray(self.offset, dtype=float)
-        return off + amp * np.cos(self.omega * t + self.phase)
+        """f_l at t, shape t.shape + (d,)."""
+        t = np.asarray(t, dtype=float)
+        ts = np.ascontiguousarray(t.reshape(-1))
+        out = np.empty((ts.size, self.offset.size))
+        _sinusoids_many(ts, self.amplitude, self.omega, self.phase, self.offset, out)
+        return out.reshape((*t.shape, self.offset.size))

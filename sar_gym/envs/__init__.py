@@ -1,0 +1,44 @@
+"""Gymnasium environments of SAR systems; importing :mod:`sar_gym` registers them.
+
+| id | task | kwargs |
+|---|---|---|
+| ``sar_gym/TwoLink-v0`` | the paper's Section V-A, constant desired shape | |
+| ``sar_gym/FiveLink-v0`` | the paper's Section V-B flapping | |
+| ``sar_gym/Chain-v0`` | a travelling wave along a chain | ``n_links`` |
+| ``sar_gym/RandomTree-v0`` | a random tree holding a random shape | ``n_links``, ``tree_seed`` |
+
+Every id has 10 s episodes (``max_episode_steps=500`` at the default ``dt=0.02``) and a
+``vector_entry_point``, so ``gym.make_vec(id, n, vectorization_mode="vector_entry_point")`` gives
+the native :class:`SARVectorEnv`.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from sar_gym.envs.sar_env import SAREnv
+from sar_gym.envs.vector import SARVectorEnv, SB3VecEnv
+
+__all__ = ["ENV_IDS", "SAREnv", "SARVectorEnv", "SB3VecEnv", "register_envs"]
+
+ENV_IDS = {
+    "sar_gym/TwoLink-v0": {"task": "two_link"},
+    "sar_gym/FiveLink-v0": {"task": "five_link"},
+    "sar_gym/Chain-v0": {"task": "chain", "n_links": 5},
+    "sar_gym/RandomTree-v0": {"task": "random_tree", "n_links": 5, "tree_seed": 0},
+}
+MAX_EPISODE_STEPS = 500  # 10 s at dt = 0.02 s
+
+
+def register_envs() -> None:
+    """Register every id of :data:`ENV_IDS` with Gymnasium (idempotent)."""
+    for env_id, kwargs in ENV_IDS.items():
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="sar_gym.envs.sar_env:SAREnv",
+            vector_entry_point="sar_gym.envs.vector:SARVectorEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs=dict(kwargs),
+        )

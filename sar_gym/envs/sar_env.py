@@ -1,0 +1,310 @@
+"""The Gymnasium environment of a SAR system: :class:`SAREnv`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from sar_gym.envs import tasks
+from sar_gym.envs.core import (
+    EFFORT,
+    FL_X,
+    FL_Y,
+    MSE,
+    OBS_PER_EDGE,
+    PROJECTED,
+    RESIDUAL,
+    REWARD,
+    SATURATION,
+    TERMINATION_REASONS,
+    TRACKING,
+    VELOCITY,
+    SARBatch,
+)
+
+__all__ = ["SAREnv"]
+
+
+class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """
+    ## Description
+
+    A single articulated robotic (SAR) system, after Lane & Hyun, *Graph-Based Dynamics and Network
+    Control of a Single Articulated Robotic System*: point masses on the nodes of a tree, joined by
+    massless rigid rods, moving in a vertical plane under gravity. Node 0 is the *leader*; an
+    exogenous force f_l(t) pushes it and is not under the agent's control. The agent steers the
+    *followers* so that every rod r_ej tracks a desired, possibly moving, direction r_ej,d(t).
+
+    The forces follow the paper's leader-follower structure F = M(1 f_lᵀ/m₁ + G + HᵀU)
+    (eq. (proposed_controller)): gravity is compensated, every node receives the leader's
+    feed-forward, and the agent chooses the edge inputs U. Each u_j is kept orthogonal to its rod
+    r_ej at every integration substep, so the rod tensions λ do not depend on the control
+    (Proposition 1) and the edge dynamics are Q̈_e = −L_eΛQ_e + U (eq. (leader_follower)).
+    Between control steps the state is integrated with projected RK4 (``substeps`` steps per
+    period) with f_l(t) evaluated at every RK4 stage.
+
+    | id | task | rods |
+    |---|---|---|
+    | `sar_gym/TwoLink-v0` | Sec. V-A: hold both rods level; f_l = (0, 0.5 cos πt) | 2 |
+    | `sar_gym/FiveLink-v0` | Sec. V-B: flap, θ = 3π/16 cos πt + π/16; f_l = (0, sin 2πt) | 5 |
+    | `sar_gym/Chain-v0` | a level chain swimming a travelling wave | `n_links` |
+    | `sar_gym/RandomTree-v0` | a random tree holding a random shape | `n_links` |
+
+    ## Action Space
+
+    `action_mode="tangential"` (default): `Box(-1, 1, (n-1,), float32)`. Action a_j sets
+    u_j = u_max · a_j · n̂_j, with n̂_j = r_ej rotated by +90° over ℓ_j, recomputed at every
+    substep (a_j > 0 turns rod j counter-clockwise).
+
+    `action_mode="projected"`: `Box(-1, 1, (2(n-1),), float32)`; entries 2j and 2j+1 are a 2-vector
+    a_j and u_j = u_max · P_j a_j with P_j = I − r_ej r_ejᵀ/ℓ_j².
+
+    Actions are held over the control period `dt`. Entries outside [-1, 1] are clipped; a wrong
+    shape or a NaN raises `ValueError`.
+
+    ## Observation Space
+
+    `Box(low, high, (10(n-1),), float32)`: ten numbers per rod j, at index 10j + k. All lengths are
+    divided by the rod's length ℓ_j, so rates are in rad/s.
+
+    | k | observation | min | max |
+    |---|---|---|---|
+    | 0, 1 | r_ej / ℓ_j (x, y): the rod's direction | -1 | 1 |
+    | 2, 3 | ṙ_ej / ℓ_j | -omega_max | omega_max |
+    | 4, 5 | r_ej,d / ℓ_j: the desired direction | -1 | 1 |
+    | 6, 7 | ṙ_ej,d / ℓ_j | -omega_max | omega_max |
+    | 8, 9 | r̈_ej,d / ℓ_j: the desired acceleration | -omega_max² | omega_max² |
+
+    This is all that the paper's decentralized controller needs, so the baseline
+    :class:`sar_gym.baselines.DecentralizedController` is a pure function of the observation.
+    Values are clipped to the bounds (they are reached only just before an angular-speed
+    termination).
+
+    ## Rewards
+
+    r = −(w_c Σ_j ‖e_c,j‖²/ℓ_j² + w_v Σ_j ‖e_v,j‖²/ℓ_j² + w_u Σ ‖a_j‖²) / (n−1), with
+    e_c,j = r_ej − r_ej,d, e_v,j = ṙ_ej − ṙ_ej,d evaluated after the step, a the clipped action,
+    and `reward_weights` = (w_c, w_v, w_u) = (1.0, 0.05, 0.01) by default. The terms before
+    weighting are in `info["reward_tracking"]`, `info["reward_velocity"]`, `info["reward_effort"]`.
+    A perfectly tracking, idle system scores 0; the worst tracking term is 4 (a rod pointing
+    opposite to its target).
+
+    ## Starting State
+
+    `initial_state="paper"`: the paper's start exactly (TwoLink: both rods hanging down; FiveLink:
+    r_e1 = r_e2 = (0, −ℓ), r_e3..5 = (0, ℓ)), at rest, leader at the origin, t = 0.
+    `initial_state="random"` (default): each rod's angle is perturbed uniformly within ±0.5 rad
+    and given an angular rate uniform in ±1 rad/s, from the env's seeded generator.
+
+    `leader_force`: `"paper"` (default: the task's f_l; zero for Chain and RandomTree), `"none"`,
+    `"random"` (a smooth force drawn per episode: three sinusoids of random direction, amplitude
+    up to 0.2 · total mass N each, 0.1-1 Hz, random phase), or a callable t ↦ f_l(t) of shape (2,).
+
+    ## Episode End
+
+    The episode terminates only on failure, with the reason in `info["termination_reason"]`:
+    a non-finite state, a singular constraint matrix J, or a rod spinning faster than `omega_max`
+    (50 rad/s by default, about 8 revolutions per second). The state then stays at its last finite
+    value, so no NaN or inf is ever returned. It is truncated after 10 s
+    (`max_episode_steps` = 500 at the default dt = 0.02 s; pass `max_episode_steps=round(10/dt)`
+    to `gym.make` if you change dt).
+
+    ## Arguments
+
+    ```python
+    import gymnasium as gym
+    import sar_gym
+    env = gym.make("sar_gym/FiveLink-v0", initial_state="paper", leader_force="paper",
+                   action_mode="tangential", dt=0.02, substeps=2, render_mode="rgb_array")
+    ```
+
+    | kwarg | default | meaning |
+    |---|---|---|
+    | `task` | set by the id | `"two_link"`, `"five_link"`, `"chain"`, `"random_tree"` |
+    | `n_links`, `tree_seed` | 5, 0 | size and tree of Chain and RandomTree |
+    | `initial_state` | `"random"` | `"paper"` or `"random"` |
+    | `leader_force` | `"paper"` | `"paper"`, `"none"`, `"random"` or a callable |
+    | `action_mode` | `"tangential"` | `"tangential"` or `"projected"` |
+    | `dt` | 0.02 | control period, s (`env.unwrapped.dt`) |
+    | `substeps` | 2 | RK4 steps per control period |
+    | `u_max` | 2 k_c max ℓ_j | edge-input scale, m/s² (TwoLink 2.0, FiveLink 6.0) |
+    | `reward_weights` | (1.0, 0.05, 0.01) | (tracking, velocity, effort) |
+    | `omega_max` | 50.0 | angular-speed limit, rad/s |
+    | `render_mode` | None | `"human"` or `"rgb_array"` |
+    | `draw_forces` | True | draw force arrows when rendering |
+
+    `u_max` is sized so that the paper's controller never saturates on TwoLink and FiveLink from
+    the paper's start (its peak |u_j| there is 1.0 and 3.36 m/s²).
+
+    `info` holds `t`, `edge_error` (|r_ej − r_ej,d| per rod, m), `mse` (mean squared edge error,
+    m²), `constraint_residual` (max_j |‖r_ej‖ − ℓ_j|), `forces` (F, n×2, at the end of the step),
+    `multipliers` (λ), `leader_force` (f_l(t)), `node_positions` (Q), the three reward terms,
+    and `saturation` (the fraction of action entries that were clipped).
+
+    ## Version History
+
+    * v0: Initial version.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        task: str = "five_link",
+        *,
+        n_links: int | None = None,
+        tree_seed: int | None = None,
+        initial_state: str = "random",
+        leader_force: str | Callable[[float], NDArray] = "paper",
+        action_mode: str = "tangential",
+        dt: float = 0.02,
+        substeps: int = 2,
+        u_max: float | None = None,
+        reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
+        omega_max: float = 50.0,
+        render_mode: str | None = None,
+        draw_forces: bool = True,
+    ) -> None:
+        self.config = tasks.make_config(
+            task, n_links=n_links, tree_seed=tree_seed, dt=dt, substeps=substeps, u_max=u_max,
+            action_mode=action_mode, reward_weights=reward_weights, omega_max=omega_max)
+        tasks.check_modes(initial_state, leader_force)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+        self.initial_state = initial_state
+        self.leader_force_mode = leader_force
+        self.render_mode = render_mode
+        self.draw_forces = draw_forces
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
+        self.system = self.config.scenario.system
+        self.n_edges = self.system.n_edges
+        self._batch = SARBatch(self.config, 1)
+        self.action_space, self.observation_space = spaces_for(self.config)
+        self._action_view = self._batch.actions[0].reshape(self.action_space.shape)
+        self._renderer = None
+        self._reset_done = False
+
+    @property
+    def dt(self) -> float:
+        """The control period in seconds."""
+        return self.config.dt
+
+    @property
+    def task(self) -> str:
+        return self.config.scenario.name
+
+    # -- Gymnasium API -----------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Start an episode. ``options={"initial_state": "paper"}`` overrides the start once."""
+        super().reset(seed=seed)
+        mode = (options or {}).get("initial_state", self.initial_state)
+        tasks.check_modes(mode, self.leader_force_mode)
+        reset_env(self._batch, 0, self.config, mode, self.leader_force_mode, self.np_random)
+        self._reset_done = True
+        if self.render_mode == "human":
+            self.render()
+        return self._batch.obs[0].copy(), step_info(self._batch, 0)
+
+    def step(
+        self, action: NDArray
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        if not self._reset_done:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        batch = self._batch
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        np.copyto(self._action_view, a)
+        fl = None
+        if callable(self.leader_force_mode):
+            fl = callable_force_samples(self.leader_force_mode, batch.t, self.config)
+        batch.step(batch.actions, fl)  # raises ValueError on a non-finite action
+        if fl is not None:
+            batch.stat[0, FL_X:FL_Y + 1] = fl[0, -1]
+        status = int(batch.status[0])
+        info = step_info(batch, 0)
+        if status:
+            info["termination_reason"] = TERMINATION_REASONS[status]
+        if self.render_mode == "human":
+            self.render()
+        return batch.obs[0].copy(), float(batch.stat[0, REWARD]), status != 0, False, info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode is None:
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode. You can "
+                "specify the render_mode at initialization, "
+                'e.g. gym.make(id, render_mode="rgb_array")'
+            )
+            return None
+        if self._renderer is None:
+            from sar_gym.envs.rendering import SARRenderer
+
+            self._renderer = SARRenderer(self.system.tree.parents, self.system.lengths,
+                                         self.render_mode, self.metadata["render_fps"])
+        b = self._batch
+        return self._renderer.render(
+            b.Q[0], b.Rd[0], F=b.F[0, 1], leader_force=b.stat[0, FL_X:FL_Y + 1], t=float(b.t[0]),
+            draw_forces=self.draw_forces)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+# -- helpers shared with the vector env ---------------------------------------------------------
+def spaces_for(config) -> tuple[spaces.Box, spaces.Box]:
+    """(action space, observation space) of one environment, as documented in SAREnv."""
+    ne = config.scenario.system.n_edges
+    n_act = 2 * ne if config.action_mode == PROJECTED else ne
+    action_space = spaces.Box(-1.0, 1.0, (n_act,), dtype=np.float32)
+    w, w2 = config.omega_max, config.omega_max**2
+    high = np.tile(np.array([1, 1, w, w, 1, 1, w, w, w2, w2], dtype=np.float32), ne)
+    assert high.size == OBS_PER_EDGE * ne
+    return action_space, spaces.Box(-high, high, dtype=np.float32)
+
+
+def callable_force_samples(force: Callable, t: NDArray, config) -> NDArray:
+    """A user's f_l(t) at the RK4 stage times of the coming step, (B, 2 substeps + 1, 2)."""
+    h = config.dt / config.substeps
+    ts = t[:, None] + 0.5 * h * np.arange(2 * config.substeps + 1)
+    out = np.array([[np.asarray(force(float(s)), dtype=float) for s in row] for row in ts])
+    if out.shape != (*ts.shape, 2) or not np.all(np.isfinite(out)):
+        raise ValueError(f"leader_force(t) must return a finite array of shape (2,), got {out}")
+    return out
+
+
+def reset_env(batch: SARBatch, b: int, config, initial_state: str, leader_force,
+              rng: np.random.Generator) -> None:
+    """Draw and place a new episode for system b of ``batch`` from ``rng``."""
+    Q, Qd = tasks.initial_state(config, initial_state, rng)
+    batch.set_leader_force(b, tasks.leader_force(config, leader_force, rng))
+    f_l = np.asarray(leader_force(0.0), dtype=float) if callable(leader_force) else None
+    batch.set_state(b, Q, Qd, 0.0, f_l)
+
+
+def step_info(batch: SARBatch, b: int) -> dict[str, Any]:
+    """The documented per-step ``info`` of system b."""
+    st = batch.stat[b]
+    return {
+        "t": float(batch.t[b]),
+        "edge_error": batch.edge_error[b].copy(),
+        "mse": float(st[MSE]),
+        "constraint_residual": float(st[RESIDUAL]),
+        "forces": batch.F[b, 1].copy(),
+        "multipliers": batch.lam[b, 1].copy(),
+        "leader_force": st[FL_X:FL_Y + 1].copy(),
+        "node_positions": batch.Q[b].copy(),
+        "reward_tracking": float(st[TRACKING]),
+        "reward_velocity": float(st[VELOCITY]),
+        "reward_effort": float(st[EFFORT]),
+        "saturation": float(st[SATURATION]),
+    }
