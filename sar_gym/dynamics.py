@@ -61,8 +61,8 @@ class SARSystem:
             raise ValueError(f"lengths must be finite and > 0, got {ell}")
         if not (np.isfinite(gravity) and gravity >= 0):
             raise ValueError(f"gravity must be finite and >= 0, got {gravity}")
-        if int(dim) != dim or dim < 1:
-            raise ValueError(f"dim must be a positive integer, got {dim}")
+        if not isinstance(dim, int | np.integer) or dim < 1:
+            raise ValueError(f"dim must be a positive integer, got {dim!r}")
         m.flags.writeable = False
         ell.flags.writeable = False
         self.masses = m

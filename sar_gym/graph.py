@@ -33,8 +33,10 @@ class Tree:
 
     def __init__(self, parents: Sequence[int] | NDArray[np.integer]) -> None:
         p = np.asarray(parents)
-        if p.ndim != 1 or not (np.issubdtype(p.dtype, np.integer) or p.size == 0):
+        if p.ndim != 1:
             raise ValueError(f"parents must be a 1-D sequence of integers, got shape {p.shape}")
+        if not (np.issubdtype(p.dtype, np.integer) or p.size == 0):
+            raise ValueError(f"parents must be a sequence of integers, got dtype {p.dtype}")
         n = p.size
         if n < 2:
             raise ValueError(

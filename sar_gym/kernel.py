@@ -11,7 +11,8 @@ L_e = D^T M^-1 D, multipliers lambda, J = L_e ⊙ Q_e Q_e^T. The last coordinate
 gravity G = [0 ... 0, g] in every row.
 
 Status codes returned per system: ``OK`` (0), ``NONFINITE`` (1, the state or a force became NaN or
-inf) and ``SINGULAR`` (2, J was not positive definite: a rod of zero length).
+inf), ``SINGULAR`` (2, J was not positive definite: a rod of zero length) and ``DIVERGED`` (3, the
+projection onto the rod constraints did not converge).
 """
 
 from __future__ import annotations
@@ -19,15 +20,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-OK, NONFINITE, SINGULAR = 0, 1, 2
+OK, NONFINITE, SINGULAR, DIVERGED = 0, 1, 2, 3
 STATUS_MESSAGES = {
     OK: "ok",
     NONFINITE: "the state or a force became non-finite (NaN or inf)",
     SINGULAR: "J = L_e ⊙ Q_e Q_e^T is not positive definite (a rod has collapsed to zero length)",
+    DIVERGED: "the projection could not bring the rods back to their lengths: the motion is too "
+              "fast for the step (reduce dt or the gains)",
 }
 
-# A position projection stops once every |h_j| / l_j^2 is below this (h_j of eq. (hol)).
+# A position projection stops once every |h_j| / l_j^2 is below _PROJECTION_TOL (h_j of eq. (hol)),
+# and fails (DIVERGED) if after _PROJECTION_ITERS Newton steps it is still above _PROJECTION_FAIL.
 _PROJECTION_TOL = 1e-15
+_PROJECTION_FAIL = 1e-10
 _PROJECTION_ITERS = 4
 
 # numpy's error model: no Python-style zero-division checks in the hot loops; FMA contraction.
@@ -212,16 +217,16 @@ def recursive_forces_one(U, f_l, parents, order, m, inv_m, g, F):
 
 @_jit_inline
 def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
-    """Mass-weighted projection onto the position and velocity constraints; False if J is singular.
+    """Mass-weighted projection onto the position and velocity constraints; returns a status.
 
     Positions: Newton on h_j(Q) = 0 (eq. (hol)) along internal constraint forces,
     Q <- Q - M^-1 D diag(mu) Q_e with J mu = diagV(Q_e Q_e^T - l^2)/2. Velocities: the constraint
     of eq. (vel_const) is linear, so one solve J nu = diagV(Q_e Q̇_e^T) is exact. Both corrections
-    are internal forces, so the centre of mass and the total momentum are unchanged.
+    are internal forces, so the centre of mass and the total momentum are unchanged. Returns
+    SINGULAR if J is not positive definite and DIVERGED if Newton does not converge.
     """
     ne, d = Qe.shape
-    factored = False
-    for _ in range(_PROJECTION_ITERS):
+    for it in range(_PROJECTION_ITERS + 1):
         edge_coordinates_one(Q, parents, Qe)
         worst = 0.0
         for j in range(ne):
@@ -231,12 +236,17 @@ def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
             c = 0.5 * (rr - lengths[j] * lengths[j])
             mu[j] = c
             worst = max(worst, abs(c) / (lengths[j] * lengths[j]))
-        if factored and worst < _PROJECTION_TOL:
+        if not worst < 1.0:  # NaN, or a rod ~70% off its length: no sound step does that
+            return DIVERGED
+        if it > 0 and worst < _PROJECTION_TOL:
+            break
+        if it == _PROJECTION_ITERS:
+            if worst > _PROJECTION_FAIL:
+                return DIVERGED
             break
         _assemble_J(Qe, Le, J)
         if not _cholesky(J):
-            return False
-        factored = True
+            return SINGULAR
         _cho_solve(J, mu)
         for j in range(ne):
             i = j + 1
@@ -260,7 +270,7 @@ def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
             f = mu[j] * Qe[j, a]
             Qd[i, a] -= inv_m[i] * f
             Qd[k, a] += inv_m[k] * f
-    return True
+    return OK
 
 
 @_jit
@@ -339,7 +349,7 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
         ok = _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order,
                   m, inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, kv_[0])
         if not ok:
-            return SINGULAR
+            return SINGULAR if _all_finite(F) else NONFINITE
         if step % record_every == 0 or step == n_steps:
             if not (_all_finite(F) and _all_finite(lam)):
                 return NONFINITE
@@ -363,15 +373,19 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
             ok = _rhs(Qt, Qdt, sidx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents,
                       order, m, inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, kv_[stage])
             if not ok:
-                return SINGULAR
+                return SINGULAR if _all_finite(F) and _all_finite(Qt) and _all_finite(Qdt) \
+                    else NONFINITE
         for i in range(n):
             for a in range(d):
                 Qt[i, a] = Q[i, a] + h / 6.0 * (
                     kq[0, i, a] + 2.0 * kq[1, i, a] + 2.0 * kq[2, i, a] + kq[3, i, a])
                 Qdt[i, a] = Qd[i, a] + h / 6.0 * (
                     kv_[0, i, a] + 2.0 * kv_[1, i, a] + 2.0 * kv_[2, i, a] + kv_[3, i, a])
-        if not project_one(Qt, Qdt, parents, inv_m, Le, lengths, Qe, Qed, J, lam):
-            return SINGULAR
+        if not (_all_finite(Qt) and _all_finite(Qdt)):
+            return NONFINITE
+        code = project_one(Qt, Qdt, parents, inv_m, Le, lengths, Qe, Qed, J, lam)
+        if code != OK:
+            return code
         if not (_all_finite(Qt) and _all_finite(Qdt)):
             return NONFINITE
         Q[:] = Qt

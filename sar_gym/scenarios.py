@@ -48,12 +48,25 @@ class Scenario:
         sysm = self.system
         for name in ("Q0", "Qdot0"):
             X = np.array(getattr(self, name), dtype=float)
-            if X.shape != (sysm.n_nodes, sysm.dim) or not np.all(np.isfinite(X)):
+            if X.shape != (sysm.n_nodes, sysm.dim):
                 raise ValueError(
-                    f"{name} must be finite with shape ({sysm.n_nodes}, {sysm.dim}), got {X.shape}"
-                )
+                    f"{name} must have shape ({sysm.n_nodes}, {sysm.dim}), got {X.shape}")
+            if not np.all(np.isfinite(X)):
+                raise ValueError(f"{name} must be finite, got NaN or inf")
             X.flags.writeable = False
             object.__setattr__(self, name, X)
+        # The start must satisfy the rod constraints (eq. (hol)) and their rates (eq. (vel_const)).
+        ell = sysm.lengths
+        if sysm.constraint_residual(self.Q0) > 1e-9 * ell.max():
+            raise ValueError(
+                f"Q0 is off the rod constraints by {sysm.constraint_residual(self.Q0):.3g} m; "
+                "every |r_ej| must equal l_j (build Q0 with nodes_from_edges)"
+            )
+        Qe, Qed = sysm.edge_coordinates(self.Q0), sysm.edge_coordinates(self.Qdot0)
+        rate = np.abs(np.sum(Qe * Qed, axis=-1)) / ell
+        if np.any(rate > 1e-9 * max(1.0, float(np.abs(Qed).max()))):
+            raise ValueError(
+                "Qdot0 stretches a rod: every r_ej . rdot_ej must be 0 (eq. (vel_const))")
         for name in ("kc", "kv"):
             k = float(getattr(self, name))
             if not (np.isfinite(k) and k >= 0):

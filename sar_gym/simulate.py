@@ -126,6 +126,8 @@ def simulate(
     )
     filled = int(np.sum(np.isfinite(lam_rec[0, :, 0])))
     every = 2 * substeps  # stage samples at the recorded times t_k = k dt
+    if not controlled:
+        f_l = np.zeros_like(f_l)  # a passive system feels no leader force
     traj = _trajectory(scenario, dt, Q_rec[0, :filled], Qd_rec[0, :filled], F_rec[0, :filled],
                        lam_rec[0, :filled], Rd[::every][:filled], f_l[::every][:filled])
     if status[0] != kernel.OK:

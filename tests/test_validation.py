@@ -290,7 +290,7 @@ def test_single_state_of_batch_one_keeps_batch_axis():
 ])
 def test_scenario_rejects_bad_initial_shapes(field, shape):
     """Q0 and Qdot0 must be (n, 2) for the scenario's system."""
-    with pytest.raises(ValueError, match=rf"{field} must be finite with shape \(6, 2\)"):
+    with pytest.raises(ValueError, match=rf"{field} must have shape \(6, 2\)"):
         dataclasses.replace(scenarios.five_link(), **{field: np.zeros(shape)})
 
 
@@ -303,6 +303,17 @@ def test_scenario_rejects_non_finite_initial_state(field, bad):
     X[2, 1] = bad
     with pytest.raises(ValueError, match=f"{field} must be finite"):
         dataclasses.replace(sc, **{field: X})
+
+
+def test_scenario_rejects_a_start_off_the_constraints():
+    """Q0 must satisfy the rod constraints (eq. hol) and Qdot0 their rates (eq. vel_const)."""
+    sc = scenarios.five_link()
+    with pytest.raises(ValueError, match="off the rod constraints"):
+        dataclasses.replace(sc, Q0=1.1 * sc.Q0)
+    stretching = np.zeros_like(sc.Qdot0)
+    stretching[1] = [0.0, -1.0]  # node 1 moving along its rod, away from the root
+    with pytest.raises(ValueError, match="stretches a rod"):
+        dataclasses.replace(sc, Qdot0=stretching)
 
 
 @pytest.mark.parametrize("gain", ["kc", "kv"])
@@ -393,7 +404,7 @@ def test_huge_gain_blows_up_with_simulation_error(gains):
     with pytest.raises(SimulationError, match=r"five_link failed at t = \d+\.\d{4} s: ") as info:
         simulate(sc, 10.0, 0.01)
     msg = str(info.value)
-    assert "non-finite" in msg or "not positive definite" in msg
+    assert "non-finite" in msg or "not positive definite" in msg or "rods back" in msg
     assert isinstance(info.value, RuntimeError)
     assert_partial_run_is_clean(info.value, 0.01, 10.0)
     assert f"t = {info.value.trajectory.t[-1]:.4f} s" in msg
@@ -430,10 +441,6 @@ def test_nan_leader_force_from_the_start():
     assert len(info.value.trajectory.t) == 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "sar_gym bug: integrate_one reports SINGULAR ('a rod has collapsed') when a NaN force "
-    "reaches an intermediate RK4 stage, because the NaN stage state makes J NaN; the NONFINITE "
-    "check only runs at recorded samples and after the projection"))
 def test_nan_leader_force_message_names_the_cause():
     """The SimulationError for a NaN leader force (after t = 0.5) says non-finite, not collapse."""
     sc = dataclasses.replace(scenarios.five_link(), leader_force=nan_after(0.5))
@@ -441,10 +448,6 @@ def test_nan_leader_force_message_names_the_cause():
         simulate(sc, 2.0, 0.01)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "sar_gym bug: kernel.project_one returns success after its 4 Newton iterations without "
-    "checking convergence, so a diverging run keeps going with samples ~1e19..1e126 off the rod "
-    "constraints before it finally fails"))
 def test_partial_run_samples_satisfy_constraints():
     """Samples kept in a SimulationError's trajectory still satisfy the rod constraints (eq. hol):
     the run should stop once the per-step projection can no longer restore them."""

@@ -25,11 +25,12 @@ Array = NDArray[np.float64]
 
 TANGENTIAL, PROJECTED = 0, 1
 OBS_PER_EDGE = 10  # r/l (2), rdot/l (2), r_d/l (2), rdot_d/l (2), rddot_d/l (2)
-# Termination codes after the kernel's (OK, NONFINITE, SINGULAR).
-ANGULAR_SPEED = 3
+# Termination codes: the kernel's (OK, NONFINITE, SINGULAR, DIVERGED) and the env's own.
+ANGULAR_SPEED = 4
 TERMINATION_REASONS = {
     kernel.NONFINITE: "nonfinite: " + kernel.STATUS_MESSAGES[kernel.NONFINITE],
     kernel.SINGULAR: "singular: " + kernel.STATUS_MESSAGES[kernel.SINGULAR],
+    kernel.DIVERGED: "diverged: " + kernel.STATUS_MESSAGES[kernel.DIVERGED],
     ANGULAR_SPEED: "angular_speed: a link spun faster than omega_max",
 }
 # Columns of SARBatch.stat, per system.

@@ -1,0 +1,91 @@
+"""The paper's decentralized controller as a policy: :class:`DecentralizedController`.
+
+It reads each rod's own row of the observation (its direction, rate, and the desired direction,
+rate and acceleration), applies eq. (proposed_future_control),
+u_j = P_j(−k_c e_c,j − k_v e_v,j + r̈_ej,d), through the kernel's own edge law, and expresses u_j
+as the env's action. It is a pure function of the observation, held over each control period
+(a zero-order hold of the paper's continuous-time law).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sar_gym import kernel
+from sar_gym.envs.core import OBS_PER_EDGE, PROJECTED
+
+__all__ = ["DecentralizedController"]
+
+
+class DecentralizedController:
+    """Section IV's leader-follower law as a stable-baselines3-style policy.
+
+    Args:
+        env: a sar_gym env (single or vector, wrapped or not), used only for its constants: the
+            rod lengths, ``u_max``, the action mode and the scenario's gains.
+        kc, kv: the gains k_c and k_v (scalars or one per rod); the scenario's (the paper's 10 and
+            10 on TwoLink and FiveLink) by default.
+
+    ``predict(obs)`` works on one observation or a batch and returns ``(actions, None)``, so it can
+    stand in for a model in ``stable_baselines3.common.evaluation.evaluate_policy``.
+    """
+
+    def __init__(self, env: Any, kc: float | NDArray | None = None,
+                 kv: float | NDArray | None = None) -> None:
+        config = getattr(env.unwrapped, "config", None)
+        if config is None:
+            raise ValueError(f"expected a sar_gym environment, got {env!r}")
+        sc = config.scenario
+        self.config = config
+        self.lengths = np.array(sc.system.lengths)
+        self.n_edges = self.lengths.size
+        self.u_max = config.u_max
+        self.projected = config.action_mode == PROJECTED
+        self.kc = np.broadcast_to(np.asarray(sc.kc if kc is None else kc, dtype=float),
+                                  (self.n_edges,)).copy()
+        self.kv = np.broadcast_to(np.asarray(sc.kv if kv is None else kv, dtype=float),
+                                  (self.n_edges,)).copy()
+        if not (np.all(np.isfinite(self.kc)) and np.all(np.isfinite(self.kv))):
+            raise ValueError("kc and kv must be finite")
+        self.observation_size = OBS_PER_EDGE * self.n_edges
+
+    def edge_inputs(self, obs: NDArray) -> NDArray:
+        """U, (B, n-1, 2), from a batch of observations (B, 10(n-1))."""
+        o = np.asarray(obs, dtype=float).reshape(-1, self.n_edges, OBS_PER_EDGE)
+        ell = self.lengths[:, None]
+        B = o.shape[0]
+        Qe, Qed, Rd, Rd_dot, Rd_ddot = (np.ascontiguousarray(o[..., k:k + 2] * ell)
+                                        for k in range(0, OBS_PER_EDGE, 2))
+        U = np.empty((B, self.n_edges, 2))
+        kc = np.ascontiguousarray(np.broadcast_to(self.kc, (B, self.n_edges)))
+        kv = np.ascontiguousarray(np.broadcast_to(self.kv, (B, self.n_edges)))
+        kernel.edge_inputs(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, np.zeros_like(Qe),
+                           np.zeros((B, self.n_edges)), self.lengths, U)
+        return U
+
+    def actions(self, obs: NDArray) -> NDArray[np.float32]:
+        """The env action that applies U: u_j · n̂_j / u_max (tangential) or u_j / u_max
+        (projected; the env projects again, which changes nothing), clipped to [-1, 1]."""
+        U = self.edge_inputs(obs)
+        if self.projected:
+            a = U.reshape(U.shape[0], -1)
+        else:
+            direction = np.asarray(obs, dtype=float).reshape(-1, self.n_edges, OBS_PER_EDGE)
+            n_hat = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # r_ej/l_j, +90°
+            a = np.sum(U * n_hat, axis=-1)
+        return np.clip(a / self.u_max, -1.0, 1.0).astype(np.float32)
+
+    def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
+        """SB3's policy interface: ``(actions, None)`` for one observation or a batch."""
+        obs = np.asarray(observation)
+        if obs.shape[-1] != self.observation_size or obs.ndim not in (1, 2):
+            raise ValueError(f"observation must have shape ({self.observation_size},) or "
+                             f"(B, {self.observation_size}), got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observation must be finite")
+        a = self.actions(obs)
+        return (a[0] if obs.ndim == 1 else a), None
