@@ -1,0 +1,82 @@
+"""Training-time evaluation: PPO's score beside the analytic controllers', on the same episodes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecNormalize
+
+from agents.evaluate import make_eval_env, run_episodes
+from agents.policies import PPOPolicy
+from sar_gym.baselines import DecentralizedController
+
+VALIDATION_SEED = 900_000  # disjoint from training, tuning (500 000) and evaluation (1 000 000)
+
+
+class CompareCallback(BaseCallback):
+    """Every ``eval_freq`` environment steps, evaluate the current PPO policy (deterministic) on
+    ``episodes`` fixed validation episodes and log it next to the analytic controllers' scores on
+    the very same episodes (``eval/<policy>_<metric>`` in TensorBoard); keeps the points for the
+    learning-curve plot.
+    """
+
+    def __init__(self, env_id: str, analytic: dict[str, dict[str, float | None]],
+                 eval_freq: int, episodes: int = 10, residual_scale: float | None = None,
+                 residual_gains: dict[str, float] | None = None,
+                 residual_gate: float | None = None, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.env_id = env_id
+        self.eval_freq = int(eval_freq)
+        self.residual_scale = residual_scale
+        self.residual_gains = residual_gains or {}
+        self.residual_gate = residual_gate
+        self.env = make_eval_env(env_id, episodes)
+        self.baselines: dict[str, dict[str, float]] = {}
+        for name, gains in analytic.items():
+            policy = DecentralizedController(self.env, gains.get("kc"), gains.get("kv"))
+            m = run_episodes(self.env, policy, VALIDATION_SEED).metrics
+            self.baselines[name] = {k: float(np.mean(v)) for k, v in m.items()}
+        self.points: list[dict[str, float]] = []
+        self._last = 0
+
+    def _policy(self) -> PPOPolicy:
+        venv = self.model.get_env()
+        obs_rms = venv.obs_rms if isinstance(venv, VecNormalize) and venv.norm_obs else None
+        residual = (DecentralizedController(self.env, **self.residual_gains)
+                    if self.residual_scale is not None else None)
+        return PPOPolicy(self.model, obs_rms, residual=residual,
+                         residual_scale=self.residual_scale, residual_gate=self.residual_gate)
+
+    def evaluate_now(self) -> dict[str, float]:
+        m = run_episodes(self.env, self._policy(), VALIDATION_SEED).metrics
+        point = {"timesteps": float(self.num_timesteps),
+                 **{k: float(np.mean(v)) for k, v in m.items()}}
+        self.points.append(point)
+        for key in ("return", "rms_edge_error", "success"):
+            self.logger.record(f"eval/ppo_{key}", point[key])
+            for name, scores in self.baselines.items():
+                self.logger.record(f"eval/{name}_{key}", scores[key])
+        if self.verbose:
+            print(f"[{self.num_timesteps:>8d} steps] PPO rms {point['rms_edge_error']:.4f} m, "
+                  + ", ".join(f"{n} {s['rms_edge_error']:.4f} m"
+                              for n, s in self.baselines.items()))
+        return point
+
+    def _on_training_start(self) -> None:
+        self.evaluate_now()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self._last >= self.eval_freq:
+            self._last = self.num_timesteps
+            self.evaluate_now()
+        return True
+
+    def _on_training_end(self) -> None:
+        if not self.points or self.points[-1]["timesteps"] != self.num_timesteps:
+            self.evaluate_now()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"points": self.points, "baselines": self.baselines,
+                "validation_seed": VALIDATION_SEED, "episodes": self.env.num_envs}

@@ -1,0 +1,170 @@
+"""Reports of a comparison: bootstrap CIs, report.json / report.md, figures and GIFs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+POLICY_LABELS = {"ppo": "PPO", "baseline": "paper controller (paper gains)",
+                 "baseline_tuned": "paper controller (tuned gains)"}
+COLUMNS = ("return", "rms_edge_error", "worst_half_rms", "final_edge_error", "effort",
+           "peak_lambda", "success")
+
+
+def bootstrap_ci(values: NDArray, stat=np.mean, n_boot: int = 2000, level: float = 0.95,
+                 seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap CI of ``stat`` over episodes (seeded, so reports are reproducible)."""
+    v = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, v.size, size=(n_boot, v.size))
+    boots = np.apply_along_axis(stat, 1, v[idx])
+    lo, hi = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def worst_half_mean(values: NDArray) -> float:
+    """Mean of the worst (largest) half of the values: a CVaR-style figure at 50%."""
+    v = np.sort(np.asarray(values, dtype=float))
+    return float(v[v.size // 2:].mean())
+
+
+def summarize(metrics: dict[str, NDArray]) -> dict[str, dict[str, float]]:
+    """Mean and 95% bootstrap CI of each metric, plus the worst-half RMS."""
+    out = {}
+    for name, values in metrics.items():
+        lo, hi = bootstrap_ci(values)
+        out[name] = {"mean": float(np.mean(values)), "ci_low": lo, "ci_high": hi}
+    rms = metrics["rms_edge_error"]
+    lo, hi = bootstrap_ci(rms, stat=worst_half_mean)
+    out["worst_half_rms"] = {"mean": worst_half_mean(rms), "ci_low": lo, "ci_high": hi}
+    out["episodes"] = {"mean": float(len(rms)), "ci_low": float(len(rms)),
+                       "ci_high": float(len(rms))}
+    return out
+
+
+def _fmt(entry: dict[str, float], name: str) -> str:
+    if name == "success":
+        lo, mid, hi = (100 * entry[k] for k in ("ci_low", "mean", "ci_high"))
+        return f"{mid:.0f}% [{lo:.0f}, {hi:.0f}]"
+    return f"{entry['mean']:.4g} [{entry['ci_low']:.4g}, {entry['ci_high']:.4g}]"
+
+
+def markdown_table(summary: dict[str, Any]) -> str:
+    """One row per policy, each cell "mean [95% CI]"."""
+    head = "| policy | " + " | ".join(COLUMNS) + " |"
+    lines = [head, "|" + "---|" * (len(COLUMNS) + 1)]
+    for name, s in summary.items():
+        cells = " | ".join(_fmt(s[c], c) for c in COLUMNS)
+        lines.append(f"| {name} | {cells} |")
+    return "\n".join(lines)
+
+
+def write(out: Path, summary: dict[str, Any], meta: dict[str, Any]) -> None:
+    """report.json (one entry per policy plus ``meta``) and report.md."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps({**summary, "meta": meta}, indent=2))
+    lines = [f"# {meta.get('env_id', '')}: PPO against the paper's controller", "",
+             f"{int(meta.get('episodes', 0))} held-out episodes per policy (seeds "
+             f"{meta.get('seed')} onwards); each cell is the mean over episodes "
+             "[95% bootstrap CI].", "", markdown_table(summary), "",
+             "- return: sum of rewards; rms_edge_error: RMS of ‖r_ej − r_ej,d‖ over the episode "
+             "(m); worst_half_rms: mean RMS of the worst half of the episodes; final_edge_error: "
+             "RMS over rods at the last step (m); effort: mean ‖f_i‖ of the followers (N); "
+             "peak_lambda: max |λ_j| (N/m); success: every rod within "
+             f"{100 * meta.get('success_fraction', 0.05):.0f}% of its length of the target at "
+             "the end."]
+    if meta.get("tuned_gains"):
+        g = meta["tuned_gains"]
+        lines.append(f"- baseline_tuned: k_c = {g['kc']:g}, k_v = {g['kv']:g} (grid search on "
+                     "the env's reward, agents/tuning.py); baseline: the paper's k_c = k_v = 10.")
+    for key in ("training", "machine"):
+        if meta.get(key):
+            lines.append(f"- {key}: " + ", ".join(f"{k} = {v}" for k, v in meta[key].items()))
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def learning_curve(points: list[dict[str, float]], baselines: dict[str, float], path: Path,
+                   metric: str = "rms_edge_error") -> None:
+    """PPO's evaluation metric against training steps, the analytic controllers as lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if points:
+        steps = [p["timesteps"] for p in points]
+        ax.plot(steps, [p[metric] for p in points], "o-", color="tab:blue", label="PPO")
+    styles = {"baseline": ("tab:orange", "--"), "baseline_tuned": ("tab:green", ":")}
+    for name, value in baselines.items():
+        color, ls = styles.get(name, ("gray", "-."))
+        ax.axhline(value, color=color, ls=ls, label=POLICY_LABELS.get(name, name))
+    ax.set_xlabel("training steps")
+    ax.set_ylabel(metric.replace("_", " ") + (" [m]" if "error" in metric else ""))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def tracking_plot(runs: dict[str, Any], lengths: NDArray, path: Path) -> None:
+    """Q_e per rod for each policy on the first evaluation episode, the paper's Fig. 2c/3c style:
+    x and y columns, one row per rod, the desired trajectory dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ne = len(lengths)
+    fig, axes = plt.subplots(ne, 2, figsize=(8, 1.6 * ne + 0.9), sharex=True, squeeze=False)
+    colors = {"ppo": "tab:blue", "baseline": "tab:orange", "baseline_tuned": "tab:green"}
+    desired_drawn = False
+    for name, run in runs.items():
+        tr = run.trace
+        for j in range(ne):
+            for a, coord in enumerate("xy"):
+                ax = axes[j, a]
+                ax.plot(tr["t"], tr["Qe"][:, j, a], color=colors.get(name, "gray"), lw=1.3,
+                        label=POLICY_LABELS.get(name, name) if (j, a) == (0, 0) else None)
+                if not desired_drawn:
+                    ax.plot(tr["t"], tr["Qe_desired"][:, j, a], color="black", ls="--", lw=1.0,
+                            label="desired" if (j, a) == (0, 0) else None)
+                ax.set_ylabel(f"$r_{{e{j + 1},{coord}}}$ [m]")
+                ax.grid(alpha=0.3)
+        desired_drawn = True
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("Edge coordinates on the first evaluation episode")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def gif(env_id: str, policy: Any, path: Path, seed: int, seconds: float = 4.0,
+        every: int = 2, size: int = 240) -> None:
+    """A short GIF of one episode of ``policy``, rendered with the env's ``rgb_array`` mode."""
+    import gymnasium as gym
+    from PIL import Image
+
+    env = gym.make(env_id, render_mode="rgb_array")
+    obs, _ = env.reset(seed=seed)
+    frames = []
+    steps = round(seconds / env.unwrapped.dt)
+    for k in range(steps):
+        if k % every == 0:
+            frames.append(Image.fromarray(env.render()).resize((size, size)))
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    env.close()
+    duration = int(1000 * every * env.unwrapped.dt)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=duration, loop=0,
+                   optimize=True)

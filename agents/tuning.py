@@ -1,0 +1,36 @@
+"""``baseline_tuned``: the paper's controller with gains searched for the env's own reward.
+
+A small, documented grid search: k_c in KC_GRID times k_v in KV_GRID, each pair scored by its mean
+return over TUNING_EPISODES random-start episodes seeded from TUNING_SEED (disjoint from the
+training seeds and from the evaluation seeds of :mod:`agents.evaluate`). The best pair wins.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+KC_GRID = (5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0)
+KV_GRID = (2.5, 5.0, 10.0, 20.0, 40.0, 80.0)
+TUNING_SEED = 500_000
+TUNING_EPISODES = 16
+
+
+def tune_gains(env_id: str, env_kwargs: dict[str, Any] | None = None,
+               episodes: int = TUNING_EPISODES, seed: int = TUNING_SEED) -> dict[str, Any]:
+    """Grid-search (k_c, k_v) for the highest mean return; returns the gains and the grid."""
+    from agents.evaluate import make_eval_env, run_episodes
+    from agents.policies import baseline_policy
+
+    env = make_eval_env(env_id, episodes, env_kwargs)
+    scores = np.zeros((len(KC_GRID), len(KV_GRID)))
+    for a, kc in enumerate(KC_GRID):
+        for b, kv in enumerate(KV_GRID):
+            run = run_episodes(env, baseline_policy(env, kc, kv), seed)
+            scores[a, b] = run.metrics["return"].mean()
+    env.close()
+    a, b = np.unravel_index(np.argmax(scores), scores.shape)
+    return {"kc": KC_GRID[a], "kv": KV_GRID[b], "mean_return": float(scores[a, b]),
+            "grid": {"kc": list(KC_GRID), "kv": list(KV_GRID), "mean_return": scores.tolist()},
+            "episodes": episodes, "seed": seed}

@@ -1,0 +1,35 @@
+# PPO hyperparameters for sar_gym, in rl-zoo3's format (one entry per registered id).
+#   python train.py --env sar_gym/TwoLink-v0
+#   python -m rl_zoo3.train --algo ppo --env sar_gym/TwoLink-v0 --gym-packages sar_gym -conf hyperparams/ppo.yml
+# env_wrapper: the residual option (action = the paper's controller, paper gains, + scale * a learned
+# correction); remove it to train plain PPO from scratch.
+sar_gym/TwoLink-v0: &defaults
+  n_envs: 16
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  env_wrapper:
+    - agents.residual.ResidualActionWrapper:
+        scale: 1.0
+  n_steps: 128
+  batch_size: 256
+  gae_lambda: 0.95
+  gamma: 0.99
+  n_epochs: 10
+  ent_coef: 0.0
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(log_std_init=-1.5, ortho_init=True, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
+
+sar_gym/FiveLink-v0:
+  <<: *defaults
+  n_timesteps: !!float 1e6
+
+sar_gym/Chain-v0:
+  <<: *defaults
+  n_timesteps: !!float 1e6
+
+sar_gym/RandomTree-v0:
+  <<: *defaults
+  n_timesteps: !!float 1e6

@@ -1,0 +1,165 @@
+"""Train PPO on a sar_gym env and compare it, fairly, with the paper's analytic controller.
+
+    python train.py                                   # a short, useful run on TwoLink-v0
+    python train.py --env sar_gym/FiveLink-v0 --total-timesteps 1000000 --n-envs 16 --seed 0 \
+        --out runs/fivelink
+
+What happens, in order:
+1. read the env's entry of hyperparams/ppo.yml (rl-zoo3 format);
+2. tune the analytic controller's gains for the env's reward (``baseline_tuned``, agents/tuning.py);
+3. train SB3 PPO on the native batched env (VecNormalize, TensorBoard, checkpoints, and a
+   periodic evaluation that logs PPO beside both analytic controllers on the same episodes);
+4. save DIR/model.zip, DIR/vecnormalize.pkl and DIR/policy.json;
+5. compare PPO, ``baseline`` (paper gains) and ``baseline_tuned`` on 50 held-out episodes of the
+   raw env, and write DIR/report.json, DIR/report.md, the learning curve, the tracking plot and a
+   GIF per policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecNormalize
+
+from agents import report
+from agents.callbacks import CompareCallback
+from agents.evaluate import EVAL_SEED, SUCCESS_FRACTION, analytic_policies, compare, make_eval_env
+from agents.policies import META_FILE, VECNORMALIZE_FILE, PPOPolicy
+from agents.ppo import DEFAULT_CONFIG, load_config, make_model, make_vec_env
+from agents.tuning import tune_gains
+
+
+@dataclass
+class Args:
+    env: str = "sar_gym/TwoLink-v0"
+    total_timesteps: int | None = None  # default: the config's n_timesteps
+    n_envs: int | None = None  # default: the config's n_envs
+    seed: int = 0
+    out: Path | None = None  # default: runs/<env>-s<seed>
+    config: Path = DEFAULT_CONFIG
+    device: str = "cpu"
+    eval_episodes: int = 50
+    eval_freq: int | None = None  # default: 10 evaluations per run
+    progress_bar: bool = sys.stderr.isatty()
+    gifs: bool = True
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default=Args.env, help="registered sar_gym id")
+    p.add_argument("--total-timesteps", type=int, default=None, help="training steps")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel training envs")
+    p.add_argument("--seed", type=int, default=Args.seed, help="training seed")
+    p.add_argument("--out", type=Path, default=None, help="output folder")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="rl-zoo3 hyperparameters")
+    p.add_argument("--device", default=Args.device, help="torch device (cpu, cuda, auto)")
+    p.add_argument("--eval-episodes", type=int, default=Args.eval_episodes,
+                   help="held-out episodes per policy in the final comparison")
+    p.add_argument("--eval-freq", type=int, default=None, help="steps between evaluations")
+    p.add_argument("--progress-bar", action=argparse.BooleanOptionalAction,
+                   default=Args.progress_bar, help="show SB3's progress bar")
+    p.add_argument("--gifs", action=argparse.BooleanOptionalAction, default=True,
+                   help="render a GIF of each policy")
+    a = p.parse_args(argv)
+    return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
+                a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    cfg = load_config(args.env, args.config)
+    total = args.total_timesteps or cfg.n_timesteps
+    n_envs = args.n_envs or cfg.n_envs
+    out = args.out or Path("runs") / f"{args.env.split('/')[-1]}-s{args.seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)  # small MLPs: threads cost more than they give on 2 cores
+    print(f"== {args.env}: PPO for {total} steps on {n_envs} envs, seed {args.seed} -> {out}")
+
+    # -- 1. the analytic controllers: the paper's gains, and gains tuned for this reward
+    t0 = time.perf_counter()
+    tuned = tune_gains(args.env)
+    print(f"tuned gains: k_c = {tuned['kc']:g}, k_v = {tuned['kv']:g} "
+          f"(mean return {tuned['mean_return']:.2f}; {time.perf_counter() - t0:.1f} s)")
+
+    # -- 2. PPO on the native batched env
+    set_random_seed(args.seed)
+    venv = make_vec_env(cfg, n_envs, args.seed)
+    model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
+    eval_freq = args.eval_freq or max(total // 10, n_envs)
+    compare_cb = CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
+                                 eval_freq=eval_freq, residual_scale=cfg.residual_scale,
+                                 residual_gains=cfg.residual_gains,
+                                 residual_gate=cfg.residual_gate, verbose=1)
+    checkpoints = CheckpointCallback(save_freq=max(eval_freq // n_envs, 1),
+                                     save_path=str(out / "checkpoints"), name_prefix="ppo",
+                                     save_vecnormalize=True)
+    t0 = time.perf_counter()
+    model.learn(total, callback=[compare_cb, checkpoints], progress_bar=args.progress_bar,
+                tb_log_name="ppo")
+    train_seconds = time.perf_counter() - t0
+
+    # -- 3. save what evaluation needs
+    model.save(out / "model.zip")
+    if isinstance(venv, VecNormalize):
+        venv.save(str(out / VECNORMALIZE_FILE))
+    meta = {"env_id": args.env, "residual_scale": cfg.residual_scale,
+            "residual_gains": cfg.residual_gains, "residual_gate": cfg.residual_gate,
+            "tuned_gains": tuned,
+            "config": cfg.raw, "seed": args.seed}
+    (out / META_FILE).write_text(json.dumps(meta, indent=2))
+
+    # -- 4. the fair comparison on held-out episodes of the raw env
+    probe = make_eval_env(args.env, 1)
+    policies = {"ppo": PPOPolicy.load(out / "model.zip", probe, device=args.device),
+                **analytic_policies(probe, tuned)}
+    summary, runs = compare(args.env, policies, args.eval_episodes, EVAL_SEED)
+    extra = {
+        "env_id": args.env, "episodes": args.eval_episodes, "seed": EVAL_SEED,
+        "success_fraction": SUCCESS_FRACTION, "tuned_gains": tuned,
+        "training": {"total_timesteps": total, "n_envs": n_envs, "seed": args.seed,
+                     "wall_time_s": round(train_seconds, 1),
+                     "residual_scale": cfg.residual_scale, "config": str(args.config)},
+        "machine": {"platform": platform.platform(), "cpus": _cpus(),
+                    "python": platform.python_version(), "torch": torch.__version__},
+        "learning_curve": compare_cb.to_dict(),
+    }
+    report.write(out, summary, extra)
+    report.learning_curve(compare_cb.points,
+                          {k: v["rms_edge_error"] for k, v in compare_cb.baselines.items()},
+                          out / "learning_curve.png")
+    report.tracking_plot(runs, probe.config.scenario.system.lengths, out / "tracking.png")
+    if args.gifs:
+        for name, pol in policies.items():
+            report.gif(args.env, pol, out / f"{name}.gif", seed=EVAL_SEED)
+
+    print(f"\ntrained in {train_seconds:.0f} s; {args.eval_episodes} held-out episodes per policy "
+          "(mean [95% bootstrap CI]):\n")
+    print(report.markdown_table(summary))
+    ppo, base, tuned_rms = (summary[k]["rms_edge_error"]["mean"]
+                            for k in ("ppo", "baseline", "baseline_tuned"))
+    print(f"\nRMS edge error: PPO {ppo:.4f} m, paper gains {base:.4f} m, tuned gains "
+          f"{tuned_rms:.4f} m -> PPO is {'better' if ppo < base else 'worse'} than the paper's "
+          f"gains and {'better' if ppo < tuned_rms else 'worse'} than the tuned gains.")
+    print(f"artifacts in {out}/ (report.md, report.json, model.zip, learning_curve.png, ...)")
+    return summary
+
+
+def _cpus() -> int:
+    import os
+
+    return os.cpu_count() or 0
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=4, suppress=True)
+    main()
