@@ -56,9 +56,9 @@ def load_config(env_id: str, path: str | Path | None = None) -> PPOConfig:
     normalize = hp.pop("normalize", False)
     if isinstance(normalize, str):
         normalize = ast.literal_eval(normalize)
-    if normalize is True:
+    if normalize is True:  # rl-zoo3: VecNormalize with its defaults
         normalize = {}
-    cfg.normalize = normalize or None
+    cfg.normalize = None if normalize is False or normalize is None else dict(normalize)
     wrapper = hp.pop("env_wrapper", None)
     if wrapper is not None:
         items = wrapper if isinstance(wrapper, list) else [wrapper]

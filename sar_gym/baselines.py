@@ -82,7 +82,7 @@ class DecentralizedController:
                 deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
         """SB3's policy interface: ``(actions, None)`` for one observation or a batch."""
         obs = np.asarray(observation)
-        if obs.shape[-1] != self.observation_size or obs.ndim not in (1, 2):
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.observation_size:
             raise ValueError(f"observation must have shape ({self.observation_size},) or "
                              f"(B, {self.observation_size}), got {obs.shape}")
         if not np.all(np.isfinite(obs)):

@@ -10,6 +10,7 @@ env call the same function, so they agree to the last bit.
 from __future__ import annotations
 
 import types
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -203,6 +204,16 @@ def _leader_forces_now(t, bank, out):
         _leader_force_one(t[b], bank[b], out[b])
 
 
+def callable_force_samples(force: Callable, t: Array, config: EnvConfig) -> Array:
+    """A user's f_l(t) at the RK4 stage times of the coming step, (B, 2 substeps + 1, 2)."""
+    h = config.dt / config.substeps
+    ts = t[:, None] + 0.5 * h * np.arange(2 * config.substeps + 1)
+    out = np.array([[np.asarray(force(float(s)), dtype=float) for s in row] for row in ts])
+    if out.shape != (*ts.shape, 2) or not np.all(np.isfinite(out)):
+        raise ValueError(f"leader_force(t) must return a finite array of shape (2,), got {out}")
+    return out
+
+
 # -- the batch of systems ------------------------------------------------------------------------
 class SARBatch:
     """State and buffers of B environments of one task; no Gymnasium logic lives here.
@@ -300,6 +311,21 @@ class SARBatch:
         return out
 
     # -- dynamics --------------------------------------------------------------------------------
+    def apply(self, actions: Array, shape: tuple[int, ...], leader_force=None) -> None:
+        """Validate ``actions`` against ``shape`` (the env's action shape, with the batch axis for
+        a vector env) and step; ``leader_force`` is a user callable t -> f_l(t), or None for the
+        systems' own sinusoids."""
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != shape:
+            raise ValueError(f"action must have shape {shape}, got {a.shape}")
+        np.copyto(self.actions.reshape(shape), a)
+        fl = None
+        if callable(leader_force):
+            fl = callable_force_samples(leader_force, self.t, self.config)
+        self.step(self.actions, fl)  # raises ValueError on a non-finite action
+        if fl is not None:
+            self.stat[:, FL_X:FL_Y + 1] = fl[:, -1]
+
     def step(self, actions: Array, fl: Array | None = None) -> None:
         """Advance all systems one control period under ``actions`` (B, n-1, 1 or 2), clipped to
         [-1, 1]. ``fl`` gives a user-supplied f_l at the stage times (B, S, 2); by default each

@@ -185,7 +185,6 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.n_edges = self.system.n_edges
         self._batch = SARBatch(self.config, 1)
         self.action_space, self.observation_space = spaces_for(self.config)
-        self._action_view = self._batch.actions[0].reshape(self.action_space.shape)
         self._renderer = None
         self._reset_done = False
 
@@ -218,16 +217,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if not self._reset_done:
             raise gym.error.ResetNeeded("call reset() before step()")
         batch = self._batch
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        np.copyto(self._action_view, a)
-        fl = None
-        if callable(self.leader_force_mode):
-            fl = callable_force_samples(self.leader_force_mode, batch.t, self.config)
-        batch.step(batch.actions, fl)  # raises ValueError on a non-finite action
-        if fl is not None:
-            batch.stat[0, FL_X:FL_Y + 1] = fl[0, -1]
+        batch.apply(action, self.action_space.shape, self.leader_force_mode)
         status = int(batch.status[0])
         info = step_info(batch, 0)
         if status:
@@ -270,16 +260,6 @@ def spaces_for(config) -> tuple[spaces.Box, spaces.Box]:
     high = np.tile(np.array([1, 1, w, w, 1, 1, w, w, w2, w2], dtype=np.float32), ne)
     assert high.size == OBS_PER_EDGE * ne
     return action_space, spaces.Box(-high, high, dtype=np.float32)
-
-
-def callable_force_samples(force: Callable, t: NDArray, config) -> NDArray:
-    """A user's f_l(t) at the RK4 stage times of the coming step, (B, 2 substeps + 1, 2)."""
-    h = config.dt / config.substeps
-    ts = t[:, None] + 0.5 * h * np.arange(2 * config.substeps + 1)
-    out = np.array([[np.asarray(force(float(s)), dtype=float) for s in row] for row in ts])
-    if out.shape != (*ts.shape, 2) or not np.all(np.isfinite(out)):
-        raise ValueError(f"leader_force(t) must return a finite array of shape (2,), got {out}")
-    return out
 
 
 def reset_env(batch: SARBatch, b: int, config, initial_state: str, leader_force,

@@ -59,6 +59,8 @@ def make_config(
     kwargs = {k: v for k, v in (("n_links", n_links), ("tree_seed", tree_seed)) if v is not None}
     if task in ("two_link", "five_link") and kwargs:
         raise ValueError(f"task {task!r} is fixed by the paper; it takes no n_links or tree_seed")
+    if task == "chain" and "tree_seed" in kwargs:
+        raise ValueError("task 'chain' has one tree for each n_links; it takes no tree_seed")
     scenario = TASKS[task](**kwargs)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt (the control period, s) must be finite and > 0, got {dt}")
@@ -84,7 +86,8 @@ def make_config(
 def check_modes(initial_state: str, leader_force: object) -> None:
     if initial_state not in INITIAL_STATES:
         raise ValueError(f"initial_state must be one of {INITIAL_STATES}, got {initial_state!r}")
-    if not (callable(leader_force) or leader_force in LEADER_FORCES):
+    if not (callable(leader_force) or (isinstance(leader_force, str)
+                                        and leader_force in LEADER_FORCES)):
         raise ValueError(
             f"leader_force must be one of {LEADER_FORCES} or a callable t -> (2,), "
             f"got {leader_force!r}"

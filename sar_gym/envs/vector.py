@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from sar_gym.envs import core as C
 from sar_gym.envs import tasks
 from sar_gym.envs.core import TERMINATION_REASONS, SARBatch
-from sar_gym.envs.sar_env import callable_force_samples, reset_env, spaces_for
+from sar_gym.envs.sar_env import reset_env, spaces_for
 
 __all__ = ["SARVectorEnv", "SB3VecEnv"]
 
@@ -49,8 +49,6 @@ class _VectorCore:
         self.batch = SARBatch(self.config, self.num_envs, parallel=parallel)
         self.single_action_space, self.single_observation_space = spaces_for(self.config)
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
-        self._action_view = self.batch.actions.reshape(self.num_envs,
-                                                       *self.single_action_space.shape)
         self.rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
 
     def seed_rngs(self, seed: int | Sequence[int | None] | None) -> None:
@@ -78,17 +76,8 @@ class _VectorCore:
     def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """Advance every sub-env; returns (reward, terminated, truncated)."""
         batch = self.batch
-        a = np.asarray(actions, dtype=np.float64)
-        shape = (self.num_envs, *self.single_action_space.shape)
-        if a.shape != shape:
-            raise ValueError(f"actions must have shape {shape}, got {a.shape}")
-        np.copyto(self._action_view, a)
-        fl = None
-        if callable(self.leader_force_mode):
-            fl = callable_force_samples(self.leader_force_mode, batch.t, self.config)
-        batch.step(batch.actions, fl)  # raises ValueError on a non-finite action
-        if fl is not None:
-            batch.stat[:, C.FL_X:C.FL_Y + 1] = fl[:, -1]
+        batch.apply(actions, (self.num_envs, *self.single_action_space.shape),
+                    self.leader_force_mode)
         self.steps += 1
         return (batch.stat[:, C.REWARD].copy(), batch.status != 0,
                 self.steps >= self.max_episode_steps)
@@ -124,7 +113,22 @@ class _VectorCore:
         return info
 
 
-class SARVectorEnv(VectorEnv):
+class _CoreAccess:
+    """``dt`` and ``config`` of a vector env, read from its :class:`_VectorCore`."""
+
+    _core: _VectorCore
+
+    @property
+    def dt(self) -> float:
+        """The control period in seconds."""
+        return self._core.config.dt
+
+    @property
+    def config(self) -> C.EnvConfig:
+        return self._core.config
+
+
+class SARVectorEnv(_CoreAccess, VectorEnv):
     """B SAR environments stepped in one batched call; see :class:`sar_gym.envs.SAREnv` for the
     task, spaces, reward and ``info``. Finished sub-envs restart on the next step (Gymnasium's
     ``AutoresetMode.NEXT_STEP``, as ``CartPoleVectorEnv``): that step ignores their action and
@@ -162,15 +166,6 @@ class SARVectorEnv(VectorEnv):
         self._prev_done = np.zeros(self.num_envs, dtype=bool)
         self._reset_done = False
         self._renderers: list[Any] | None = None
-
-    @property
-    def dt(self) -> float:
-        """The control period in seconds."""
-        return self._core.config.dt
-
-    @property
-    def config(self):
-        return self._core.config
 
     def reset(self, *, seed: int | list[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -231,7 +226,7 @@ def _sb3_vec_env_base() -> type:
     return VecEnv
 
 
-class SB3VecEnv(_sb3_vec_env_base()):  # type: ignore[misc]
+class SB3VecEnv(_CoreAccess, _sb3_vec_env_base()):  # type: ignore[misc]
     """stable-baselines3 ``VecEnv`` over the native batch: same-step autoreset, the last
     observation in ``infos[i]["terminal_observation"]`` and ``"TimeLimit.truncated"`` set when an
     episode ended by time. Wrap it in ``VecMonitor`` for episode statistics.
@@ -261,14 +256,6 @@ class SB3VecEnv(_sb3_vec_env_base()):  # type: ignore[misc]
         if seed is not None:
             self.seed(seed)
         self._actions: NDArray | None = None
-
-    @property
-    def dt(self) -> float:
-        return self._core.config.dt
-
-    @property
-    def config(self):
-        return self._core.config
 
     def reset(self) -> NDArray[np.float32]:
         if any(s is not None for s in self._seeds):
