@@ -139,7 +139,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `draw_forces` | True | draw force arrows when rendering |
 
     `u_max` is sized so that the paper's controller never saturates on TwoLink and FiveLink from
-    the paper's start (its peak |u_j| there is 1.0 and 3.36 m/s²).
+    the paper's start (its peak |u_j| there is 1.0 and 3.36 m/s²). From random starts it
+    saturates (some |a_j| ≥ 1) on 0 of 10 000 steps on TwoLink and 1 of 10 000 on FiveLink
+    (20 episodes each, `tests/test_baselines.py`).
 
     `info` holds `t`, `edge_error` (|r_ej − r_ej,d| per rod, m), `mse` (mean squared edge error,
     m²), `constraint_residual` (max_j |‖r_ej‖ − ℓ_j|), `forces` (F, n×2, at the end of the step),
