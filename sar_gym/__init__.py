@@ -7,7 +7,7 @@ The core is pure and array-in/array-out: :class:`Tree` (Section II) -> :class:`S
 (:mod:`sar_gym.kernel`). :func:`simulate` runs a :mod:`sar_gym.scenarios` task.
 """
 
-from sar_gym import control, scenarios, trajectories
+from sar_gym import baselines, control, scenarios, trajectories
 from sar_gym.dynamics import SARSystem
 from sar_gym.envs import SAREnv, SARVectorEnv, register_envs
 from sar_gym.graph import Tree
@@ -26,6 +26,7 @@ __all__ = [
     "SimulationError",
     "Trajectory",
     "Tree",
+    "baselines",
     "control",
     "scenarios",
     "simulate",

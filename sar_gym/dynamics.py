@@ -35,6 +35,8 @@ class SARSystem:
         ValueError: on non-positive or non-finite masses or lengths, wrong shapes, or a bad tree.
     """
 
+    rod_tolerance: float = 1e-3  # relative; see accelerations()
+
     def __init__(
         self,
         tree: Tree | list[int],
@@ -150,15 +152,23 @@ class SARSystem:
         lambda = (L_e ⊙ Q_e Q_e^T)^-1 diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T)   (eq. (Lambda))
         Q̈ = -M^-1 L_w Q + M^-1 F - G, L_w = D Lambda D^T                    (eq. (consensus))
 
-        F defaults to zero (the passive system). Q must be on or near the constraint manifold
-        (every |r_ej| > 0); otherwise J is singular and a ValueError is raised.
+        F defaults to zero (the passive system). Q must be on or near the constraint manifold:
+        a rod more than ``rod_tolerance`` (relative) off its length, or of zero length, raises a
+        ValueError rather than returning the dynamics of a different robot.
         """
         Qb, Qdb, Fb, single = self._states(Q, Qdot, F)
+        off = np.abs(np.linalg.norm(self.edge_coordinates(Qb), axis=-1) / self.lengths - 1.0)
+        if np.any(off > self.rod_tolerance):
+            raise ValueError(
+                f"Q is off the rod constraints: a rod is {100 * off.max():.3g}% off its length "
+                f"(tolerance {100 * self.rod_tolerance:g}%); every |r_ej| must equal l_j "
+                "(eq. (hol))"
+            )
         B = Qb.shape[0]
         Qdd = np.empty_like(Qb)
         lam = np.empty((B, self.n_edges))
         status = np.empty(B, dtype=np.int64)
-        kernel.accelerations(Qb, Qdb, Fb, self._parents, self._inv_m, self.L_e, self.gravity,
+        kernel.accelerations(Qb, Qdb, Fb, self._parents, self._order, self._inv_m, self.gravity,
                              Qdd, lam, status)
         if np.any(status != kernel.OK):
             raise ValueError(f"cannot solve for lambda: {kernel.STATUS_MESSAGES[kernel.SINGULAR]}")

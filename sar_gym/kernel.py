@@ -7,8 +7,10 @@ so that one implementation serves a single system (B = 1) and a vector of system
 
 Notation (paper, Sections II-IV): node coordinates Q (n, d), edge coordinates Q_e = D^T Q
 (n-1, d), edge j = (parents[j+1], j+1) with head j+1, mass matrix M, node-weighted edge Laplacian
-L_e = D^T M^-1 D, multipliers lambda, J = L_e ⊙ Q_e Q_e^T. The last coordinate axis points up, so
-gravity G = [0 ... 0, g] in every row.
+L_e = D^T M^-1 D, multipliers lambda, J = L_e ⊙ Q_e Q_e^T. Every solve with J goes through
+:func:`factor` and :func:`solve`: a dense Cholesky for small trees, and beyond DENSE_MAX_EDGES rods
+the O(n) tree elimination of :func:`tree_factor` and :func:`tree_solve`. The last coordinate axis
+points up, so gravity G = [0 ... 0, g] in every row.
 
 Status codes returned per system: ``OK`` (0), ``NONFINITE`` (1, the state or a force became NaN or
 inf), ``SINGULAR`` (2, J was not positive definite: a rod of zero length) and ``DIVERGED`` (3, the
@@ -51,24 +53,8 @@ def edge_coordinates_one(Q, parents, Qe):
 
 
 @_jit_inline
-def _assemble_J(Qe, Le, J):
-    """Lower triangle of J = L_e ⊙ Q_e Q_e^T, the matrix of eq. (Lambda); skips L_e's zeros."""
-    ne, d = Qe.shape
-    for j in range(ne):
-        for k in range(j + 1):
-            w = Le[j, k]
-            if w != 0.0:
-                s = 0.0
-                for a in range(d):
-                    s += Qe[j, a] * Qe[k, a]
-                J[j, k] = w * s
-            else:
-                J[j, k] = 0.0
-
-
-@_jit_inline
 def _cholesky(J):
-    """In-place lower Cholesky factor of the SPD matrix J; False if J is not positive definite.
+    """In-place lower Cholesky factor of a small SPD matrix; False if it is not positive definite.
 
     The diagonal holds 1 / L_jj, so that the solves multiply instead of divide.
     """
@@ -89,6 +75,112 @@ def _cholesky(J):
     return True
 
 
+# Up to this many rods the dense Cholesky of J is faster than the tree elimination (measured:
+# 20-40% at the paper's 2 and 5 rods, even at ~10, and 3-4x slower at 40); beyond it, O(n).
+DENSE_MAX_EDGES = 10
+
+
+@_jit
+def solver_size(n, d):
+    """Floats of scratch memory the solver needs: [L_e | J] when dense, else the tree's."""
+    ne = n - 1
+    tree = n * d * d + ne + n * d + d * d
+    return max(tree, 2 * ne * ne) if ne <= DENSE_MAX_EDGES else tree
+
+
+@_jit_inline
+def solver_init(parents, inv_m, S):
+    """Once per call of the integrator: the dense path keeps L_e = D^T M^-1 D in S."""
+    ne = parents.shape[0] - 1
+    if ne > DENSE_MAX_EDGES:
+        return
+    Le = S[:ne * ne].reshape((ne, ne))
+    for j in range(ne):
+        hj, tj = j + 1, parents[j + 1]
+        for k in range(ne):
+            hk, tk = k + 1, parents[k + 1]
+            w = 0.0  # sum over the nodes the two edges share of d_ij d_ik / m_i
+            if hj == hk:
+                w += inv_m[hj]
+            if tj == tk:
+                w += inv_m[tj]
+            if hj == tk:
+                w -= inv_m[hj]
+            if tj == hk:
+                w -= inv_m[tj]
+            Le[j, k] = w
+
+
+@_jit_inline
+def factor(Qe, parents, order, inv_m, S):
+    """Factor J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)); False if it is singular.
+
+    Dense Cholesky for small trees, :func:`tree_factor` (O(n)) beyond DENSE_MAX_EDGES rods.
+    """
+    ne = Qe.shape[0]
+    if ne > DENSE_MAX_EDGES:
+        return tree_factor(Qe, parents, order, inv_m, S)
+    Le = S[:ne * ne].reshape((ne, ne))
+    J = S[ne * ne:2 * ne * ne].reshape((ne, ne))
+    for j in range(ne):
+        for k in range(j + 1):
+            w = Le[j, k]
+            if w != 0.0:
+                t = 0.0
+                for a in range(Qe.shape[1]):
+                    t += Qe[j, a] * Qe[k, a]
+                J[j, k] = w * t
+            else:
+                J[j, k] = 0.0
+    return _cholesky(J)
+
+
+@_jit_inline
+def solve(Qe, c, G, parents, order, inv_m, S, lam, acc):
+    """Given :func:`factor`, the multipliers and node accelerations of
+
+        M Q̈ + D Λ Q_e = G,   r_jᵀ (q̈_head − q̈_tail) = −c_j  for every edge j,
+
+    i.e. J lambda = diagV(D^T M^-1 G Q_e^T) + c and Q̈ = M^-1 (G − D Λ Q_e). With G = F − M g e_d
+    and c_j = |ṙ_ej|² this is Theorem 1 (eqs. (Lambda) and (consensus)); with G = 0 it is the
+    plain solve J lambda = c of the projection. ``lam`` may be ``c`` and ``acc`` may be ``G``.
+    """
+    ne, d = Qe.shape
+    if ne > DENSE_MAX_EDGES:
+        tree_solve(Qe, c, G, parents, order, S, lam, acc)
+        return
+    L = S[ne * ne:2 * ne * ne].reshape((ne, ne))
+    for j in range(ne):
+        i = j + 1
+        k = parents[i]
+        b = c[j]
+        for a in range(d):
+            b += (G[i, a] * inv_m[i] - G[k, a] * inv_m[k]) * Qe[j, a]
+        lam[j] = b
+    _cho_solve(L, lam)
+    for i in range(ne + 1):
+        for a in range(d):
+            acc[i, a] = G[i, a] * inv_m[i]
+    for j in range(ne):
+        i = j + 1
+        k = parents[i]
+        for a in range(d):
+            f = lam[j] * Qe[j, a]
+            acc[i, a] -= inv_m[i] * f
+            acc[k, a] += inv_m[k] * f
+
+
+@_jit_inline
+def solve_J(Qe, c, parents, order, inv_m, S, Z):
+    """c <- J^-1 c, given :func:`factor` (Z: (n, d) scratch for the tree path)."""
+    ne = Qe.shape[0]
+    if ne > DENSE_MAX_EDGES:
+        Z[:] = 0.0
+        tree_solve(Qe, c, Z, parents, order, S, c, Z)
+    else:
+        _cho_solve(S[ne * ne:2 * ne * ne].reshape((ne, ne)), c)
+
+
 @_jit_inline
 def _cho_solve(L, x):
     """Solve (L L^T) y = x in place, L from :func:`_cholesky` (reciprocal diagonal)."""
@@ -105,60 +197,170 @@ def _cho_solve(L, x):
         x[i] = t * L[i, i]
 
 
-@_jit_inline
-def multipliers_one(Qe, Qed, F, parents, inv_m, Le, J, lam):
-    """lambda of eq. (Lambda), Theorem 1, written into ``lam``; returns False if J is singular.
+@_jit
+def _tree_views(S, n, d):
+    """A (n, d, d): each subtree's inverse articulated mass; s (n-1,): r_j^T A_head r_j;
+    b (n, d): each subtree's bias acceleration; T (d, d): scratch."""
+    o = n * d * d
+    A = S[:o].reshape((n, d, d))
+    s = S[o:o + n - 1]
+    o += n - 1
+    b = S[o:o + n * d].reshape((n, d))
+    o += n * d
+    T = S[o:o + d * d].reshape((d, d))
+    return A, s, b, T
 
-    (L_e ⊙ Q_e Q_e^T) lambda = diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T). Row j of D^T M^-1 F is
-    f_head/m_head - f_tail/m_tail.
-    """
-    ne, d = Qe.shape
-    for j in range(ne):
-        i = j + 1
-        k = parents[i]
-        b = 0.0
-        for a in range(d):
-            b += (F[i, a] * inv_m[i] - F[k, a] * inv_m[k]) * Qe[j, a] + Qed[j, a] * Qed[j, a]
-        lam[j] = b
-    _assemble_J(Qe, Le, J)
-    if not _cholesky(J):
+
+@_jit
+def _spd_inverse(M, T):
+    """M <- M^-1 for a small SPD d x d matrix, via Cholesky in T; False if not PD."""
+    d = M.shape[0]
+    if d == 2:  # the planar case in closed form
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        if not (M[0, 0] > 0.0 and det > 0.0):
+            return False
+        inv = 1.0 / det
+        a, b, c = M[0, 0], M[0, 1], M[1, 1]
+        M[0, 0] = c * inv
+        M[0, 1] = -b * inv
+        M[1, 0] = -b * inv
+        M[1, 1] = a * inv
+        return True
+    for i in range(d):
+        for j in range(d):
+            T[i, j] = M[i, j]
+    if not _cholesky(T):
         return False
-    _cho_solve(J, lam)
+    for c in range(d):  # column c of the inverse: solve (L L^T) x = e_c
+        for i in range(d):
+            t = 1.0 if i == c else 0.0
+            for p in range(i):
+                t -= T[i, p] * M[p, c]
+            M[i, c] = t * T[i, i]
+        for i in range(d - 1, -1, -1):
+            t = M[i, c]
+            for p in range(i + 1, d):
+                t -= T[p, i] * M[p, c]
+            M[i, c] = t * T[i, i]
     return True
 
 
 @_jit
-def accelerations_one(Q, Qd, F, parents, inv_m, Le, g, Qe, Qed, J, lam, Qdd):
-    """Theorem 1: lambda in closed form, then Q̈ = -M^-1 L_w Q + M^-1 F - G (eq. (consensus)).
+def tree_factor(Qe, parents, order, inv_m, S):
+    """Factor J = L_e ⊙ Q_e Q_e^T along the tree, in O(n); False if J is singular.
 
-    Returns False if J is singular. See :func:`accelerations_from_edges`.
+    Leaves to root, each subtree hanging from node i answers a force f at i with the acceleration
+    A_i f + b_i, where A_i = (m_i I + Σ_children r_c r_cᵀ / s_c)^-1 and s_c = r_cᵀ A_c r_c: the
+    articulated-body elimination of the KKT system [M Aᵀ; A 0] of the constrained Euler-Lagrange
+    equation (eq. (EL) with the twice-differentiated eq. (hol)), leaves first, without fill-in.
+    A star, whose J is dense, costs no more than a chain.
+    """
+    n, d = Qe.shape[0] + 1, Qe.shape[1]
+    A, s, _, T = _tree_views(S, n, d)
+    for i in range(n):
+        for a in range(d):
+            for c in range(d):
+                A[i, a, c] = 0.0
+            A[i, a, a] = 1.0 / inv_m[i]
+    for p in range(n - 1, -1, -1):  # children before parents
+        i = order[p]
+        if not _spd_inverse(A[i], T):
+            return False
+        if i == 0:
+            break
+        j = i - 1
+        sj = 0.0
+        for a in range(d):
+            for c in range(d):
+                sj += Qe[j, a] * A[i, a, c] * Qe[j, c]
+        if not sj > 0.0:
+            return False
+        s[j] = sj
+        k = parents[i]
+        for a in range(d):
+            for c in range(d):
+                A[k, a, c] += Qe[j, a] * Qe[j, c] / sj
+    return True
+
+
+@_jit
+def tree_solve(Qe, c, G, parents, order, S, lam, acc):
+    """Given :func:`tree_factor`, solve for the multipliers and the node accelerations of
+
+        M Q̈ + D Λ Q_e = G,   r_jᵀ (q̈_head − q̈_tail) = −c_j  for every edge j.
+
+    With G = F − M G_grav and c_j = |ṙ_ej|² this is Theorem 1: lambda of eq. (Lambda) and Q̈ of
+    eq. (consensus). With G = 0 it returns lambda = J^-1 c, the solve the projection needs.
+    """
+    n, d = G.shape
+    A, s, b, _ = _tree_views(S, n, d)
+    for i in range(n):
+        for a in range(d):
+            acc[i, a] = G[i, a]  # acc holds each node's accumulated force until the forward pass
+    for p in range(n - 1, -1, -1):
+        i = order[p]
+        rb = 0.0
+        for a in range(d):
+            t = 0.0
+            for e in range(d):
+                t += A[i, a, e] * acc[i, e]
+            b[i, a] = t
+        if i == 0:
+            break
+        j = i - 1
+        for a in range(d):
+            rb += Qe[j, a] * b[i, a]
+        w = (rb + c[j]) / s[j]
+        k = parents[i]
+        for a in range(d):
+            acc[k, a] += Qe[j, a] * w
+    for a in range(d):
+        acc[0, a] = b[0, a]
+    for p in range(1, n):  # root to leaves
+        i = order[p]
+        j = i - 1
+        k = parents[i]
+        t = c[j]
+        for a in range(d):
+            t += Qe[j, a] * (b[i, a] - acc[k, a])
+        lam[j] = t / s[j]
+        for a in range(d):
+            Ar = 0.0
+            for e in range(d):
+                Ar += A[i, a, e] * Qe[j, e]
+            acc[i, a] = b[i, a] - lam[j] * Ar
+
+
+@_jit
+def accelerations_one(Q, Qd, F, parents, order, inv_m, g, Qe, Qed, S, lam, Qdd):
+    """Theorem 1: lambda in closed form (eq. (Lambda)), then Q̈ = -M^-1 L_w Q + M^-1 F - G
+    (eq. (consensus)). Returns False if J is singular. See :func:`accelerations_from_edges`.
     """
     edge_coordinates_one(Q, parents, Qe)
     edge_coordinates_one(Qd, parents, Qed)
-    return accelerations_from_edges(Qe, Qed, F, parents, inv_m, Le, g, J, lam, Qdd)
+    return accelerations_from_edges(Qe, Qed, F, parents, order, inv_m, g, S, lam, Qdd)
 
 
 @_jit_inline
-def accelerations_from_edges(Qe, Qed, F, parents, inv_m, Le, g, J, lam, Qdd):
-    """Theorem 1 given Q_e = D^T Q and Q̇_e: lambda by eq. (Lambda), then eq. (consensus).
-
-    Gamma = L_w Q = D Lambda Q_e (eq. (Gamma)) adds +lambda_j r_ej at the head of edge j and
-    -lambda_j r_ej at its tail.
+def accelerations_from_edges(Qe, Qed, F, parents, order, inv_m, g, S, lam, Qdd):
+    """Theorem 1 given Q_e = D^T Q and Q̇_e, by :func:`factor` and :func:`solve`:
+    lambda = J^-1 diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T), and Q̈ with Gamma = L_w Q = D Lambda Q_e
+    (eq. (Gamma)). ``lam`` doubles as scratch for |ṙ_ej|^2. S must hold :func:`solver_init`'s
+    data.
     """
     n, d = F.shape
-    if not multipliers_one(Qe, Qed, F, parents, inv_m, Le, J, lam):
+    if not factor(Qe, parents, order, inv_m, S):
         return False
-    for i in range(n):
-        for a in range(d):
-            Qdd[i, a] = F[i, a] * inv_m[i]
-        Qdd[i, d - 1] -= g
     for j in range(n - 1):
-        i = j + 1
-        k = parents[i]
+        v = 0.0
         for a in range(d):
-            f = lam[j] * Qe[j, a]
-            Qdd[i, a] -= inv_m[i] * f
-            Qdd[k, a] += inv_m[k] * f
+            v += Qed[j, a] * Qed[j, a]
+        lam[j] = v
+    for i in range(n):  # Qdd holds G = F - M g e_d until solve overwrites it
+        for a in range(d):
+            Qdd[i, a] = F[i, a]
+        Qdd[i, d - 1] -= g / inv_m[i]
+    solve(Qe, lam, Qdd, parents, order, inv_m, S, lam, Qdd)
     return True
 
 
@@ -216,14 +418,15 @@ def recursive_forces_one(U, f_l, parents, order, m, inv_m, g, F):
 
 
 @_jit_inline
-def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
+def project_one(Q, Qd, parents, order, inv_m, lengths, Qe, Qed, S, mu, Z):
     """Mass-weighted projection onto the position and velocity constraints; returns a status.
 
     Positions: Newton on h_j(Q) = 0 (eq. (hol)) along internal constraint forces,
     Q <- Q - M^-1 D diag(mu) Q_e with J mu = diagV(Q_e Q_e^T - l^2)/2. Velocities: the constraint
     of eq. (vel_const) is linear, so one solve J nu = diagV(Q_e Q̇_e^T) is exact. Both corrections
-    are internal forces, so the centre of mass and the total momentum are unchanged. Returns
-    SINGULAR if J is not positive definite and DIVERGED if Newton does not converge.
+    are internal forces, so the centre of mass and the total momentum are unchanged. The solves
+    with J are :func:`solve_J` (Z: (n, d) scratch). Returns SINGULAR if J is not positive
+    definite and DIVERGED if Newton does not converge.
     """
     ne, d = Qe.shape
     for it in range(_PROJECTION_ITERS + 1):
@@ -244,10 +447,9 @@ def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
             if worst > _PROJECTION_FAIL:
                 return DIVERGED
             break
-        _assemble_J(Qe, Le, J)
-        if not _cholesky(J):
+        if not factor(Qe, parents, order, inv_m, S):
             return SINGULAR
-        _cho_solve(J, mu)
+        solve_J(Qe, mu, parents, order, inv_m, S, Z)
         for j in range(ne):
             i = j + 1
             k = parents[i]
@@ -262,7 +464,8 @@ def project_one(Q, Qd, parents, inv_m, Le, lengths, Qe, Qed, J, mu):
         for a in range(d):
             w += Qe[j, a] * Qed[j, a]
         mu[j] = w
-    _cho_solve(J, mu)  # J from the last Newton step: O(|h|) away from J(Q), itself O(h^5)
+    # J nu = w, with J from the last Newton step: O(|h|) away from J(Q), itself O(h^5)
+    solve_J(Qe, mu, parents, order, inv_m, S, Z)
     for j in range(ne):
         i = j + 1
         k = parents[i]
@@ -283,7 +486,7 @@ def _all_finite(X):
 
 @_jit_inline
 def _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order, m,
-         inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, Qdd):
+         inv_m, lengths, g, Qe, Qed, S, U, F, lam, Qdd):
     """Right-hand side at stage sample ``idx``: the force law, then Theorem 1."""
     edge_coordinates_one(Q, parents, Qe)
     edge_coordinates_one(Qd, parents, Qed)
@@ -292,13 +495,13 @@ def _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents
         recursive_forces_one(U, f_l[idx], parents, order, m, inv_m, g, F)
     else:
         F[:] = 0.0
-    return accelerations_from_edges(Qe, Qed, F, parents, inv_m, Le, g, J, lam, Qdd)
+    return accelerations_from_edges(Qe, Qed, F, parents, order, inv_m, g, S, lam, Qdd)
 
 
 @_jit
 def workspace_size(n, d):
-    """Floats of scratch memory :func:`integrate_one` needs for n nodes in d dimensions."""
-    return (n - 1) * (3 * d + n - 1 + 1) + n * d * 11
+    """Floats of scratch memory :func:`integrate_one` needs for n nodes in d dimensions: O(n)."""
+    return (n - 1) * (3 * d + 1) + n * d * 12 + solver_size(n, d)
 
 
 @_jit_inline
@@ -312,8 +515,10 @@ def _workspace(work, n, d):
     o += ne * d
     U = work[o:o + ne * d].reshape((ne, d))
     o += ne * d
-    J = work[o:o + ne * ne].reshape((ne, ne))
-    o += ne * ne
+    S = work[o:o + solver_size(n, d)]
+    o += solver_size(n, d)
+    Z = work[o:o + n * d].reshape((n, d))
+    o += n * d
     lam = work[o:o + ne]
     o += ne
     F = work[o:o + n * d].reshape((n, d))
@@ -325,12 +530,12 @@ def _workspace(work, n, d):
     Qt = work[o:o + n * d].reshape((n, d))
     o += n * d
     Qdt = work[o:o + n * d].reshape((n, d))
-    return Qe, Qed, U, J, lam, F, kq, kv_, Qt, Qdt
+    return Qe, Qed, U, S, Z, lam, F, kq, kv_, Qt, Qdt
 
 
 @_jit
 def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv,
-                  W, s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec,
+                  W, s, parents, order, m, inv_m, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec,
                   work):
     """Advance one system ``n_steps`` RK4 steps of size ``h``, projecting after each step.
 
@@ -342,12 +547,13 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
     memory of :func:`workspace_size` floats.
     """
     n, d = Q.shape
-    Qe, Qed, U, J, lam, F, kq, kv_, Qt, Qdt = _workspace(work, n, d)
+    Qe, Qed, U, S, Z, lam, F, kq, kv_, Qt, Qdt = _workspace(work, n, d)
+    solver_init(parents, inv_m, S)
     r = 0
     for step in range(n_steps + 1):
         idx = 2 * step
         ok = _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order,
-                  m, inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, kv_[0])
+                  m, inv_m, lengths, g, Qe, Qed, S, U, F, lam, kv_[0])
         if not ok:
             return SINGULAR if _all_finite(F) else NONFINITE
         if step % record_every == 0 or step == n_steps:
@@ -371,7 +577,7 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
             kq[stage] = Qdt
             sidx = idx + 1 if stage < 3 else idx + 2
             ok = _rhs(Qt, Qdt, sidx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents,
-                      order, m, inv_m, Le, lengths, g, Qe, Qed, J, U, F, lam, kv_[stage])
+                      order, m, inv_m, lengths, g, Qe, Qed, S, U, F, lam, kv_[stage])
             if not ok:
                 return SINGULAR if _all_finite(F) and _all_finite(Qt) and _all_finite(Qdt) \
                     else NONFINITE
@@ -383,7 +589,7 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
                     kv_[0, i, a] + 2.0 * kv_[1, i, a] + 2.0 * kv_[2, i, a] + kv_[3, i, a])
         if not (_all_finite(Qt) and _all_finite(Qdt)):
             return NONFINITE
-        code = project_one(Qt, Qdt, parents, inv_m, Le, lengths, Qe, Qed, J, lam)
+        code = project_one(Qt, Qdt, parents, order, inv_m, lengths, Qe, Qed, S, lam, Z)
         if code != OK:
             return code
         if not (_all_finite(Qt) and _all_finite(Qdt)):
@@ -395,7 +601,7 @@ def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, 
 
 @_jit
 def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W,
-              s, parents, order, m, inv_m, Le, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec, status):
+              s, parents, order, m, inv_m, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec, status):
     """Batched :func:`integrate_one`: every per-system array has a leading axis of size B.
 
     Q, Qd: (B, n, d), updated in place. f_l: (B, S, d); Rd, Rd_dot, Rd_ddot: (B, S, n-1, d) with
@@ -405,19 +611,20 @@ def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_d
     for b in range(Q.shape[0]):
         status[b] = integrate_one(
             Q[b], Qd[b], h, n_steps, record_every, controlled, f_l[b], Rd[b], Rd_dot[b],
-            Rd_ddot[b], kc[b], kv[b], W[b], s[b], parents, order, m, inv_m, Le, lengths, g,
+            Rd_ddot[b], kc[b], kv[b], W[b], s[b], parents, order, m, inv_m, lengths, g,
             Q_rec[b], Qd_rec[b], F_rec[b], lam_rec[b], work)
 
 
 @_jit
-def accelerations(Q, Qd, F, parents, inv_m, Le, g, Qdd, lam, status):
+def accelerations(Q, Qd, F, parents, order, inv_m, g, Qdd, lam, status):
     """Batched :func:`accelerations_one`: Q, Qd, F, Qdd (B, n, d); lam (B, n-1)."""
     B, n, d = Q.shape
     Qe = np.empty((n - 1, d))
     Qed = np.empty((n - 1, d))
-    J = np.empty((n - 1, n - 1))
+    S = np.empty(solver_size(n, d))
+    solver_init(parents, inv_m, S)
     for b in range(B):
-        ok = accelerations_one(Q[b], Qd[b], F[b], parents, inv_m, Le, g, Qe, Qed, J, lam[b],
+        ok = accelerations_one(Q[b], Qd[b], F[b], parents, order, inv_m, g, Qe, Qed, S, lam[b],
                                Qdd[b])
         status[b] = OK if ok else SINGULAR
 

@@ -125,7 +125,8 @@ def chain(n_links: int = 5, *, length: float = 0.1, mass: float = 0.1, leader_ma
     """A serial chain 0 - 1 - ... - n swimming: a travelling wave along a horizontal body.
 
     phi_j(t) = A cos(2 pi f t - 2 pi j / n_links): one wavelength along the body, moving tailward.
-    It starts straight along +x at rest; the leader gets no force.
+    It starts on the wave at t = 0 (the desired shape and edge rates, the leader at rest), so
+    that even a 1000-link chain needs no violent correction; the leader gets no force.
     """
     n_links = _links(n_links)
     tree = Tree([-1, *list(range(n_links))])
@@ -135,7 +136,8 @@ def chain(n_links: int = 5, *, length: float = 0.1, mass: float = 0.1, leader_ma
     phase = -2 * np.pi * np.arange(n_links) / n_links
     desired = EdgeAngleShape(ell, np.zeros(n_links), np.full(n_links, amplitude),
                              2 * np.pi * frequency, phase)
-    Q0, Qdot0 = _at_rest(tree, ell, np.zeros(n_links))
+    Qe0, Qe_dot0, _ = desired(0.0)
+    Q0, Qdot0 = nodes_from_edges(tree, Qe0), nodes_from_edges(tree, Qe_dot0)
     return Scenario(f"chain{n_links}", system, desired, SinusoidalForce([0.0, 0.0]), 10.0, 10.0,
                     Q0, Qdot0)
 

@@ -121,7 +121,7 @@ def simulate(
         Q, Qd, h, n_steps, substeps, controlled, f_l[None], Rd[None], Rd_dot[None],
         Rd_ddot[None], scenario.kc * gains, scenario.kv * gains, np.zeros((1, ne, d)),
         np.zeros((1, ne)), system.tree.parents, system.tree.order, system.masses,
-        1.0 / system.masses, system.L_e, system.lengths, system.gravity,
+        1.0 / system.masses, system.lengths, system.gravity,
         Q_rec, Qd_rec, F_rec, lam_rec, status,
     )
     filled = int(np.sum(np.isfinite(lam_rec[0, :, 0])))

@@ -203,8 +203,22 @@ def test_collapsed_rod_is_singular(method):
     system = five_link_system()
     Q, Qd, F = (X[0] for X in manifold_states(system, 1))
     Q[4] = Q[3]  # rod 4 (v4 -> v5) has zero length
-    with pytest.raises(ValueError, match=r"not positive definite.*collapsed"):
+    with pytest.raises(ValueError, match=r"not positive definite.*collapsed|off the rod constr"):
         getattr(system, method)(Q, Qd, F)
+
+
+def test_rod_far_from_its_length_is_refused():
+    """A configuration with a rod 10% longer than l_j is not the robot's: a clear ValueError,
+    never the silent dynamics of another robot (eq. (hol))."""
+    system = five_link_system()
+    Q, Qd, F = (X[0] for X in manifold_states(system, 1))
+    Q[5] = Q[3] + 1.1 * (Q[5] - Q[3])
+    with pytest.raises(ValueError, match="off the rod constraints"):
+        system.accelerations(Q, Qd, F)
+    Q2 = Q.copy()
+    Q2[5, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        system.accelerations(Q2, Qd, F)
 
 
 def test_collapsed_rod_in_a_batch_and_sigma():
@@ -213,7 +227,7 @@ def test_collapsed_rod_in_a_batch_and_sigma():
     system = five_link_system()
     Q, Qd, F = manifold_states(system, 3)
     Q[1, 1] = Q[1, 0]  # rod 1 of system 1
-    with pytest.raises(ValueError, match="collapsed"):
+    with pytest.raises(ValueError, match=r"collapsed|off the rod constraints"):
         system.accelerations(Q, Qd, F)
     sigma = system.min_eig_J(Q)
     assert abs(sigma[1]) < 1e-15

@@ -116,7 +116,7 @@ def _leader_force_one(t, bank, out):
 
 
 def _step_batch_py(Q, Qd, t, actions, mode, substeps, fl_bank, p, fl, bank, shape, parents,
-                   order, m, inv_m, Le, lengths, Z, kzero, W, s, rec, F, lam, work, Rd3, obs, stat,
+                   order, m, inv_m, lengths, Z, kzero, W, s, rec, F, lam, work, Rd3, obs, stat,
                    edge_error, status):
     """Step every system b (in prange) over one control period of ``substeps`` RK4 steps.
 
@@ -149,7 +149,7 @@ def _step_batch_py(Q, Qd, t, actions, mode, substeps, fl_bank, p, fl, bank, shap
                 _leader_force_one(t[b] + 0.5 * h * k, bank[b], fl[b, k])
         status[b] = kernel.integrate_one(
             Q[b], Qd[b], h, substeps, substeps, True, fl[b], Z, Z, Z, kzero, kzero, W[b], s[b],
-            parents, order, m, inv_m, Le, lengths, g, rec[b, 0], rec[b, 1], F[b], lam[b],
+            parents, order, m, inv_m, lengths, g, rec[b, 0], rec[b, 1], F[b], lam[b],
             work[b])
         if status[b] == kernel.OK:
             t[b] += dt
@@ -178,7 +178,7 @@ _step_parallel = njit(cache=True, error_model="numpy", parallel=True)(
 
 
 @njit(cache=True, error_model="numpy")
-def _place_one(Q, Qd, t, f_l, p, shape, parents, order, m, inv_m, Le, lengths, F, lam, Rd3, obs,
+def _place_one(Q, Qd, t, f_l, p, shape, parents, order, m, inv_m, lengths, F, lam, Rd3, obs,
                stat, edge_error):
     """Diagnostics of a freshly placed system, with the forces of zero edge input (leader force
     and gravity compensation only) and their multipliers; False if J is singular."""
@@ -188,9 +188,10 @@ def _place_one(Q, Qd, t, f_l, p, shape, parents, order, m, inv_m, Le, lengths, F
     kernel.recursive_forces_one(U, f_l, parents, order, m, inv_m, p[4], F)
     Qe = np.empty((ne, 2))
     Qed = np.empty((ne, 2))
-    J = np.empty((ne, ne))
+    S = np.empty(kernel.solver_size(n, 2))
+    kernel.solver_init(parents, inv_m, S)
     Qdd = np.empty((n, 2))
-    ok = kernel.accelerations_one(Q, Qd, F, parents, inv_m, Le, p[4], Qe, Qed, J, lam, Qdd)
+    ok = kernel.accelerations_one(Q, Qd, F, parents, order, inv_m, p[4], Qe, Qed, S, lam, Qdd)
     stat[:] = 0.0
     stat[FL_X] = f_l[0]
     stat[FL_Y] = f_l[1]
@@ -242,7 +243,7 @@ class SARBatch:
         self.n_nodes, self.n_edges = n, ne
         self._step = _step_parallel if parallel else _step_serial
         self._consts = (system.tree.parents, system.tree.order, np.array(system.masses),
-                        1.0 / system.masses, np.array(system.L_e), np.array(system.lengths))
+                        1.0 / system.masses, np.array(system.lengths))
         d = sc.desired
         self._shape = np.stack([d.phi0, d.amplitude, d.phase])
         self._p = np.array([config.u_max, config.dt / config.substeps, config.dt,

@@ -131,7 +131,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `leader_force` | `"paper"` | `"paper"`, `"none"`, `"random"` or a callable |
     | `action_mode` | `"tangential"` | `"tangential"` or `"projected"` |
     | `dt` | 0.02 | control period, s (`env.unwrapped.dt`) |
-    | `substeps` | 2 | RK4 steps per control period |
+    | `substeps` | 2 | RK4 steps per control period (⌈depth/250⌉ for trees deeper than 500) |
     | `u_max` | 2 k_c max ℓ_j | edge-input scale, m/s² (TwoLink 2.0, FiveLink 6.0) |
     | `reward_weights` | (1.0, 0.05, 0.01) | (tracking, velocity, effort) |
     | `omega_max` | 50.0 | angular-speed limit, rad/s |
@@ -165,7 +165,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         leader_force: str | Callable[[float], NDArray] = "paper",
         action_mode: str = "tangential",
         dt: float = 0.02,
-        substeps: int = 2,
+        substeps: int | None = None,
         u_max: float | None = None,
         reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
         omega_max: float = 50.0,

@@ -29,6 +29,9 @@ ACTION_MODES = {"tangential": TANGENTIAL, "projected": PROJECTED}
 INITIAL_STATES = ("paper", "random")
 LEADER_FORCES = ("paper", "none", "random")
 EPISODE_SECONDS = 10.0  # as the paper's runs
+# Default RK4 substeps per 0.02 s control step: 2, and one more per DEPTH_PER_SUBSTEP rods of depth
+# (a 1000-rod chain needs h <= 0.0025 s; measured with scenarios.chain).
+DEPTH_PER_SUBSTEP = 250
 
 # Random starts: each link's angle off the task's start, uniform in +-ANGLE_NOISE rad, and its
 # angular rate uniform in +-RATE_NOISE rad/s; the leader starts at the origin at rest.
@@ -47,7 +50,7 @@ def make_config(
     n_links: int | None = None,
     tree_seed: int | None = None,
     dt: float = 0.02,
-    substeps: int = 2,
+    substeps: int | None = None,
     u_max: float | None = None,
     action_mode: str = "tangential",
     reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
@@ -64,6 +67,8 @@ def make_config(
     scenario = TASKS[task](**kwargs)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt (the control period, s) must be finite and > 0, got {dt}")
+    if substeps is None:  # deep trees whip: tension, and so stiffness, grows with depth
+        substeps = max(2, int(np.ceil(scenario.system.tree.depth.max() / DEPTH_PER_SUBSTEP)))
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be a positive integer, got {substeps}")
     if action_mode not in ACTION_MODES:
