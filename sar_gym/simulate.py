@@ -120,8 +120,8 @@ def simulate(
     kernel.integrate(
         Q, Qd, h, n_steps, substeps, controlled, f_l[None], Rd[None], Rd_dot[None],
         Rd_ddot[None], scenario.kc * gains, scenario.kv * gains, np.zeros((1, ne, d)),
-        np.zeros((1, ne)), system.tree.parents, system.tree.order, system.masses,
-        1.0 / system.masses, system.lengths, system.gravity,
+        np.zeros((1, ne)), system.tree.parents, system.tree.order, np.array(system.masses),
+        1.0 / system.masses, np.array(system.lengths), system.gravity,
         Q_rec, Qd_rec, F_rec, lam_rec, status,
     )
     filled = int(np.sum(np.isfinite(lam_rec[0, :, 0])))

@@ -14,10 +14,12 @@ the native :class:`SARVectorEnv`.
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 
 from sar_gym.envs.sar_env import SAREnv
-from sar_gym.envs.vector import SARVectorEnv, SB3VecEnv
+from sar_gym.envs.vector import SARVectorEnv
 
 __all__ = ["ENV_IDS", "SAREnv", "SARVectorEnv", "SB3VecEnv", "register_envs"]
 
@@ -28,6 +30,15 @@ ENV_IDS = {
     "sar_gym/RandomTree-v0": {"task": "random_tree", "n_links": 5, "tree_seed": 0},
 }
 MAX_EPISODE_STEPS = 500  # 10 s at dt = 0.02 s
+
+
+def __getattr__(name: str) -> Any:
+    """``SB3VecEnv`` on first use: it subclasses SB3's VecEnv, and sar_gym works without SB3."""
+    if name == "SB3VecEnv":
+        from sar_gym.envs.sb3 import SB3VecEnv
+
+        return SB3VecEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def register_envs() -> None:
