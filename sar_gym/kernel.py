@@ -161,13 +161,20 @@ def solve(Qe, c, G, parents, order, inv_m, S, lam, acc):
     for i in range(ne + 1):
         for a in range(d):
             acc[i, a] = G[i, a] * inv_m[i]
-    for j in range(ne):
+    subtract_internal(acc, lam, Qe, parents, inv_m)
+
+
+@_jit_inline
+def subtract_internal(X, w, Qe, parents, inv_m):
+    """X <- X - M^-1 D diag(w) Q_e: the node response to internal rod forces w_j r_ej, which push
+    the head of rod j by -w_j r_ej and its tail by +w_j r_ej (Gamma = D Lambda Q_e, eq. (Gamma))."""
+    for j in range(Qe.shape[0]):
         i = j + 1
         k = parents[i]
-        for a in range(d):
-            f = lam[j] * Qe[j, a]
-            acc[i, a] -= inv_m[i] * f
-            acc[k, a] += inv_m[k] * f
+        for a in range(Qe.shape[1]):
+            f = w[j] * Qe[j, a]
+            X[i, a] -= inv_m[i] * f
+            X[k, a] += inv_m[k] * f
 
 
 @_jit_inline
@@ -450,13 +457,7 @@ def project_one(Q, Qd, parents, order, inv_m, lengths, Qe, Qed, S, mu, Z):
         if not factor(Qe, parents, order, inv_m, S):
             return SINGULAR
         solve_J(Qe, mu, parents, order, inv_m, S, Z)
-        for j in range(ne):
-            i = j + 1
-            k = parents[i]
-            for a in range(d):
-                f = mu[j] * Qe[j, a]
-                Q[i, a] -= inv_m[i] * f
-                Q[k, a] += inv_m[k] * f
+        subtract_internal(Q, mu, Qe, parents, inv_m)
     edge_coordinates_one(Q, parents, Qe)
     edge_coordinates_one(Qd, parents, Qed)
     for j in range(ne):
@@ -466,13 +467,7 @@ def project_one(Q, Qd, parents, order, inv_m, lengths, Qe, Qed, S, mu, Z):
         mu[j] = w
     # J nu = w, with J from the last Newton step: O(|h|) away from J(Q), itself O(h^5)
     solve_J(Qe, mu, parents, order, inv_m, S, Z)
-    for j in range(ne):
-        i = j + 1
-        k = parents[i]
-        for a in range(d):
-            f = mu[j] * Qe[j, a]
-            Qd[i, a] -= inv_m[i] * f
-            Qd[k, a] += inv_m[k] * f
+    subtract_internal(Qd, mu, Qe, parents, inv_m)
     return OK
 
 
