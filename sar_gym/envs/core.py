@@ -269,6 +269,7 @@ class SARBatch:
         self.edge_error = np.zeros((num, ne))
         self.status = np.zeros(num, dtype=np.int64)
         self.actions = np.zeros((num, ne, 2 if config.action_mode == PROJECTED else 1))
+        self._action_views: dict[tuple[int, ...], Array] = {}
 
     @property
     def Rd(self) -> Array:
@@ -319,7 +320,10 @@ class SARBatch:
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != shape:
             raise ValueError(f"action must have shape {shape}, got {a.shape}")
-        np.copyto(self.actions.reshape(shape), a)
+        view = self._action_views.get(shape)
+        if view is None:
+            view = self._action_views[shape] = self.actions.reshape(shape)
+        np.copyto(view, a)
         fl = None
         if callable(leader_force):
             fl = callable_force_samples(leader_force, self.t, self.config)

@@ -220,13 +220,13 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise gym.error.ResetNeeded("call reset() before step()")
         batch = self._batch
         batch.apply(action, self.action_space.shape, self.leader_force_mode)
-        status = int(batch.status[0])
+        status = batch.status.item(0)
         info = step_info(batch, 0)
         if status:
             info["termination_reason"] = TERMINATION_REASONS[status]
         if self.render_mode == "human":
             self.render()
-        return batch.obs[0].copy(), float(batch.stat[0, REWARD]), status != 0, False, info
+        return batch.obs[0].copy(), batch.stat.item(0, REWARD), status != 0, False, info
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode is None:
@@ -275,18 +275,18 @@ def reset_env(batch: SARBatch, b: int, config, initial_state: str, leader_force,
 
 def step_info(batch: SARBatch, b: int) -> dict[str, Any]:
     """The documented per-step ``info`` of system b."""
-    st = batch.stat[b]
+    st = batch.stat[b].tolist()  # one conversion to Python floats, not ten
     return {
-        "t": float(batch.t[b]),
+        "t": batch.t.item(b),
         "edge_error": batch.edge_error[b].copy(),
-        "mse": float(st[MSE]),
-        "constraint_residual": float(st[RESIDUAL]),
+        "mse": st[MSE],
+        "constraint_residual": st[RESIDUAL],
         "forces": batch.F[b, 1].copy(),
         "multipliers": batch.lam[b, 1].copy(),
-        "leader_force": st[FL_X:FL_Y + 1].copy(),
+        "leader_force": batch.stat[b, FL_X:FL_Y + 1].copy(),
         "node_positions": batch.Q[b].copy(),
-        "reward_tracking": float(st[TRACKING]),
-        "reward_velocity": float(st[VELOCITY]),
-        "reward_effort": float(st[EFFORT]),
-        "saturation": float(st[SATURATION]),
+        "reward_tracking": st[TRACKING],
+        "reward_velocity": st[VELOCITY],
+        "reward_effort": st[EFFORT],
+        "saturation": st[SATURATION],
     }
