@@ -199,12 +199,6 @@ def _place_one(Q, Qd, t, f_l, p, shape, parents, order, m, inv_m, lengths, F, la
     return ok
 
 
-@njit(cache=True)
-def _leader_forces_now(t, bank, out):
-    for b in range(t.shape[0]):
-        _leader_force_one(t[b], bank[b], out[b])
-
-
 def callable_force_samples(force: Callable, t: Array, config: EnvConfig) -> Array:
     """A user's f_l(t) at the RK4 stage times of the coming step, (B, 2 substeps + 1, 2)."""
     h = config.dt / config.substeps
@@ -300,12 +294,6 @@ class SARBatch:
                         *self._consts, self.F[b, 1], self.lam[b, 1], self.Rd3[b], self.obs[b],
                         self.stat[b], self.edge_error[b])
         self.status[b] = kernel.OK if ok else kernel.SINGULAR
-
-    def leader_forces_now(self) -> Array:
-        """f_l(t) of every system at its current time, from its sinusoids, (B, 2)."""
-        out = np.empty((self.num, 2))
-        _leader_forces_now(self.t, self.bank, out)
-        return out
 
     def leader_force_at(self, b: int, t: float) -> Array:
         out = np.empty(2)
