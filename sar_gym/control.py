@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sar_gym import kernel
 from sar_gym.dynamics import SARSystem
+from sar_gym.model import LAW, edge_inputs
 
 __all__ = [
     "decentralized_forces",
@@ -39,7 +40,7 @@ def projection(Qe: ArrayLike) -> Array:
 def _per_edge(k: ArrayLike, B: int, ne: int, name: str) -> Array:
     k = np.asarray(k, dtype=float)
     try:
-        return np.ascontiguousarray(np.broadcast_to(k, (B, ne)) if k.ndim < 2 else k)
+        return np.ascontiguousarray(np.broadcast_to(k, (B, ne)))
     except ValueError:
         raise ValueError(f"{name} must be a scalar or have shape ({ne},), got {k.shape}") from None
 
@@ -57,19 +58,21 @@ def edge_control(
 
     e_c,j = r_ej - r_ej,d and e_v,j = ṙ_ej - ṙ_ej,d. With a constant desired shape this is
     eq. (final_control_u). Arrays are (n-1, d) or batched (B, n-1, d); gains scalar or per edge.
+    The kernel's LAW inputs compute it (:func:`sar_gym.kernel.edge_inputs_one`).
     """
     arrs = [np.asarray(X, dtype=float) for X in (Qe, Qe_dot, Qe_d, Qe_d_dot, Qe_d_ddot)]
     single = arrs[0].ndim == 2
-    arrs = [np.ascontiguousarray(np.broadcast_to(X, np.broadcast_shapes(*(a.shape for a in arrs))))
-            for X in arrs]
-    arrs = [X[None] if single else X for X in arrs]
-    B, ne, d = arrs[0].shape
+    shape = np.broadcast_shapes(*(a.shape for a in arrs))
+    arrs = [np.broadcast_to(X, shape) for X in arrs]
+    Qe_b, Qed_b, Rd, Rd_dot, Rd_ddot = (np.ascontiguousarray(X[None] if single else X)
+                                        for X in arrs)
+    B, ne, d = Qe_b.shape
+    inputs = edge_inputs(LAW, ne, d, kc=_per_edge(kc, B, ne, "kc"), kv=_per_edge(kv, B, ne, "kv"),
+                         Rd=Rd[:, None], Rd_dot=Rd_dot[:, None], Rd_ddot=Rd_ddot[:, None],
+                         batch=(B,))
     U = np.empty((B, ne, d))
-    zeros_w = np.zeros((B, ne, d))
-    zeros_s = np.zeros((B, ne))
-    lengths = np.sqrt(np.sum(arrs[0][0] ** 2, axis=-1))  # only used by the tangential input s
-    kernel.edge_inputs(*arrs, _per_edge(kc, B, ne, "kc"), _per_edge(kv, B, ne, "kv"), zeros_w,
-                       zeros_s, lengths, U)
+    lengths = np.sqrt(np.sum(Qe_b[0] ** 2, axis=-1))  # read only by tangential inputs
+    kernel.edge_inputs(inputs, Qe_b, Qed_b, lengths, U)
     return U[0] if single else U
 
 
@@ -97,8 +100,7 @@ def force_recursive(system: SARSystem, U: ArrayLike, f_l: ArrayLike) -> Array:
     Ub = np.ascontiguousarray(U[None] if single else U)
     fb = np.ascontiguousarray(np.broadcast_to(f_l, (Ub.shape[0], Ub.shape[-1])))
     F = np.empty((Ub.shape[0], system.n_nodes, Ub.shape[-1]))
-    kernel.recursive_forces(Ub, fb, system.tree.parents, system.tree.order, system.masses,
-                            system.gravity, F)
+    kernel.recursive_forces(system.model, Ub, fb, F)
     return F[0] if single else F
 
 

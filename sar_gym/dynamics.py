@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sar_gym import kernel
 from sar_gym.graph import Tree
+from sar_gym.model import Model, make_model
 
 __all__ = ["SARSystem"]
 
@@ -71,10 +72,13 @@ class SARSystem:
         self.lengths = ell
         self.gravity = float(gravity)
         self.dim = int(dim)
-        # Kernel-ready constants.
-        self._parents = tree.parents
-        self._order = tree.order
         self._inv_m = 1.0 / m
+
+    @cached_property
+    def model(self) -> Model:
+        """The kernel's immutable record of this system (:class:`sar_gym.model.Model`)."""
+        return make_model(self.tree.parents, self.tree.order, self.masses, self.lengths,
+                          self.gravity, self.dim)
 
     # -- constant matrices --------------------------------------------------------------------
     @property
@@ -141,7 +145,7 @@ class SARSystem:
     def edge_coordinates(self, Q: ArrayLike) -> Array:
         """Q_e = D^T Q, eq. (Qe): row j is r_ej. Also maps Q̇ to Q̇_e."""
         Qb, single = self._check(Q, "Q")
-        Qe = Qb[:, 1:] - Qb[:, self._parents[1:]]
+        Qe = self.tree.edge_coordinates(Qb)
         return Qe[0] if single else Qe
 
     def accelerations(
@@ -168,10 +172,13 @@ class SARSystem:
         Qdd = np.empty_like(Qb)
         lam = np.empty((B, self.n_edges))
         status = np.empty(B, dtype=np.int64)
-        kernel.accelerations(Qb, Qdb, Fb, self._parents, self._order, self._inv_m, self.gravity,
-                             Qdd, lam, status)
+        kernel.accelerations(self.model, Qb, Qdb, Fb, Qdd, lam, status)
         if np.any(status != kernel.OK):
             raise ValueError(f"cannot solve for lambda: {kernel.STATUS_MESSAGES[kernel.SINGULAR]}")
+        if not (np.all(np.isfinite(Qdd)) and np.all(np.isfinite(lam))):
+            raise ValueError(
+                f"the dynamics overflowed: {kernel.STATUS_MESSAGES[kernel.NONFINITE]} (Q̇ or F is "
+                "too large for float64)")
         return (Qdd[0], lam[0]) if single else (Qdd, lam)
 
     def multipliers(self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None) -> Array:
@@ -186,7 +193,7 @@ class SARSystem:
         lam = np.atleast_2d(self.multipliers(Qb, Qdb, Fb))
         Qe = self.edge_coordinates(Qb)
         MinvF = Fb * self._inv_m[:, None]
-        DtMinvF = MinvF[:, 1:] - MinvF[:, self._parents[1:]]
+        DtMinvF = self.tree.edge_coordinates(MinvF)
         Qedd = -np.einsum("jk,bk,bkd->bjd", self.L_e, lam, Qe) + DtMinvF
         return Qedd[0] if single else Qedd
 

@@ -174,6 +174,30 @@ class Tree:
             d[i] = d[self._parents[i]] + 1
         return d
 
+    # -- traversals ---------------------------------------------------------------------------
+    def edge_coordinates(self, Q: ArrayLike) -> NDArray[np.float64]:
+        """Q_e = D^T Q, eq. (Qe), for Q of shape (..., n, d): row j is r_ej = q_head - q_tail.
+
+        Maps velocities Q̇ to Q̇_e too. The inverse is :meth:`nodes_from_edges`.
+        """
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim < 2 or Q.shape[-2] != self.n_nodes:
+            raise ValueError(f"Q must have shape (..., {self.n_nodes}, d), got {Q.shape}")
+        return Q[..., 1:, :] - Q[..., self._parents[1:], :]
+
+    def nodes_from_edges(self, Qe: ArrayLike, root: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Q from Q_e and the root's position (zero by default): the inverse of D^T, walked from
+        the root along :attr:`order`. Qe of shape (..., n-1, d); root (..., d)."""
+        Qe = np.asarray(Qe, dtype=float)
+        if Qe.ndim < 2 or Qe.shape[-2] != self.n_edges:
+            raise ValueError(f"Q_e must have shape (..., {self.n_edges}, d), got {Qe.shape}")
+        Q = np.zeros((*Qe.shape[:-2], self.n_nodes, Qe.shape[-1]))
+        if root is not None:
+            Q[..., 0, :] = root
+        for i in self._order[1:]:
+            Q[..., i, :] = Q[..., self._parents[i], :] + Qe[..., i - 1, :]
+        return Q
+
     # -- matrices -----------------------------------------------------------------------------
     @cached_property
     def incidence(self) -> NDArray[np.float64]:

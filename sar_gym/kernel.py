@@ -1,16 +1,18 @@
-"""The one physics kernel: numba-compiled, batched over a leading axis.
+"""The one physics kernel: numba-compiled, reading whole records.
 
 Everything that moves a SAR system goes through here: :class:`~sar_gym.dynamics.SARSystem`,
-:func:`~sar_gym.simulate.simulate`, the environments and the baseline controller. Arrays are plain
-and unbatched inside the ``_one`` functions; the public entry points loop over a leading batch axis
-so that one implementation serves a single system (B = 1) and a vector of systems.
+:func:`~sar_gym.simulate.simulate`, the environments and the baseline controller. A system is a
+:class:`~sar_gym.model.Model` record and its inputs an :class:`~sar_gym.model.EdgeInputs` record;
+the plant and the controller each take a model. Arrays are unbatched inside the ``_one``
+functions; the batched entry points loop over a leading axis so that one implementation serves a
+single system and a vector of systems.
 
-Notation (paper, Sections II-IV): node coordinates Q (n, d), edge coordinates Q_e = D^T Q
-(n-1, d), edge j = (parents[j+1], j+1) with head j+1, mass matrix M, node-weighted edge Laplacian
-L_e = D^T M^-1 D, multipliers lambda, J = L_e ⊙ Q_e Q_e^T. Every solve with J goes through
-:func:`factor` and :func:`solve`: a dense Cholesky for small trees, and beyond DENSE_MAX_EDGES rods
-the O(n) tree elimination of :func:`tree_factor` and :func:`tree_solve`. The last coordinate axis
-points up, so gravity G = [0 ... 0, g] in every row.
+Notation (paper, Sections II-IV; the README's glossary): node coordinates Q (n, d) and velocities
+Qdot, edge coordinates Qe = D^T Q (n-1, d) and Qe_dot, edge j = (parents[j+1], j+1) with head
+j+1, multipliers lam (λ), J = L_e ⊙ Q_e Q_e^T. Every solve with J goes through :func:`factor`
+and :func:`solve`: a dense Cholesky for small trees, the O(n) tree elimination of
+:func:`tree_factor` and :func:`tree_solve` beyond ``DENSE_MAX_EDGES`` rods. The last coordinate
+axis points up, so gravity is -g e_d.
 
 Status codes returned per system: ``OK`` (0), ``NONFINITE`` (1, the state or a force became NaN or
 inf), ``SINGULAR`` (2, J was not positive definite: a rod of zero length) and ``DIVERGED`` (3, the
@@ -19,8 +21,14 @@ projection onto the rod constraints did not converge).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numba
 import numpy as np
 from numba import njit
+
+from sar_gym.model import DENSE_MAX_EDGES, LAW, PASSIVE, PROJECTED, EdgeInputs, Trace
 
 OK, NONFINITE, SINGULAR, DIVERGED = 0, 1, 2, 3
 STATUS_MESSAGES = {
@@ -39,12 +47,22 @@ _PROJECTION_ITERS = 4
 
 # numpy's error model: no Python-style zero-division checks in the hot loops; FMA contraction.
 _jit = njit(cache=True, error_model="numpy", fastmath={"contract"})
+# The small functions of the RK4 stage are inlined in numba's IR: numba compiles each function
+# into a module of its own, so without this every stage pays a dozen calls (2x slower).
 _jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
 
 
+def bind(fn: Any, *args: Any) -> Callable[..., Any]:
+    """``fn`` compiled for the types of ``args``, as a callable that skips numba's per-call type
+    dispatch (about 0.3 µs per record field). The caller must pass arguments of exactly these
+    types from then on: the environments do, with buffers and records they own."""
+    return fn.compile(tuple(numba.typeof(a) for a in args))
+
+
+# -- geometry -------------------------------------------------------------------------------------
 @_jit_inline
 def edge_coordinates_one(Q, parents, Qe):
-    """Q_e = D^T Q, eq. (Qe): row j is r_ej = r_head - r_tail. Also used for velocities."""
+    """Q_e = D^T Q, eq. (Qe): row j is r_ej = q_head - q_tail. Also maps Qdot to Qe_dot."""
     for j in range(Qe.shape[0]):
         i = j + 1
         k = parents[i]
@@ -52,6 +70,26 @@ def edge_coordinates_one(Q, parents, Qe):
             Qe[j, a] = Q[i, a] - Q[k, a]
 
 
+@_jit_inline
+def all_finite(X):
+    """True if every entry of the 2-D array X is finite."""
+    for i in range(X.shape[0]):
+        for a in range(X.shape[1]):
+            if not np.isfinite(X[i, a]):
+                return False
+    return True
+
+
+@_jit_inline
+def all_finite_1d(x):
+    """True if every entry of the 1-D array x is finite."""
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+# -- solves with J --------------------------------------------------------------------------------
 @_jit_inline
 def _cholesky(J):
     """In-place lower Cholesky factor of a small SPD matrix; False if it is not positive definite.
@@ -75,119 +113,6 @@ def _cholesky(J):
     return True
 
 
-# Up to this many rods the dense Cholesky of J is faster than the tree elimination (measured:
-# 20-40% at the paper's 2 and 5 rods, even at ~10, and 3-4x slower at 40); beyond it, O(n).
-DENSE_MAX_EDGES = 10
-
-
-@_jit
-def solver_size(n, d):
-    """Floats of scratch memory the solver needs: [L_e | J] when dense, else the tree's."""
-    ne = n - 1
-    tree = n * d * d + ne + n * d + d * d
-    return max(tree, 2 * ne * ne) if ne <= DENSE_MAX_EDGES else tree
-
-
-@_jit_inline
-def solver_init(parents, inv_m, S):
-    """Once per call of the integrator: the dense path keeps L_e = D^T M^-1 D in S."""
-    ne = parents.shape[0] - 1
-    if ne > DENSE_MAX_EDGES:
-        return
-    Le = S[:ne * ne].reshape((ne, ne))
-    for j in range(ne):
-        hj, tj = j + 1, parents[j + 1]
-        for k in range(ne):
-            hk, tk = k + 1, parents[k + 1]
-            w = 0.0  # sum over the nodes the two edges share of d_ij d_ik / m_i
-            if hj == hk:
-                w += inv_m[hj]
-            if tj == tk:
-                w += inv_m[tj]
-            if hj == tk:
-                w -= inv_m[hj]
-            if tj == hk:
-                w -= inv_m[tj]
-            Le[j, k] = w
-
-
-@_jit_inline
-def factor(Qe, parents, order, inv_m, S):
-    """Factor J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)); False if it is singular.
-
-    Dense Cholesky for small trees, :func:`tree_factor` (O(n)) beyond DENSE_MAX_EDGES rods.
-    """
-    ne = Qe.shape[0]
-    if ne > DENSE_MAX_EDGES:
-        return tree_factor(Qe, parents, order, inv_m, S)
-    Le = S[:ne * ne].reshape((ne, ne))
-    J = S[ne * ne:2 * ne * ne].reshape((ne, ne))
-    for j in range(ne):
-        for k in range(j + 1):
-            w = Le[j, k]
-            if w != 0.0:
-                t = 0.0
-                for a in range(Qe.shape[1]):
-                    t += Qe[j, a] * Qe[k, a]
-                J[j, k] = w * t
-            else:
-                J[j, k] = 0.0
-    return _cholesky(J)
-
-
-@_jit_inline
-def solve(Qe, c, G, parents, order, inv_m, S, lam, acc):
-    """Given :func:`factor`, the multipliers and node accelerations of
-
-        M Q̈ + D Λ Q_e = G,   r_jᵀ (q̈_head − q̈_tail) = −c_j  for every edge j,
-
-    i.e. J lambda = diagV(D^T M^-1 G Q_e^T) + c and Q̈ = M^-1 (G − D Λ Q_e). With G = F − M g e_d
-    and c_j = |ṙ_ej|² this is Theorem 1 (eqs. (Lambda) and (consensus)); with G = 0 it is the
-    plain solve J lambda = c of the projection. ``lam`` may be ``c`` and ``acc`` may be ``G``.
-    """
-    ne, d = Qe.shape
-    if ne > DENSE_MAX_EDGES:
-        tree_solve(Qe, c, G, parents, order, S, lam, acc)
-        return
-    L = S[ne * ne:2 * ne * ne].reshape((ne, ne))
-    for j in range(ne):
-        i = j + 1
-        k = parents[i]
-        b = c[j]
-        for a in range(d):
-            b += (G[i, a] * inv_m[i] - G[k, a] * inv_m[k]) * Qe[j, a]
-        lam[j] = b
-    _cho_solve(L, lam)
-    for i in range(ne + 1):
-        for a in range(d):
-            acc[i, a] = G[i, a] * inv_m[i]
-    subtract_internal(acc, lam, Qe, parents, inv_m)
-
-
-@_jit_inline
-def subtract_internal(X, w, Qe, parents, inv_m):
-    """X <- X - M^-1 D diag(w) Q_e: the node response to internal rod forces w_j r_ej, which push
-    the head of rod j by -w_j r_ej and its tail by +w_j r_ej (Gamma = D Lambda Q_e, eq. (Gamma))."""
-    for j in range(Qe.shape[0]):
-        i = j + 1
-        k = parents[i]
-        for a in range(Qe.shape[1]):
-            f = w[j] * Qe[j, a]
-            X[i, a] -= inv_m[i] * f
-            X[k, a] += inv_m[k] * f
-
-
-@_jit_inline
-def solve_J(Qe, c, parents, order, inv_m, S, Z):
-    """c <- J^-1 c, given :func:`factor` (Z: (n, d) scratch for the tree path)."""
-    ne = Qe.shape[0]
-    if ne > DENSE_MAX_EDGES:
-        Z[:] = 0.0
-        tree_solve(Qe, c, Z, parents, order, S, c, Z)
-    else:
-        _cho_solve(S[ne * ne:2 * ne * ne].reshape((ne, ne)), c)
-
-
 @_jit_inline
 def _cho_solve(L, x):
     """Solve (L L^T) y = x in place, L from :func:`_cholesky` (reciprocal diagonal)."""
@@ -202,6 +127,91 @@ def _cho_solve(L, x):
         for p in range(i + 1, ne):
             t -= L[p, i] * x[p]
         x[i] = t * L[i, i]
+
+
+@_jit
+def solver_size(n, d):
+    """Floats of solver scratch: J when dense, else the tree elimination's A, s, b and T."""
+    ne = n - 1
+    tree = n * d * d + ne + n * d + d * d
+    return max(tree, ne * ne) if ne <= DENSE_MAX_EDGES else tree
+
+
+@_jit_inline
+def factor(model, Qe, J, S):
+    """Factor J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)) into the :class:`Scratch` ``sc``;
+    False if it is singular. Dense Cholesky with the model's L_e for small trees, the O(n) tree
+    elimination of :func:`tree_factor` beyond.
+    """
+    ne = Qe.shape[0]
+    if ne > DENSE_MAX_EDGES:
+        return tree_factor(model, Qe, S)
+    L_e = model.L_e
+    for j in range(ne):
+        for k in range(j + 1):
+            w = L_e[j, k]
+            if w != 0.0:
+                t = 0.0
+                for a in range(Qe.shape[1]):
+                    t += Qe[j, a] * Qe[k, a]
+                J[j, k] = w * t
+            else:
+                J[j, k] = 0.0
+    return _cholesky(J)
+
+
+@_jit_inline
+def solve(model, Qe, c, G, J, S, lam, acc):
+    """Given :func:`factor`, the multipliers and node accelerations of
+
+        M Q̈ + D Λ Q_e = G,   r_jᵀ (q̈_head − q̈_tail) = −c_j  for every edge j,
+
+    i.e. J λ = diagV(D^T M^-1 G Q_e^T) + c and Q̈ = M^-1 (G − D Λ Q_e). With G = F − M g e_d
+    and c_j = |ṙ_ej|² this is Theorem 1 (eqs. (Lambda) and (consensus)); with G = 0 it is the
+    plain solve J λ = c of the projection. ``lam`` may be ``c`` and ``acc`` may be ``G``.
+    """
+    ne, d = Qe.shape
+    if ne > DENSE_MAX_EDGES:
+        tree_solve(model, Qe, c, G, S, lam, acc)
+        return
+    parents, inv_m = model.parents, model.inv_m
+    for j in range(ne):
+        i = j + 1
+        k = parents[i]
+        b = c[j]
+        for a in range(d):
+            b += (G[i, a] * inv_m[i] - G[k, a] * inv_m[k]) * Qe[j, a]
+        lam[j] = b
+    _cho_solve(J, lam)
+    for i in range(ne + 1):
+        for a in range(d):
+            acc[i, a] = G[i, a] * inv_m[i]
+    subtract_internal(model, acc, lam, Qe)
+
+
+@_jit_inline
+def solve_J(model, Qe, c, J, S, Z):
+    """c <- J^-1 c, given :func:`factor`."""
+    ne = Qe.shape[0]
+    if ne > DENSE_MAX_EDGES:
+        Z[:] = 0.0
+        tree_solve(model, Qe, c, Z, S, c, Z)
+    else:
+        _cho_solve(J, c)
+
+
+@_jit_inline
+def subtract_internal(model, X, w, Qe):
+    """X <- X - M^-1 D diag(w) Q_e: the node response to internal rod forces w_j r_ej, which push
+    the head of rod j by -w_j r_ej and its tail by +w_j r_ej (Γ = D Λ Q_e, eq. (Gamma_thm))."""
+    parents, inv_m = model.parents, model.inv_m
+    for j in range(Qe.shape[0]):
+        i = j + 1
+        k = parents[i]
+        for a in range(Qe.shape[1]):
+            f = w[j] * Qe[j, a]
+            X[i, a] -= inv_m[i] * f
+            X[k, a] += inv_m[k] * f
 
 
 @_jit
@@ -253,7 +263,21 @@ def _spd_inverse(M, T):
 
 
 @_jit
-def tree_factor(Qe, parents, order, inv_m, S):
+def tree_factor(model, Qe, S):
+    """:func:`_tree_factor` on the solver memory S (:func:`solver_size` floats)."""
+    A, s, _, T = _tree_views(S, Qe.shape[0] + 1, Qe.shape[1])
+    return _tree_factor(model, Qe, A, s, T)
+
+
+@_jit
+def tree_solve(model, Qe, c, G, S, lam, acc):
+    """:func:`_tree_solve` on the solver memory S of :func:`tree_factor`."""
+    A, s, b, _ = _tree_views(S, G.shape[0], G.shape[1])
+    _tree_solve(model, Qe, c, G, A, s, b, lam, acc)
+
+
+@_jit
+def _tree_factor(model, Qe, A, s, T):
     """Factor J = L_e ⊙ Q_e Q_e^T along the tree, in O(n); False if J is singular.
 
     Leaves to root, each subtree hanging from node i answers a force f at i with the acceleration
@@ -263,12 +287,12 @@ def tree_factor(Qe, parents, order, inv_m, S):
     A star, whose J is dense, costs no more than a chain.
     """
     n, d = Qe.shape[0] + 1, Qe.shape[1]
-    A, s, _, T = _tree_views(S, n, d)
+    parents, order, m = model.parents, model.order, model.m
     for i in range(n):
         for a in range(d):
             for c in range(d):
                 A[i, a, c] = 0.0
-            A[i, a, a] = 1.0 / inv_m[i]
+            A[i, a, a] = m[i]
     for p in range(n - 1, -1, -1):  # children before parents
         i = order[p]
         if not _spd_inverse(A[i], T):
@@ -291,16 +315,16 @@ def tree_factor(Qe, parents, order, inv_m, S):
 
 
 @_jit
-def tree_solve(Qe, c, G, parents, order, S, lam, acc):
+def _tree_solve(model, Qe, c, G, A, s, b, lam, acc):
     """Given :func:`tree_factor`, solve for the multipliers and the node accelerations of
 
         M Q̈ + D Λ Q_e = G,   r_jᵀ (q̈_head − q̈_tail) = −c_j  for every edge j.
 
-    With G = F − M G_grav and c_j = |ṙ_ej|² this is Theorem 1: lambda of eq. (Lambda) and Q̈ of
-    eq. (consensus). With G = 0 it returns lambda = J^-1 c, the solve the projection needs.
+    With G = F − M g e_d and c_j = |ṙ_ej|² this is Theorem 1: λ of eq. (Lambda) and Q̈ of
+    eq. (consensus). With G = 0 it returns λ = J^-1 c, the solve the projection needs.
     """
     n, d = G.shape
-    A, s, b, _ = _tree_views(S, n, d)
+    parents, order = model.parents, model.order
     for i in range(n):
         for a in range(d):
             acc[i, a] = G[i, a]  # acc holds each node's accumulated force until the forward pass
@@ -338,81 +362,136 @@ def tree_solve(Qe, c, G, parents, order, S, lam, acc):
             acc[i, a] = b[i, a] - lam[j] * Ar
 
 
-@_jit
-def accelerations_one(Q, Qd, F, parents, order, inv_m, g, Qe, Qed, S, lam, Qdd):
-    """Theorem 1: lambda in closed form (eq. (Lambda)), then Q̈ = -M^-1 L_w Q + M^-1 F - G
-    (eq. (consensus)). Returns False if J is singular. See :func:`accelerations_from_edges`.
-    """
-    edge_coordinates_one(Q, parents, Qe)
-    edge_coordinates_one(Qd, parents, Qed)
-    return accelerations_from_edges(Qe, Qed, F, parents, order, inv_m, g, S, lam, Qdd)
-
-
+# -- Theorem 1 ------------------------------------------------------------------------------------
 @_jit_inline
-def accelerations_from_edges(Qe, Qed, F, parents, order, inv_m, g, S, lam, Qdd):
+def accelerations_from_edges(model, Qe, Qe_dot, F, J, S, lam, Qddot):
     """Theorem 1 given Q_e = D^T Q and Q̇_e, by :func:`factor` and :func:`solve`:
-    lambda = J^-1 diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T), and Q̈ with Gamma = L_w Q = D Lambda Q_e
-    (eq. (Gamma)). ``lam`` doubles as scratch for |ṙ_ej|^2. S must hold :func:`solver_init`'s
-    data.
+    λ = J^-1 diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T) (eq. (Lambda)), and
+    Q̈ = -M^-1 L_w Q + M^-1 F - G with L_w Q = Γ = D Λ Q_e (eqs. (consensus), (Gamma_thm)).
+    ``lam`` doubles as scratch for |ṙ_ej|^2. Returns False if J is singular.
     """
     n, d = F.shape
-    if not factor(Qe, parents, order, inv_m, S):
+    if not factor(model, Qe, J, S):
         return False
     for j in range(n - 1):
         v = 0.0
         for a in range(d):
-            v += Qed[j, a] * Qed[j, a]
+            v += Qe_dot[j, a] * Qe_dot[j, a]
         lam[j] = v
-    for i in range(n):  # Qdd holds G = F - M g e_d until solve overwrites it
+    m, g = model.m, model.g
+    for i in range(n):  # Qddot holds F - M g e_d until solve overwrites it
         for a in range(d):
-            Qdd[i, a] = F[i, a]
-        Qdd[i, d - 1] -= g / inv_m[i]
-    solve(Qe, lam, Qdd, parents, order, inv_m, S, lam, Qdd)
+            Qddot[i, a] = F[i, a]
+        Qddot[i, d - 1] -= g * m[i]
+    solve(model, Qe, lam, Qddot, J, S, lam, Qddot)
     return True
 
 
-@_jit_inline
-def edge_inputs_one(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
-    """U of Section IV: u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d + w_j) + s_j n̂_j.
+class Scratch(NamedTuple):
+    """Views into one flat work array, so that the hot loop never allocates."""
 
-    eq. (proposed_future_control) with two extra inputs an agent can drive: w_j, projected like the
-    PD term, and s_j along n̂_j = r_ej rotated by +90 degrees over l_j (planar systems only; pass
-    s = 0 otherwise). P_j = I - r_ej r_ej^T / l_j^2 is applied with |r_ej|^2 in place of l_j^2,
-    equal on the constraint manifold, so that u_j ⊥ r_ej holds exactly also at RK stages off it
+    Qe: Any
+    Qe_dot: Any
+    U: Any
+    S: Any  # the solver's memory: the tree elimination's, or J (dense, also as ``J``)
+    J: Any
+    Z: Any
+    lam: Any
+    F: Any
+    K_Q: Any  # the four RK4 stage derivatives of Q ...
+    K_Qdot: Any  # ... and of Qdot
+    Q_stage: Any
+    Qdot_stage: Any
+
+
+@_jit
+def workspace_size(n, d):
+    """Floats of scratch memory :func:`integrate_one` needs for n nodes in d dimensions: O(n)."""
+    return (n - 1) * (3 * d + 1) + n * d * 12 + solver_size(n, d)
+
+
+@_jit_inline
+def scratch(work, n, d):
+    """The :class:`Scratch` views of ``work`` (:func:`workspace_size` floats)."""
+    ne = n - 1
+    o1 = ne * d
+    o2 = o1 + ne * d
+    o3 = o2 + ne * d
+    o4 = o3 + solver_size(n, d)
+    o5 = o4 + n * d
+    o6 = o5 + ne
+    o7 = o6 + n * d
+    o8 = o7 + 4 * n * d
+    o9 = o8 + 4 * n * d
+    o10 = o9 + n * d
+    S = work[o3:o4]
+    J = S[:ne * ne].reshape((ne, ne)) if ne <= DENSE_MAX_EDGES else S[:0].reshape((0, 0))
+    return Scratch(
+        work[:o1].reshape((ne, d)), work[o1:o2].reshape((ne, d)), work[o2:o3].reshape((ne, d)),
+        S, J, work[o4:o5].reshape((n, d)), work[o5:o6], work[o6:o7].reshape((n, d)),
+        work[o7:o8].reshape((4, n, d)), work[o8:o9].reshape((4, n, d)),
+        work[o9:o10].reshape((n, d)), work[o10:o10 + n * d].reshape((n, d)))
+
+
+@_jit_inline
+def accelerations_one(model, Q, Qdot, F, sc, lam, Qddot):
+    """Theorem 1 at one state: λ into ``lam`` and Q̈ into ``Qddot``; False if J is singular."""
+    edge_coordinates_one(Q, model.parents, sc.Qe)
+    edge_coordinates_one(Qdot, model.parents, sc.Qe_dot)
+    return accelerations_from_edges(model, sc.Qe, sc.Qe_dot, F, sc.J, sc.S, lam, Qddot)
+
+
+# -- Section IV: the edge inputs and the force structure ------------------------------------------
+@_jit_inline
+def edge_inputs_one(inputs, idx, Qe, Qe_dot, lengths, U):
+    """U of Section IV from an :class:`~sar_gym.model.EdgeInputs` record at stage sample ``idx``.
+
+    LAW: u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d), eq. (proposed_future_control);
+    PROJECTED: u_j = P_j w_j; TANGENTIAL: u_j = w_j n̂_j with n̂_j = r_ej turned +90° over ℓ_j
+    (planar). P_j = I - r_ej r_ej^T / ℓ_j^2 is applied with |r_ej|^2 in place of ℓ_j^2, equal on
+    the constraint manifold, so that u_j ⊥ r_ej holds exactly also at RK stages off it
     (Proposition 1).
     """
     ne, d = Qe.shape
+    mode = inputs.mode
+    w = inputs.w
+    if mode != LAW and mode != PROJECTED:  # tangential
+        for j in range(ne):
+            s = w[j, 0] / lengths[j]
+            U[j, 0] = -s * Qe[j, 1]
+            U[j, 1] = s * Qe[j, 0]
+        return
+    kc, kv = inputs.kc, inputs.kv
+    Rd, Rd_dot, Rd_ddot = inputs.Rd[idx], inputs.Rd_dot[idx], inputs.Rd_ddot[idx]
     for j in range(ne):
+        if mode == LAW:
+            for a in range(d):
+                U[j, a] = (-kc[j] * (Qe[j, a] - Rd[j, a]) - kv[j] * (Qe_dot[j, a] - Rd_dot[j, a])
+                           + Rd_ddot[j, a])
+        else:
+            for a in range(d):
+                U[j, a] = w[j, a]
         rr = 0.0
         ra = 0.0
         for a in range(d):
-            v = (
-                -kc[j] * (Qe[j, a] - Rd[j, a])
-                - kv[j] * (Qed[j, a] - Rd_dot[j, a])
-                + Rd_ddot[j, a]
-                + W[j, a]
-            )
-            U[j, a] = v
             rr += Qe[j, a] * Qe[j, a]
-            ra += Qe[j, a] * v
+            ra += Qe[j, a] * U[j, a]
         c = ra / rr
         for a in range(d):
             U[j, a] -= c * Qe[j, a]
-        if s[j] != 0.0:
-            U[j, 0] -= s[j] * Qe[j, 1] / lengths[j]
-            U[j, 1] += s[j] * Qe[j, 0] / lengths[j]
 
 
 @_jit_inline
-def recursive_forces_one(U, f_l, parents, order, m, inv_m, g, F):
-    """The decentralized follower law, Section IV-B: f_i = f̄_i + m_i g e_2 with
+def recursive_forces_one(model, U, f_l, F):
+    """The decentralized follower law, Section IV-B: f_i = f̄_i + m_i g e_d with
     f̄_i = m_i (f̄_k / m_k + u_j) for edge e_j = (v_k, v_i), and f̄_1 = f_l at the leader.
 
     Walks the tree from the root; each node uses only its upstream node's force and its own edge's
     input. Equals the matrix form F = M(1 f_l^T / m_1 + G + H^T U), eq. (proposed_controller).
-    F holds f̄ until the last loop adds gravity compensation.
+    ``model`` is the controller's: its masses and gravity are the ones compensated.
     """
     n, d = F.shape
+    parents, order, m, inv_m = model.parents, model.order, model.m, model.inv_m
     for a in range(d):
         F[0, a] = f_l[a]
     for p in range(1, n):
@@ -421,20 +500,32 @@ def recursive_forces_one(U, f_l, parents, order, m, inv_m, g, F):
         for a in range(d):
             F[i, a] = m[i] * (F[k, a] * inv_m[k] + U[i - 1, a])
     for i in range(n):
-        F[i, d - 1] += m[i] * g
+        F[i, d - 1] += m[i] * model.g
 
 
 @_jit_inline
-def project_one(Q, Qd, parents, order, inv_m, lengths, Qe, Qed, S, mu, Z):
+def forces_one(ctrl, inputs, idx, f_l, Qe, Qe_dot, U, F):
+    """F at stage sample ``idx``: the edge inputs, then the force structure; zero if PASSIVE."""
+    if inputs.mode == PASSIVE:
+        F[:] = 0.0
+        return
+    edge_inputs_one(inputs, idx, Qe, Qe_dot, ctrl.lengths, U)
+    recursive_forces_one(ctrl, U, f_l[idx], F)
+
+
+# -- the integrator -------------------------------------------------------------------------------
+@_jit
+def project_one(model, Q, Qdot, sc):
     """Mass-weighted projection onto the position and velocity constraints; returns a status.
 
     Positions: Newton on h_j(Q) = 0 (eq. (hol)) along internal constraint forces,
     Q <- Q - M^-1 D diag(mu) Q_e with J mu = diagV(Q_e Q_e^T - l^2)/2. Velocities: the constraint
     of eq. (vel_const) is linear, so one solve J nu = diagV(Q_e Q̇_e^T) is exact. Both corrections
-    are internal forces, so the centre of mass and the total momentum are unchanged. The solves
-    with J are :func:`solve_J` (Z: (n, d) scratch). Returns SINGULAR if J is not positive
-    definite and DIVERGED if Newton does not converge.
+    are internal forces, so the centre of mass and the total momentum are unchanged. Returns
+    SINGULAR if J is not positive definite and DIVERGED if Newton does not converge.
     """
+    Qe, Qe_dot, mu, J, S, Z = sc.Qe, sc.Qe_dot, sc.lam, sc.J, sc.S, sc.Z
+    parents, lengths = model.parents, model.lengths
     ne, d = Qe.shape
     for it in range(_PROJECTION_ITERS + 1):
         edge_coordinates_one(Q, parents, Qe)
@@ -454,187 +545,133 @@ def project_one(Q, Qd, parents, order, inv_m, lengths, Qe, Qed, S, mu, Z):
             if worst > _PROJECTION_FAIL:
                 return DIVERGED
             break
-        if not factor(Qe, parents, order, inv_m, S):
+        if not factor(model, Qe, J, S):
             return SINGULAR
-        solve_J(Qe, mu, parents, order, inv_m, S, Z)
-        subtract_internal(Q, mu, Qe, parents, inv_m)
+        solve_J(model, Qe, mu, J, S, Z)
+        subtract_internal(model, Q, mu, Qe)
     edge_coordinates_one(Q, parents, Qe)
-    edge_coordinates_one(Qd, parents, Qed)
+    edge_coordinates_one(Qdot, parents, Qe_dot)
     for j in range(ne):
         w = 0.0
         for a in range(d):
-            w += Qe[j, a] * Qed[j, a]
+            w += Qe[j, a] * Qe_dot[j, a]
         mu[j] = w
     # J nu = w, with J from the last Newton step: O(|h|) away from J(Q), itself O(h^5)
-    solve_J(Qe, mu, parents, order, inv_m, S, Z)
-    subtract_internal(Qd, mu, Qe, parents, inv_m)
+    solve_J(model, Qe, mu, J, S, Z)
+    subtract_internal(model, Qdot, mu, Qe)
     return OK
 
 
-@_jit
-def _all_finite(X):
-    for v in X.ravel():
-        if not np.isfinite(v):
-            return False
-    return True
-
-
 @_jit_inline
-def _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order, m,
-         inv_m, lengths, g, Qe, Qed, S, U, F, lam, Qdd):
-    """Right-hand side at stage sample ``idx``: the force law, then Theorem 1."""
-    edge_coordinates_one(Q, parents, Qe)
-    edge_coordinates_one(Qd, parents, Qed)
-    if controlled:
-        edge_inputs_one(Qe, Qed, Rd[idx], Rd_dot[idx], Rd_ddot[idx], kc, kv, W, s, lengths, U)
-        recursive_forces_one(U, f_l[idx], parents, order, m, inv_m, g, F)
-    else:
-        F[:] = 0.0
-    return accelerations_from_edges(Qe, Qed, F, parents, order, inv_m, g, S, lam, Qdd)
+def _rhs(plant, ctrl, inputs, f_l, idx, Q, Qdot, sc, Qddot):
+    """The right-hand side at stage sample ``idx``: the force law (the controller's model), then
+    Theorem 1 (the plant's)."""
+    edge_coordinates_one(Q, plant.parents, sc.Qe)
+    edge_coordinates_one(Qdot, plant.parents, sc.Qe_dot)
+    forces_one(ctrl, inputs, idx, f_l, sc.Qe, sc.Qe_dot, sc.U, sc.F)
+    return accelerations_from_edges(plant, sc.Qe, sc.Qe_dot, sc.F, sc.J, sc.S, sc.lam, Qddot)
 
 
 @_jit
-def workspace_size(n, d):
-    """Floats of scratch memory :func:`integrate_one` needs for n nodes in d dimensions: O(n)."""
-    return (n - 1) * (3 * d + 1) + n * d * 12 + solver_size(n, d)
-
-
-@_jit_inline
-def _workspace(work, n, d):
-    """Views into one flat scratch array, so that the hot loop never allocates."""
-    ne = n - 1
-    o = 0
-    Qe = work[o:o + ne * d].reshape((ne, d))
-    o += ne * d
-    Qed = work[o:o + ne * d].reshape((ne, d))
-    o += ne * d
-    U = work[o:o + ne * d].reshape((ne, d))
-    o += ne * d
-    S = work[o:o + solver_size(n, d)]
-    o += solver_size(n, d)
-    Z = work[o:o + n * d].reshape((n, d))
-    o += n * d
-    lam = work[o:o + ne]
-    o += ne
-    F = work[o:o + n * d].reshape((n, d))
-    o += n * d
-    kq = work[o:o + 4 * n * d].reshape((4, n, d))
-    o += 4 * n * d
-    kv_ = work[o:o + 4 * n * d].reshape((4, n, d))
-    o += 4 * n * d
-    Qt = work[o:o + n * d].reshape((n, d))
-    o += n * d
-    Qdt = work[o:o + n * d].reshape((n, d))
-    return Qe, Qed, U, S, Z, lam, F, kq, kv_, Qt, Qdt
-
-
-@_jit
-def integrate_one(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv,
-                  W, s, parents, order, m, inv_m, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec,
-                  work):
+def integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, work):
     """Advance one system ``n_steps`` RK4 steps of size ``h``, projecting after each step.
 
-    Exogenous inputs are sampled at the RK4 stage times: index 2k is t_k, 2k+1 is t_k + h/2, so
-    ``f_l`` has shape (2 n_steps + 1, d) and ``Rd`` (2 n_steps + 1, n-1, d). The controller is
-    evaluated at every stage, as the continuous-time law of the paper. Every ``record_every`` steps
-    (and at the end) the state, F and lambda are written to the ``*_rec`` arrays. On failure the
-    state is left at the last good step and the status code is returned. ``work`` is scratch
-    memory of :func:`workspace_size` floats.
+    ``plant`` moves; ``ctrl`` is the model the force structure compensates (the same record
+    unless the controller's model is wrong). Exogenous inputs are sampled at the RK4 stage times:
+    index 2k is t_k, 2k+1 is t_k + h/2, so ``f_l`` has shape (2 n_steps + 1, d) and, for the LAW,
+    ``inputs.Rd`` (2 n_steps + 1, n-1, d). The force law is evaluated at every stage, as the
+    paper's continuous-time law. Every ``record_every`` steps (and at the end) the state, F and λ
+    are written to the next row of the :class:`~sar_gym.model.Trace`. On failure the state is left
+    at the last good step and the status code is returned. ``work``: :func:`workspace_size` floats.
     """
     n, d = Q.shape
-    Qe, Qed, U, S, Z, lam, F, kq, kv_, Qt, Qdt = _workspace(work, n, d)
-    solver_init(parents, inv_m, S)
+    sc = scratch(work, n, d)
+    K_Q, K_Qdot, Qs, Qdots = sc.K_Q, sc.K_Qdot, sc.Q_stage, sc.Qdot_stage
     r = 0
     for step in range(n_steps + 1):
         idx = 2 * step
-        ok = _rhs(Q, Qd, idx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents, order,
-                  m, inv_m, lengths, g, Qe, Qed, S, U, F, lam, kv_[0])
-        if not ok:
-            return SINGULAR if _all_finite(F) else NONFINITE
+        if not _rhs(plant, ctrl, inputs, f_l, idx, Q, Qdot, sc, K_Qdot[0]):
+            return SINGULAR if all_finite(sc.F) else NONFINITE
         if step % record_every == 0 or step == n_steps:
-            if not (_all_finite(F) and _all_finite(lam)):
+            if not (all_finite(sc.F) and all_finite_1d(sc.lam)):
                 return NONFINITE
-            if r < Q_rec.shape[0]:
-                Q_rec[r] = Q
-                Qd_rec[r] = Qd
-                F_rec[r] = F
-                lam_rec[r] = lam
+            if r < trace.Q.shape[0]:
+                trace.Q[r] = Q
+                trace.Qdot[r] = Qdot
+                trace.F[r] = sc.F
+                trace.lam[r] = sc.lam
             r += 1
         if step == n_steps:
             break
-        kq[0] = Qd
+        K_Q[0] = Qdot
         for stage in range(1, 4):
             c = 0.5 * h if stage < 3 else h
             for i in range(n):
                 for a in range(d):
-                    Qt[i, a] = Q[i, a] + c * kq[stage - 1, i, a]
-                    Qdt[i, a] = Qd[i, a] + c * kv_[stage - 1, i, a]
-            kq[stage] = Qdt
+                    Qs[i, a] = Q[i, a] + c * K_Q[stage - 1, i, a]
+                    Qdots[i, a] = Qdot[i, a] + c * K_Qdot[stage - 1, i, a]
+            K_Q[stage] = Qdots
             sidx = idx + 1 if stage < 3 else idx + 2
-            ok = _rhs(Qt, Qdt, sidx, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, parents,
-                      order, m, inv_m, lengths, g, Qe, Qed, S, U, F, lam, kv_[stage])
-            if not ok:
-                return SINGULAR if _all_finite(F) and _all_finite(Qt) and _all_finite(Qdt) \
-                    else NONFINITE
+            if not _rhs(plant, ctrl, inputs, f_l, sidx, Qs, Qdots, sc, K_Qdot[stage]):
+                finite = all_finite(sc.F) and all_finite(Qs) and all_finite(Qdots)
+                return SINGULAR if finite else NONFINITE
         for i in range(n):
             for a in range(d):
-                Qt[i, a] = Q[i, a] + h / 6.0 * (
-                    kq[0, i, a] + 2.0 * kq[1, i, a] + 2.0 * kq[2, i, a] + kq[3, i, a])
-                Qdt[i, a] = Qd[i, a] + h / 6.0 * (
-                    kv_[0, i, a] + 2.0 * kv_[1, i, a] + 2.0 * kv_[2, i, a] + kv_[3, i, a])
-        if not (_all_finite(Qt) and _all_finite(Qdt)):
+                Qs[i, a] = Q[i, a] + h / 6.0 * (
+                    K_Q[0, i, a] + 2.0 * K_Q[1, i, a] + 2.0 * K_Q[2, i, a] + K_Q[3, i, a])
+                Qdots[i, a] = Qdot[i, a] + h / 6.0 * (
+                    K_Qdot[0, i, a] + 2.0 * K_Qdot[1, i, a] + 2.0 * K_Qdot[2, i, a]
+                    + K_Qdot[3, i, a])
+        if not (all_finite(Qs) and all_finite(Qdots)):
             return NONFINITE
-        code = project_one(Qt, Qdt, parents, order, inv_m, lengths, Qe, Qed, S, lam, Z)
+        code = project_one(plant, Qs, Qdots, sc)
         if code != OK:
             return code
-        if not (_all_finite(Qt) and _all_finite(Qdt)):
+        if not (all_finite(Qs) and all_finite(Qdots)):
             return NONFINITE
-        Q[:] = Qt
-        Qd[:] = Qdt
+        Q[:] = Qs
+        Qdot[:] = Qdots
     return OK
 
 
+# -- batched entry points -------------------------------------------------------------------------
 @_jit
-def integrate(Q, Qd, h, n_steps, record_every, controlled, f_l, Rd, Rd_dot, Rd_ddot, kc, kv, W,
-              s, parents, order, m, inv_m, lengths, g, Q_rec, Qd_rec, F_rec, lam_rec, status):
-    """Batched :func:`integrate_one`: every per-system array has a leading axis of size B.
+def row(inputs, b):
+    """System b's :class:`~sar_gym.model.EdgeInputs` from a batched record."""
+    return EdgeInputs(inputs.mode, inputs.w[b], inputs.kc[b], inputs.kv[b], inputs.Rd[b],
+                      inputs.Rd_dot[b], inputs.Rd_ddot[b])
 
-    Q, Qd: (B, n, d), updated in place. f_l: (B, S, d); Rd, Rd_dot, Rd_ddot: (B, S, n-1, d) with
-    S = 2 n_steps + 1; kc, kv, s: (B, n-1); W: (B, n-1, d). Records: (B, R, ...). status: (B,).
-    """
+
+@_jit
+def integrate(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status):
+    """Batched :func:`integrate_one`: Q, Qdot (B, n, d) updated in place; ``inputs`` and
+    ``trace`` batched records; f_l (B, S, d); status (B,)."""
     work = np.empty(workspace_size(Q.shape[1], Q.shape[2]))
     for b in range(Q.shape[0]):
-        status[b] = integrate_one(
-            Q[b], Qd[b], h, n_steps, record_every, controlled, f_l[b], Rd[b], Rd_dot[b],
-            Rd_ddot[b], kc[b], kv[b], W[b], s[b], parents, order, m, inv_m, lengths, g,
-            Q_rec[b], Qd_rec[b], F_rec[b], lam_rec[b], work)
+        tr = Trace(trace.Q[b], trace.Qdot[b], trace.F[b], trace.lam[b])
+        status[b] = integrate_one(plant, ctrl, row(inputs, b), f_l[b], Q[b], Qdot[b], h, n_steps,
+                                  record_every, tr, work)
 
 
 @_jit
-def accelerations(Q, Qd, F, parents, order, inv_m, g, Qdd, lam, status):
-    """Batched :func:`accelerations_one`: Q, Qd, F, Qdd (B, n, d); lam (B, n-1)."""
+def accelerations(model, Q, Qdot, F, Qddot, lam, status):
+    """Batched Theorem 1: Q, Qdot, F, Qddot (B, n, d); lam (B, n-1); status (B,)."""
     B, n, d = Q.shape
-    Qe = np.empty((n - 1, d))
-    Qed = np.empty((n - 1, d))
-    S = np.empty(solver_size(n, d))
-    solver_init(parents, inv_m, S)
+    sc = scratch(np.empty(workspace_size(n, d)), n, d)
     for b in range(B):
-        ok = accelerations_one(Q[b], Qd[b], F[b], parents, order, inv_m, g, Qe, Qed, S, lam[b],
-                               Qdd[b])
+        ok = accelerations_one(model, Q[b], Qdot[b], F[b], sc, lam[b], Qddot[b])
         status[b] = OK if ok else SINGULAR
 
 
 @_jit
-def edge_inputs(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, W, s, lengths, U):
-    """Batched :func:`edge_inputs_one`: all arrays with a leading axis B; lengths (n-1,)."""
+def edge_inputs(inputs, Qe, Qe_dot, lengths, U):
+    """Batched :func:`edge_inputs_one` at stage sample 0: ``inputs`` batched; arrays (B, n-1, d)."""
     for b in range(Qe.shape[0]):
-        edge_inputs_one(Qe[b], Qed[b], Rd[b], Rd_dot[b], Rd_ddot[b], kc[b], kv[b], W[b], s[b],
-                        lengths, U[b])
+        edge_inputs_one(row(inputs, b), 0, Qe[b], Qe_dot[b], lengths, U[b])
 
 
 @_jit
-def recursive_forces(U, f_l, parents, order, m, g, F):
+def recursive_forces(model, U, f_l, F):
     """Batched :func:`recursive_forces_one`: U (B, n-1, d), f_l (B, d), F (B, n, d)."""
-    inv_m = 1.0 / m
     for b in range(U.shape[0]):
-        recursive_forces_one(U[b], f_l[b], parents, order, m, inv_m, g, F[b])
+        recursive_forces_one(model, U[b], f_l[b], F[b])

@@ -75,20 +75,14 @@ class Scenario:
 
 
 def nodes_from_edges(tree: Tree, Qe: Array, root: Array | None = None) -> Array:
-    """Node coordinates Q from edge coordinates Q_e and the root's position (inverse of D^T)."""
-    Qe = np.asarray(Qe, dtype=float)
-    Q = np.zeros((tree.n_nodes, Qe.shape[-1]))
-    if root is not None:
-        Q[0] = root
-    parents = tree.parents
-    for i in tree.order[1:]:
-        Q[i] = Q[parents[i]] + Qe[i - 1]
-    return Q
+    """Node coordinates Q from edge coordinates Q_e and the root's position (inverse of D^T);
+    the same as :meth:`Tree.nodes_from_edges`."""
+    return tree.nodes_from_edges(Qe, root)
 
 
 def _at_rest(tree: Tree, lengths: Array, angles: Array) -> tuple[Array, Array]:
     Qe = lengths[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
-    Q = nodes_from_edges(tree, Qe)
+    Q = tree.nodes_from_edges(Qe)
     return Q, np.zeros_like(Q)
 
 
@@ -137,7 +131,7 @@ def chain(n_links: int = 5, *, length: float = 0.1, mass: float = 0.1, leader_ma
     desired = EdgeAngleShape(ell, np.zeros(n_links), np.full(n_links, amplitude),
                              2 * np.pi * frequency, phase)
     Qe0, Qe_dot0, _ = desired(0.0)
-    Q0, Qdot0 = nodes_from_edges(tree, Qe0), nodes_from_edges(tree, Qe_dot0)
+    Q0, Qdot0 = tree.nodes_from_edges(Qe0), tree.nodes_from_edges(Qe_dot0)
     return Scenario(f"chain{n_links}", system, desired, SinusoidalForce([0.0, 0.0]), 10.0, 10.0,
                     Q0, Qdot0)
 

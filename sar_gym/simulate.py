@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import kernel
+from sar_gym.model import LAW, PASSIVE, Trace, edge_inputs
 from sar_gym.scenarios import Scenario
 
 __all__ = ["SimulationError", "Trajectory", "simulate", "stage_inputs"]
@@ -109,27 +110,22 @@ def simulate(
     f_l, Rd, Rd_dot, Rd_ddot = stage_inputs(scenario, 0.0, h, n_steps)
 
     Q = np.array(scenario.Q0, dtype=float)[None].copy()
-    Qd = np.array(scenario.Qdot0, dtype=float)[None].copy()
+    Qdot = np.array(scenario.Qdot0, dtype=float)[None].copy()
     R = n_samples + 1
-    Q_rec = np.full((1, R, n, d), np.nan)
-    Qd_rec = np.full((1, R, n, d), np.nan)
-    F_rec = np.full((1, R, n, d), np.nan)
-    lam_rec = np.full((1, R, ne), np.nan)
+    trace = Trace(*(np.full((1, R, n, d), np.nan) for _ in range(3)), np.full((1, R, ne), np.nan))
     status = np.zeros(1, dtype=np.int64)
-    gains = np.ones((1, ne))
-    kernel.integrate(
-        Q, Qd, h, n_steps, substeps, controlled, f_l[None], Rd[None], Rd_dot[None],
-        Rd_ddot[None], scenario.kc * gains, scenario.kv * gains, np.zeros((1, ne, d)),
-        np.zeros((1, ne)), system.tree.parents, system.tree.order, np.array(system.masses),
-        1.0 / system.masses, np.array(system.lengths), system.gravity,
-        Q_rec, Qd_rec, F_rec, lam_rec, status,
-    )
-    filled = int(np.sum(np.isfinite(lam_rec[0, :, 0])))
+    mode = LAW if controlled else PASSIVE
+    inputs = edge_inputs(mode, ne, d, kc=scenario.kc, kv=scenario.kv, Rd=Rd[None],
+                         Rd_dot=Rd_dot[None], Rd_ddot=Rd_ddot[None], batch=(1,))
+    model = system.model  # the controller compensates the true model here
+    kernel.integrate(model, model, inputs, f_l[None], Q, Qdot, h, n_steps, substeps, trace,
+                     status)
+    filled = int(np.sum(np.isfinite(trace.lam[0, :, 0])))
     every = 2 * substeps  # stage samples at the recorded times t_k = k dt
     if not controlled:
         f_l = np.zeros_like(f_l)  # a passive system feels no leader force
-    traj = _trajectory(scenario, dt, Q_rec[0, :filled], Qd_rec[0, :filled], F_rec[0, :filled],
-                       lam_rec[0, :filled], Rd[::every][:filled], f_l[::every][:filled])
+    traj = _trajectory(scenario, dt, *(X[0, :filled] for X in trace), Rd[::every][:filled],
+                       f_l[::every][:filled])
     if status[0] != kernel.OK:
         raise SimulationError(
             f"simulation of {scenario.name} failed at t = {traj.t[-1] if filled else 0.0:.4f} s: "
@@ -141,9 +137,8 @@ def simulate(
 
 def _trajectory(scenario: Scenario, dt: float, Q: Array, Qd: Array, F: Array, lam: Array,
                 Qe_desired: Array, f_l: Array) -> Trajectory:
-    parents = scenario.system.tree.parents
-    Qe = Q[:, 1:] - Q[:, parents[1:]]
-    Qe_dot = Qd[:, 1:] - Qd[:, parents[1:]]
+    tree = scenario.system.tree
+    Qe, Qe_dot = tree.edge_coordinates(Q), tree.edge_coordinates(Qd)
     return Trajectory(
         t=dt * np.arange(len(Q)), Q=Q, Qdot=Qd, Qe=Qe, Qe_dot=Qe_dot, Qe_desired=Qe_desired, F=F,
         lam=lam, edge_error=np.linalg.norm(Qe - Qe_desired, axis=-1), leader_force=f_l,

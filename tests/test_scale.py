@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 
 import sar_gym
 from sar_gym import kernel
-from sar_gym.scenarios import nodes_from_edges
 
 
 def random_state(system: sar_gym.SARSystem, rng: np.random.Generator):
@@ -20,8 +19,8 @@ def random_state(system: sar_gym.SARSystem, rng: np.random.Generator):
     rate = rng.normal(0.0, 2.0, ne)
     radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
     tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
-    Q = nodes_from_edges(system.tree, ell[:, None] * radial, rng.normal(size=2))
-    Qd = nodes_from_edges(system.tree, (ell * rate)[:, None] * tangent, rng.normal(size=2))
+    Q = system.tree.nodes_from_edges(ell[:, None] * radial, rng.normal(size=2))
+    Qd = system.tree.nodes_from_edges((ell * rate)[:, None] * tangent, rng.normal(size=2))
     return Q, Qd, rng.normal(size=Q.shape)
 
 
@@ -58,18 +57,19 @@ def test_tree_solver_equals_dense_closed_form(n_links, seed, shape):
 @pytest.mark.parametrize("n_links", [1, 2, 5, 10])
 def test_tree_path_equals_dense_path_on_small_trees(n_links):
     """Both solvers behind kernel.factor/solve agree where the dense one is used (<= 10 rods)."""
+    assert n_links <= kernel.DENSE_MAX_EDGES
     rng = np.random.default_rng(n_links)
     system = sar_gym.scenarios.random_tree(n_links, seed=n_links).system
     Q, Qd, F = random_state(system, rng)
     Qe, Qed = system.edge_coordinates(Q), system.edge_coordinates(Qd)
-    n, ne = system.n_nodes, system.n_edges
-    parents, order, inv_m = system.tree.parents, system.tree.order, 1.0 / system.masses
-    S = np.empty(n * 4 + ne + n * 2 + 4)
-    assert kernel.tree_factor(Qe, parents, order, inv_m, S)
+    n, ne, d = system.n_nodes, system.n_edges, system.dim
+    model = system.model
+    S = np.empty(kernel.solver_size(n, d))
+    assert kernel.tree_factor(model, Qe, S)
     G = F - system.masses[:, None] * system.G
     c = np.sum(Qed**2, axis=1)
-    lam, acc = np.empty(ne), np.empty((n, 2))
-    kernel.tree_solve(Qe, c, G, parents, order, S, lam, acc)
+    lam, acc = np.empty(ne), np.empty((n, d))
+    kernel.tree_solve(model, Qe, c, G, S, lam, acc)
     Qdd, lam_dense = system.accelerations(Q, Qd, F)  # the dense path at this size
     np.testing.assert_allclose(lam, lam_dense, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(acc, Qdd, rtol=1e-10, atol=1e-12)

@@ -1,0 +1,132 @@
+"""The records the kernel reads: a system's :class:`Model` and its :class:`EdgeInputs`.
+
+Both are immutable named tuples of arrays and scalars, so numba compiles against them and the
+kernel takes a whole record instead of a run of positional constants. A record is built once
+(:attr:`sar_gym.SARSystem.model`) and passed whole; the plant and the controller each take one, so a
+controller whose model differs from the plant's is one more argument, not a second copy of
+anything.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["LAW", "PASSIVE", "PROJECTED", "TANGENTIAL", "EdgeInputs", "Model", "Trace",
+           "edge_inputs"]
+
+Array = NDArray[np.float64]
+
+# How the edge inputs U are formed (EdgeInputs.mode); see kernel.edge_inputs_one.
+LAW, TANGENTIAL, PROJECTED, PASSIVE = 0, 1, 2, 3
+# Up to this many rods the kernel solves with a dense Cholesky of J (it keeps L_e in the model);
+# beyond it with the O(n) tree elimination. Measured: the dense path is 20-40% faster at 2-10 rods
+# and 3-4x slower at 40.
+DENSE_MAX_EDGES = 10
+
+
+class Model(NamedTuple):
+    """A SAR system as the kernel sees it (Sections II-III).
+
+    Attributes:
+        parents: (n,) int64, the tree: edge j = (parents[j+1], j+1), parents[0] = -1.
+        order: (n,) int64, a root-to-leaf order of the nodes.
+        m, inv_m: (n,) the masses m_i (M = diagM(m)) and 1/m_i (M^-1).
+        lengths: (n-1,) the rod lengths ℓ_j.
+        g: gravity, along -e_d.
+        dim: d.
+        L_e: (n-1, n-1) the node-weighted edge Laplacian D^T M^-1 D of Theorem 1 for trees of
+            at most DENSE_MAX_EDGES rods; (0, 0) beyond, where the kernel never forms it.
+    """
+
+    parents: NDArray[np.int64]
+    order: NDArray[np.int64]
+    m: Array
+    inv_m: Array
+    lengths: Array
+    g: float
+    dim: int
+    L_e: Array
+
+
+def make_model(parents: NDArray[np.int64], order: NDArray[np.int64], masses: Array,
+               lengths: Array, gravity: float, dim: int) -> Model:
+    """The record of a validated system (see :class:`sar_gym.SARSystem`, which calls this)."""
+    m = np.array(masses, dtype=np.float64)
+    inv_m = 1.0 / m
+    ne = m.size - 1
+    if ne <= DENSE_MAX_EDGES:
+        D = np.zeros((ne + 1, ne))
+        D[np.arange(1, ne + 1), np.arange(ne)] = 1.0
+        D[np.asarray(parents)[1:], np.arange(ne)] = -1.0
+        L_e = D.T @ (D * inv_m[:, None])
+    else:
+        L_e = np.zeros((0, 0))
+    arrays = [np.array(parents, dtype=np.int64), np.array(order, dtype=np.int64), m, inv_m,
+              np.array(lengths, dtype=np.float64), np.ascontiguousarray(L_e)]
+    p, o, m, inv_m, ell, L_e = arrays
+    return Model(p, o, m, inv_m, ell, float(gravity), int(dim), L_e)
+
+
+class EdgeInputs(NamedTuple):
+    """The edge inputs U of Section IV, per rod j (kernel.edge_inputs_one applies them):
+
+    | mode | u_j |
+    |---|---|
+    | LAW | P_j(−k_c e_c,j − k_v e_v,j + r̈_ej,d), eq. (proposed_future_control) |
+    | TANGENTIAL | w_j0 n̂_j, n̂_j = r_ej turned +90° over ℓ_j (planar) |
+    | PROJECTED | P_j w_j |
+    | PASSIVE | no force at all: F = 0 (gravity uncompensated) |
+
+    In every mode but PASSIVE, u_j ⊥ r_ej exactly (Proposition 1) and F follows the force
+    structure of eq. (proposed_controller).
+
+    Attributes:
+        mode: LAW, TANGENTIAL, PROJECTED or PASSIVE.
+        w: (n-1, k) the agent's inputs (k = 1 tangential, d projected), m/s².
+        kc, kv: (n-1,) the gains k_c, k_v (LAW).
+        Rd, Rd_dot, Rd_ddot: (S, n-1, d) Q_e,d and its derivatives at the RK4 stage samples
+            (LAW; see kernel.integrate_one).
+
+    A batch of systems uses the same record with a leading axis on every array.
+    """
+
+    mode: int
+    w: Array
+    kc: Array
+    kv: Array
+    Rd: Array
+    Rd_dot: Array
+    Rd_ddot: Array
+
+
+def edge_inputs(mode: int, n_edges: int, dim: int, *, w: Array | None = None,
+                kc: Array | float = 0.0, kv: Array | float = 0.0, Rd: Array | None = None,
+                Rd_dot: Array | None = None, Rd_ddot: Array | None = None,
+                batch: tuple[int, ...] = ()) -> EdgeInputs:
+    """An :class:`EdgeInputs` with every unused array present (as zeros) and contiguous, so that
+    every mode compiles to one type."""
+    k = dim if mode == PROJECTED else 1
+    zeros_t = np.zeros((*batch, 1, n_edges, dim))
+
+    def arr(x, shape):
+        out = np.zeros(shape) if x is None else np.asarray(x, dtype=np.float64)
+        return np.ascontiguousarray(np.broadcast_to(out, shape) if out.ndim < len(shape) else out)
+
+    Rd = zeros_t if Rd is None else np.ascontiguousarray(Rd, dtype=np.float64)
+    return EdgeInputs(int(mode), arr(w, (*batch, n_edges, k)), arr(kc, (*batch, n_edges)),
+                      arr(kv, (*batch, n_edges)), Rd,
+                      zeros_t if Rd_dot is None else np.ascontiguousarray(Rd_dot, np.float64),
+                      zeros_t if Rd_ddot is None else np.ascontiguousarray(Rd_ddot, np.float64))
+
+
+class Trace(NamedTuple):
+    """Where kernel.integrate_one records the run: every ``record_every`` steps and at the end,
+    row r of each array. Q, Qdot, F: (R, n, d); lam: (R, n-1)."""
+
+    Q: Array
+    Qdot: Array
+    F: Array
+    lam: Array
