@@ -1,6 +1,6 @@
 """Independent re-implementation of "the way the paper's authors simulate it".
 
-This module is a deliberately plain baseline used by ``bench_simulate.py``: a
+This module is a deliberately plain baseline used by ``benchmarks/simulate.py``: a
 numpy right-hand side written line by line from the equations of the paper
 (Sections III-V), integrated with ``scipy.integrate.solve_ivp`` (DOP853,
 ``rtol = atol = 1e-10``).  It shares no numerical code with ``sar_gym``; only

@@ -20,9 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from sar_gym import scenarios
+from sar_gym.reference import TIMES as TABLE_TIMES
 from sar_gym.simulate import Trajectory, simulate
-
-TABLE_TIMES = (1.0, 3.0, 6.0)
 
 
 def error_table(trajs: list[Trajectory], times: tuple[float, ...] = TABLE_TIMES) -> str:
@@ -72,12 +71,9 @@ def plot_frames(
     for ax, t in zip(axes, times, strict=True):
         k = tr.at(t)
         Q = tr.Q[k]
-        Qd = np.zeros_like(Q)
-        Qd[0] = Q[0]
-        for i in tree.order[1:]:
-            Qd[i] = Qd[tree.parents[i]] + tr.Qe_desired[k, i - 1]
+        Q_desired = tree.nodes_from_edges(tr.Qe_desired[k], root=Q[0])
         for tail, head in tree.edges:
-            ax.plot(*Qd[[tail, head]].T, color="0.7", ls="--", lw=1.5)
+            ax.plot(*Q_desired[[tail, head]].T, color="0.7", ls="--", lw=1.5)
             ax.plot(*Q[[tail, head]].T, color="black", lw=2.0)
         ax.scatter(*Q[1:].T, s=40, color="tab:blue", zorder=3)
         ax.scatter(*Q[0], s=80, facecolor="white", edgecolor="red", lw=2, zorder=4)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from sar_gym import reproduce
+from sar_gym import reference, reproduce
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -22,17 +22,11 @@ FIGURES = [
     "frames_two_link.png", "frames_five_link.png",
     "multipliers_two_link.png", "multipliers_five_link.png",
 ]
-# (scenario, row label) -> values at t = 1, 3, 6 s (edge errors |r_ej - r_ej,d|; root height y)
-EXPECTED = {
-    ("two_link", "1"): (0.07259, 0.00823, 0.00028),
-    ("two_link", "2"): (0.07259, 0.00823, 0.00028),
-    ("five_link", "1"): (0.17336, 0.02245, 7.0e-05),
-    ("five_link", "2"): (0.17336, 0.02245, 7.0e-05),
-    ("five_link", "3"): (0.0, 0.0, 0.0),
-    ("five_link", "4"): (0.17914, 0.02742, 0.00318),
-    ("five_link", "5"): (0.17914, 0.02742, 0.00318),
-}
-ROOT_Y = {("five_link", 2): 0.78767, ("two_link", 0): 0.13267}  # (scenario, time index) -> y
+# (scenario, row label) -> edge errors |r_ej - r_ej,d| at t = 1, 3, 6 s (sar_gym.reference)
+EXPECTED = {(name, str(j)): values for name, edges in reference.EDGE_ERRORS.items()
+            for j, values in edges.items()}
+# (scenario, time index) -> root height y
+ROOT_Y = {(name, reference.TIMES.index(t)): y for (name, t), y in reference.ROOT_Y.items()}
 
 
 def parse_table(text: str) -> dict[tuple[str, str], list[float]]:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import sar_gym
-from sar_gym import control, scenarios, simulate, trajectories
+from sar_gym import control, reference, scenarios, simulate, trajectories
 from sar_gym.scenarios import nodes_from_edges
 
 E2 = np.array([0.0, 1.0])
@@ -27,11 +27,9 @@ def paper_run(name: str) -> sar_gym.Trajectory:
 # --------------------------------------------------------------------------------------------
 # reproduction table (Section V)
 # --------------------------------------------------------------------------------------------
-TABLE = [  # (scenario, edges (1-based), |r_ej - r_ej,d| at t = 1, 3, 6 s)
-    ("five_link", (1, 2), (0.17336, 0.02245, 7.0e-05)),
-    ("five_link", (3,), (0.0, 0.0, 0.0)),
-    ("five_link", (4, 5), (0.17914, 0.02742, 0.00318)),
-    ("two_link", (1, 2), (0.07259, 0.00823, 0.00028)),
+TABLE = [  # (scenario, edges (1-based), |r_ej - r_ej,d| at reference.TIMES), from sar_gym.reference
+    (name, (j,), values) for name, edges in reference.EDGE_ERRORS.items()
+    for j, values in edges.items()
 ]
 
 
@@ -40,15 +38,15 @@ def test_reproduction_table_edge_errors(name, edges, expected):
     """||r_ej - r_ej,d|| at t = 1, 3, 6 s of the Section V-A / V-B runs (Fig. 2c, 3c) match the
     reference table to 1e-4."""
     tr = paper_run(name)
-    for t, value in zip((1.0, 3.0, 6.0), expected, strict=True):
+    for t, value in zip(reference.TIMES, expected, strict=True):
         k = tr.at(t)
         assert tr.t[k] == pytest.approx(t, abs=1e-12)
         for j in edges:
             assert abs(tr.edge_error[k, j - 1] - value) <= 1e-4, (name, j, t)
 
 
-@pytest.mark.parametrize(("name", "t", "y"), [("five_link", 6.0, 0.78767),
-                                               ("two_link", 1.0, 0.13267)])
+@pytest.mark.parametrize(("name", "t", "y"),
+                         [(name, t, y) for (name, t), y in reference.ROOT_Y.items()])
 def test_reproduction_table_root_height(name, t, y):
     """The leader's height y(t) driven by f_l(t) (Section V) matches the reference to 1e-4."""
     tr = paper_run(name)
