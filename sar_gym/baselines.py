@@ -15,7 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import kernel
-from sar_gym.envs.core import OBS_PER_EDGE, PROJECTED
+from sar_gym.envs.spec import SARSpec
+from sar_gym.model import LAW, edge_inputs
 
 __all__ = ["DecentralizedController"]
 
@@ -24,8 +25,8 @@ class DecentralizedController:
     """Section IV's leader-follower law as a stable-baselines3-style policy.
 
     Args:
-        env: a sar_gym env (single or vector, wrapped or not), used only for its constants: the
-            rod lengths, ``u_max``, the action mode and the scenario's gains.
+        env: a sar_gym env (single or vector, wrapped or not; or its ``SARSpec``), used only for
+            its constants: the rod lengths, ``u_max``, the action mode and the scenario's gains.
         kc, kv: the gains k_c and k_v (scalars or one per rod); the scenario's (the paper's 10 and
             10 on TwoLink and FiveLink) by default.
 
@@ -35,35 +36,46 @@ class DecentralizedController:
 
     def __init__(self, env: Any, kc: float | NDArray | None = None,
                  kv: float | NDArray | None = None) -> None:
-        config = getattr(env.unwrapped, "config", None)
-        if config is None:
+        spec = env if isinstance(env, SARSpec) else getattr(
+            getattr(env, "unwrapped", env), "sar_spec", None)
+        if spec is None:
             raise ValueError(f"expected a sar_gym environment, got {env!r}")
-        sc = config.scenario
-        self.config = config
-        self.lengths = np.array(sc.system.lengths)
-        self.n_edges = self.lengths.size
-        self.u_max = config.u_max
-        self.projected = config.action_mode == PROJECTED
-        self.kc = np.broadcast_to(np.asarray(sc.kc if kc is None else kc, dtype=float),
-                                  (self.n_edges,)).copy()
-        self.kv = np.broadcast_to(np.asarray(sc.kv if kv is None else kv, dtype=float),
-                                  (self.n_edges,)).copy()
-        if not (np.all(np.isfinite(self.kc)) and np.all(np.isfinite(self.kv))):
-            raise ValueError("kc and kv must be finite")
-        self.observation_size = OBS_PER_EDGE * self.n_edges
+        self.spec: SARSpec = spec
+        self.lengths = np.array(spec.lengths)
+        self.n_edges = spec.n_edges
+        self.u_max = spec.u_max
+        self.projected = spec.action_mode == "projected"
+        self.kc = self._gain("kc", spec.kc if kc is None else kc)
+        self.kv = self._gain("kv", spec.kv if kv is None else kv)
+        self.observation_size = spec.obs.size
+
+    def _gain(self, name: str, k: Any) -> NDArray:
+        try:
+            g = np.broadcast_to(np.asarray(k, dtype=float), (self.n_edges,)).copy()
+        except ValueError:
+            raise ValueError(f"{name} must be a scalar or have shape ({self.n_edges},), "
+                             f"got {k!r}") from None
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"{name} must be finite, got {k!r}")
+        return g
 
     def edge_inputs(self, obs: NDArray) -> NDArray:
-        """U, (B, n-1, 2), from a batch of observations (B, 10(n-1))."""
-        o = np.asarray(obs, dtype=float).reshape(-1, self.n_edges, OBS_PER_EDGE)
+        """U, (B, n-1, d), from a batch of observations (B, obs size)."""
+        layout = self.spec.obs
+        o = layout.rods(np.asarray(obs, dtype=float).reshape(-1, layout.size))
         ell = self.lengths[:, None]
         B = o.shape[0]
-        Qe, Qed, Rd, Rd_dot, Rd_ddot = (np.ascontiguousarray(o[..., k:k + 2] * ell)
-                                        for k in range(0, OBS_PER_EDGE, 2))
-        U = np.empty((B, self.n_edges, 2))
-        kc = np.ascontiguousarray(np.broadcast_to(self.kc, (B, self.n_edges)))
-        kv = np.ascontiguousarray(np.broadcast_to(self.kv, (B, self.n_edges)))
-        kernel.edge_inputs(Qe, Qed, Rd, Rd_dot, Rd_ddot, kc, kv, np.zeros_like(Qe),
-                           np.zeros((B, self.n_edges)), self.lengths, U)
+        Qe, Qe_dot, Rd, Rd_dot, Rd_ddot = (
+            np.ascontiguousarray(o[..., layout.slice(name)] * ell)
+            for name in ("direction", "rate", "desired_direction", "desired_rate",
+                         "desired_acceleration"))
+        inputs = edge_inputs(LAW, self.n_edges, layout.dim,
+                             kc=np.broadcast_to(self.kc, (B, self.n_edges)),
+                             kv=np.broadcast_to(self.kv, (B, self.n_edges)),
+                             Rd=Rd[:, None], Rd_dot=Rd_dot[:, None], Rd_ddot=Rd_ddot[:, None],
+                             batch=(B,))
+        U = np.empty((B, self.n_edges, layout.dim))
+        kernel.edge_inputs(inputs, Qe, Qe_dot, self.lengths, U)
         return U
 
     def actions(self, obs: NDArray) -> NDArray[np.float32]:
@@ -73,7 +85,8 @@ class DecentralizedController:
         if self.projected:
             a = U.reshape(U.shape[0], -1)
         else:
-            direction = np.asarray(obs, dtype=float).reshape(-1, self.n_edges, OBS_PER_EDGE)
+            direction = self.spec.obs.field(
+                np.asarray(obs, dtype=float).reshape(-1, self.observation_size), "direction")
             n_hat = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # r_ej/l_j, +90°
             a = np.sum(U * n_hat, axis=-1)
         return np.clip(a / self.u_max, -1.0, 1.0).astype(np.float32)

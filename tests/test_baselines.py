@@ -143,11 +143,10 @@ def test_constructor_validation():
 def test_matches_paper_law_in_numpy(env_id, mode, u_max):
     """The actions equal the paper's law computed here from obs x l_j, then clipped."""
     env = gym.make(env_id, action_mode=mode, u_max=u_max)
-    cfg = env.unwrapped.config
+    spec = env.unwrapped.sar_spec
     ctrl = DecentralizedController(env)
     obs = rollout_observations(env, 80, seed=3)
-    expected = paper_law(obs, cfg.scenario.system.lengths, cfg.scenario.kc, cfg.scenario.kv,
-                         cfg.u_max, mode == "projected")
+    expected = paper_law(obs, spec.lengths, spec.kc, spec.kv, spec.u_max, mode == "projected")
     actions, _ = ctrl.predict(obs)
     np.testing.assert_allclose(actions, expected, atol=2e-5, rtol=0)
     if u_max == 0.5:  # a small u_max saturates: the clipping is exercised
@@ -158,8 +157,8 @@ def test_matches_paper_law_in_numpy(env_id, mode, u_max):
 def test_custom_gains_change_actions(env_id):
     """kc/kv (scalar or per rod) enter the law; they change the actions from the defaults'."""
     env = gym.make(env_id)
-    cfg = env.unwrapped.config
-    ne, ell = cfg.scenario.system.n_edges, cfg.scenario.system.lengths
+    spec = env.unwrapped.sar_spec
+    ne, ell = spec.n_edges, spec.lengths
     obs = rollout_observations(env, 40, seed=4)
     default = DecentralizedController(env).predict(obs)[0]
     explicit = DecentralizedController(env, kc=10.0, kv=10.0).predict(obs)[0]
@@ -168,7 +167,7 @@ def test_custom_gains_change_actions(env_id):
     for kc, kv in ((4.0, 10.0), (10.0, 3.0), (per_rod_kc, 1.0)):
         a = DecentralizedController(env, kc=kc, kv=kv).predict(obs)[0]
         assert np.abs(a - default).max() > 1e-3
-        np.testing.assert_allclose(a, paper_law(obs, ell, kc, kv, cfg.u_max, False), atol=2e-5)
+        np.testing.assert_allclose(a, paper_law(obs, ell, kc, kv, spec.u_max, False), atol=2e-5)
 
 
 # -- closed loop against the simulator -------------------------------------------------------------

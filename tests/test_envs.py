@@ -45,15 +45,14 @@ def angles(Q: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return np.arctan2(r[:, 1], r[:, 0])
 
 
-def snapshot(env: gym.Env) -> tuple[np.ndarray, ...]:
-    """A copy of the batch state (Q, Q̇, t) of an env."""
-    b = env.unwrapped._batch
-    return b.Q.copy(), b.Qd.copy(), b.t.copy()
+def snapshot(env: gym.Env) -> tuple[np.ndarray, np.ndarray, float]:
+    """A copy of the env's state (Q, Q̇, t), through the public ``env.unwrapped.state``."""
+    return tuple(env.unwrapped.state)
 
 
-def restore(env: gym.Env, state: tuple[np.ndarray, ...]) -> None:
-    b = env.unwrapped._batch
-    b.Q[:], b.Qd[:], b.t[:] = state
+def restore(env: gym.Env, state: tuple[np.ndarray, np.ndarray, float]) -> None:
+    """Put the env back at a :func:`snapshot` (``env.unwrapped.set_state``)."""
+    env.unwrapped.set_state(*state)
 
 
 def random_actions(env: gym.Env, steps: int, seed: int, scale: float = 1.0) -> np.ndarray:
@@ -108,7 +107,7 @@ def test_render_fps_follows_dt(dt, fps):
 
 
 def test_truncates_at_500_steps():
-    """gym.make's TimeLimit truncates exactly at step 500, i.e. t = 10 s, without terminating."""
+    """The env truncates itself exactly at step 500, i.e. t = 10 s, without terminating."""
     env = gym.make("sar_gym/TwoLink-v0", initial_state="paper")
     env.reset(seed=0)
     zero = np.zeros(env.action_space.shape, dtype=np.float32)
@@ -189,12 +188,20 @@ def test_observation_layout(env_id):
     sc = SCENARIOS[env_id]()
     parents, ell = sc.system.tree.parents, sc.system.lengths
     env = gym.make(env_id)
+    layout = env.unwrapped.sar_spec.obs
+    assert layout.per_rod == 10 and layout.size == 10 * sc.system.n_edges
     obs, info = env.reset(seed=4)
     actions = random_actions(env, 25, seed=6)
     for k in range(len(actions) + 1):
         o = obs.reshape(sc.system.n_edges, 10).astype(float)
+        for name, cols in (("direction", o[:, 0:2]), ("rate", o[:, 2:4]),
+                           ("desired_direction", o[:, 4:6]), ("desired_rate", o[:, 6:8]),
+                           ("desired_acceleration", o[:, 8:10])):
+            np.testing.assert_array_equal(layout.field(obs, name), cols, err_msg=name)
         Q = info["node_positions"]
-        Qd = env.unwrapped._batch.Qd[0]
+        Qd = env.unwrapped.state.Qdot
+        np.testing.assert_array_equal(Q, env.unwrapped.state.Q)
+        np.testing.assert_array_equal(obs, env.unwrapped.observation())
         np.testing.assert_allclose(o[:, 0:2], edges(Q, parents) / ell[:, None], atol=1e-6)
         np.testing.assert_allclose(o[:, 2:4], edges(Qd, parents) / ell[:, None], atol=1e-5)
         Rd, Rd_dot, Rd_ddot = sc.desired(info["t"])
@@ -231,7 +238,8 @@ def test_never_nonfinite_under_any_action(env_id):
     """Random, huge and stiff-input actions never give NaN/inf in obs, reward or info."""
     values = np.array([-1e300, -1e6, -5.0, -1.0, -0.3, 0.0, 0.3, 1.0, 5.0, 1e6, 1e300])
     reasons = set()
-    for kwargs in ({}, {"u_max": 1e3, "omega_max": 1e9}, {"u_max": 1e5, "leader_force": "random"}):
+    # omega_max=1e6 is the largest allowed (tasks.OMEGA_MAX_LIMIT): practically no speed limit
+    for kwargs in ({}, {"u_max": 1e3, "omega_max": 1e6}, {"u_max": 1e5, "leader_force": "random"}):
         env = gym.make(env_id, **kwargs)
         env.reset(seed=1)
         rng = np.random.default_rng(2)
@@ -307,7 +315,7 @@ def test_reward_is_weighted_sum_of_terms(env_id, weights):
         _, reward, _, _, info = env.step(a)
         Rd, Rd_dot, _ = sc.desired(info["t"])
         r = edges(info["node_positions"], parents)
-        rdot = edges(env.unwrapped._batch.Qd[0], parents)
+        rdot = edges(env.unwrapped.state.Qdot, parents)
         tracking = np.sum(((r - Rd) / ell[:, None]) ** 2)
         velocity = np.sum(((rdot - Rd_dot) / ell[:, None]) ** 2)
         effort = np.sum(np.clip(a, -1, 1) ** 2)
@@ -324,9 +332,9 @@ def test_perfect_idle_tracking_scores_zero(env_id):
     """Placed at rest on a constant desired shape, the zero action scores ~0 for a whole episode."""
     env = gym.make(env_id)
     env.reset(seed=0)
-    sc = env.unwrapped.config.scenario
-    Q = scenarios.nodes_from_edges(sc.system.tree, sc.desired(0.0)[0])
-    env.unwrapped._batch.set_state(0, Q, np.zeros_like(Q), 0.0)
+    sc = SCENARIOS[env_id]()
+    Q = sc.system.tree.nodes_from_edges(sc.desired(0.0)[0])
+    env.unwrapped.set_state(Q, np.zeros_like(Q), 0.0)
     rewards = [env.step(np.zeros(env.action_space.shape))[1] for _ in range(500)]
     assert max(abs(r) for r in rewards) < 1e-12
 
@@ -335,35 +343,40 @@ def test_perfect_idle_tracking_scores_zero(env_id):
                                                ("sar_gym/FiveLink-v0", 6.0)])
 def test_default_u_max(env_id, u_max):
     """u_max defaults to 2 k_c max_j l_j (TwoLink 2.0, FiveLink 6.0) and can be overridden."""
-    assert gym.make(env_id).unwrapped.config.u_max == pytest.approx(u_max)
-    assert gym.make(env_id, u_max=1.5).unwrapped.config.u_max == 1.5
+    assert gym.make(env_id).unwrapped.sar_spec.u_max == pytest.approx(u_max)
+    assert gym.make(env_id, u_max=1.5).unwrapped.sar_spec.u_max == 1.5
 
 
 # -- Proposition 1 and the force structure ---------------------------------------------------------
 @pytest.mark.parametrize("mode", ["tangential", "projected"])
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_proposition1_multipliers_do_not_depend_on_action(env_id, mode):
-    """Proposition 1: from one state, two actions give different F but the same start lambda."""
+    """Proposition 1: from one state, two actions give different F but lambda does not depend on
+    the agent's input: the env's lambda is Theorem 1's under F and under F without M H^T U."""
     env = gym.make(env_id, action_mode=mode, leader_force="random")
     env.reset(seed=7)
     for a in random_actions(env, 5, seed=8):
         env.step(a)
-    batch = env.unwrapped._batch
     state = snapshot(env)
-    m, g = env.unwrapped.system.masses, env.unwrapped.system.gravity
+    system = env.unwrapped.system
+    m, g = system.masses, system.gravity
     results = []
     for a in (np.full(env.action_space.shape, 0.8), -np.linspace(-1, 1, env.action_space.shape[0])):
         restore(env, state)
         _, _, terminated, _, info = env.step(a)
         assert not terminated
-        results.append((batch.lam[0, 0].copy(), batch.F[0, 0].copy(), info))
-    (lam1, F1, info1), (lam2, F2, info2) = results
-    np.testing.assert_allclose(lam1, lam2, rtol=1e-12, atol=1e-13)
-    assert np.abs(F1 - F2).max() > 0.1  # the actions did change the forces
+        Q, Qd, F = info["node_positions"], env.unwrapped.state.Qdot, info["forces"]
+        F_idle = m[:, None] * (info["leader_force"] / m[0] + g * E2)  # the same law with U = 0
+        lam_F, lam_idle = system.multipliers(Q, Qd, F), system.multipliers(Q, Qd, F_idle)
+        np.testing.assert_allclose(info["multipliers"], lam_F, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(lam_F, lam_idle, rtol=1e-12, atol=1e-13)
+        assert np.abs(F - F_idle).max() > 0.1  # the action did change the forces
+        # the leader gets no agent input: f_1 = f_l(t) + m_1 g e_2
+        np.testing.assert_allclose(F[0], info["leader_force"] + m[0] * g * E2, atol=1e-12)
+        results.append(info)
+    info1, info2 = results
+    assert np.abs(info1["forces"] - info2["forces"]).max() > 0.1
     assert not np.allclose(info1["node_positions"], info2["node_positions"])
-    for F in (F1, F2):  # the leader gets no agent input: f_1 = f_l(t) + m_1 g e_2
-        f_l = env.unwrapped._batch.leader_force_at(0, float(state[2][0]))
-        np.testing.assert_allclose(F[0], f_l + m[0] * g * E2, atol=1e-12)
 
 
 @pytest.mark.parametrize("leader_force", ["paper", "random", "none", "callable"])
@@ -391,7 +404,7 @@ def test_forces_follow_leader_follower_law(env_id):
     system = env.unwrapped.system
     parents, order = system.tree.parents, system.tree.order
     m, g, ell = system.masses, system.gravity, system.lengths
-    u_max = env.unwrapped.config.u_max
+    u_max = env.unwrapped.sar_spec.u_max
     env.reset(seed=0)
     for a in random_actions(env, 10, seed=2, scale=1.5):
         _, _, _, _, info = env.step(a)
@@ -457,7 +470,7 @@ def test_projected_radial_component_is_removed_while_moving():
     for a in random_actions(env, 3, seed=4):
         env.step(a)
     state = snapshot(env)
-    r = edges(state[0][0], env.unwrapped.system.tree.parents)
+    r = edges(state[0], env.unwrapped.system.tree.parents)
     r_hat = r / np.linalg.norm(r, axis=-1, keepdims=True)
     n_hat = np.stack([-r_hat[:, 1], r_hat[:, 0]], axis=-1)
     base = 0.4 * n_hat
@@ -489,13 +502,12 @@ def test_nonfinite_action_raises_and_leaves_state(bad_value):
         e.reset(seed=21)
         for a in actions[:3]:
             e.step(a)
-    b = env.unwrapped._batch
-    before = (b.Q.copy(), b.Qd.copy(), b.t.copy(), b.obs.copy(), b.stat.copy(), b.F.copy())
+    before = (*env.unwrapped.state, env.unwrapped.observation())
     bad = actions[3].copy()
     bad[2] = bad_value
     with pytest.raises(ValueError, match="finite"):
         env.unwrapped.step(bad)
-    after = (b.Q, b.Qd, b.t, b.obs, b.stat, b.F)
+    after = (*env.unwrapped.state, env.unwrapped.observation())
     for x, y in zip(before, after, strict=True):
         np.testing.assert_array_equal(x, y)
     for a in actions[3:]:
@@ -579,11 +591,17 @@ def test_leader_force_callable_is_used():
 
 
 def test_leader_force_callable_bad_shape_raises():
-    """A callable that does not return a finite (2,) array raises ValueError at step."""
+    """A callable that does not return a finite (2,) array raises ValueError (at reset already,
+    with the same message as at step)."""
     env = gym.make("sar_gym/FiveLink-v0", leader_force=lambda t: np.zeros(3))
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match="leader_force"):
-        env.step(np.zeros(5))
+    with pytest.raises(ValueError, match=r"leader_force\(t\) must return a finite real array"):
+        env.reset(seed=0)
+    # one that goes bad later raises at that step
+    late = gym.make("sar_gym/FiveLink-v0", leader_force=lambda t: np.zeros(2 if t < 0.03 else 3))
+    late.reset(seed=0)
+    late.step(np.zeros(5))  # its RK4 stages span t = 0 .. 0.02
+    with pytest.raises(ValueError, match=r"leader_force\(t\) must return a finite real array"):
+        late.step(np.zeros(5))
 
 
 # -- argument validation ---------------------------------------------------------------------------
@@ -609,7 +627,7 @@ def test_leader_force_callable_bad_shape_raises():
     ({"substeps": 1.5}, "substeps"),
     ({"omega_max": 0.0}, "omega_max"),
     ({"render_mode": "ascii"}, "render_mode"),
-    ({"task": "six_link"}, "unknown task"),
+    ({"task": "six_link"}, "task must be one of"),
     ({"n_links": 3}, "takes no n_links"),
     ({"tree_seed": 1}, "takes no n_links"),
 ])
@@ -754,3 +772,36 @@ def test_random_tree_seed_changes_tree():
                                   scenarios.random_tree(5, 3).system.lengths)
     assert not np.array_equal(env.unwrapped.system.lengths,
                               gym.make("sar_gym/RandomTree-v0").unwrapped.system.lengths)
+
+
+# -- public state ----------------------------------------------------------------------------------
+def test_state_and_set_state_round_trip():
+    """env.unwrapped.state read from one env and set on another continues identically; set_state
+    refuses a wrong shape, a non-finite value, a state off the rods, and a bad t."""
+    a, b = gym.make("sar_gym/FiveLink-v0"), gym.make("sar_gym/FiveLink-v0")
+    a.reset(seed=0)
+    b.reset(seed=1)
+    for act in random_actions(a, 3, seed=0):
+        a.step(act)
+    state = a.unwrapped.state
+    assert state.t == pytest.approx(0.06) and isinstance(state.t, float)
+    state.Q[:] = 0.0  # a copy: the env is untouched
+    state = a.unwrapped.state
+    assert np.any(state.Q != 0.0)
+    b.unwrapped.set_state(*state)
+    np.testing.assert_array_equal(b.unwrapped.observation(), a.unwrapped.observation())
+    for act in random_actions(a, 5, seed=1):
+        (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) = a.step(act), b.step(act)
+        np.testing.assert_array_equal(o1, o2)
+        assert (r1, te1, tr1) == (r2, te2, tr2)
+        assert_info_equal(i1, i2)
+    Q, Qd, _ = b.unwrapped.state
+    with pytest.raises(ValueError, match="shape"):
+        b.unwrapped.set_state(Q[:-1], Qd[:-1])
+    with pytest.raises(ValueError, match="finite"):
+        b.unwrapped.set_state(Q, np.full_like(Qd, np.nan))
+    with pytest.raises(ValueError, match="rod constraints"):
+        b.unwrapped.set_state(2.0 * Q, Qd)
+    with pytest.raises(ValueError, match="t must be"):
+        b.unwrapped.set_state(Q, Qd, float("inf"))
+    np.testing.assert_array_equal(b.unwrapped.state.Q, Q)  # a refused state changes nothing

@@ -143,9 +143,11 @@ def test_ghost_is_optional_and_drawn(renderer: SARRenderer) -> None:
     ghost = renderer.render(Q0, Qd)
     assert none is not None and same is not None and ghost is not None
     assert np.any(none != ghost)
-    # The ghost of the desired edge 0 sits where no rod is.
-    tip = renderer._to_screen(Q0[0] + Qd[0], renderer._center(Q0))
-    x, y = round(tip[0]), round(tip[1])
+    # The ghost of the desired edge 0 sits where no rod is. The view follows the leader: Q0[0]
+    # is at the screen centre, y points down, renderer.scale pixels per metre.
+    width, height = renderer.screen_size
+    x = round(width / 2 + Qd[0, 0] * renderer.scale)
+    y = round(height / 2 - Qd[0, 1] * renderer.scale)
     assert np.any(ghost[y, x] != none[y, x])
 
 
@@ -178,8 +180,33 @@ def test_bad_inputs_are_rejected(renderer: SARRenderer) -> None:
         SARRenderer(PARENTS, LENGTHS, "ansi", 50)
     with pytest.raises(ValueError):
         SARRenderer(PARENTS, LENGTHS[:-1], "rgb_array", 50)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="cycle"):
         SARRenderer([-1, 2, 1], [0.3, 0.3], "rgb_array", 50)  # cycle 1 <-> 2
+
+
+def test_takes_a_tree_and_a_bad_tree_raises_the_trees_error() -> None:
+    """SARRenderer takes a Tree (or parents, which must form one: the Tree's ValueError)."""
+    from sar_gym import Tree
+
+    tree = Tree(PARENTS)
+    r = SARRenderer(tree, LENGTHS, "rgb_array", 50)
+    try:
+        assert r.tree is tree
+        np.testing.assert_array_equal(r.parents, PARENTS)
+        from_tree = r.render(Q0, QE, F0)
+    finally:
+        r.close()
+    r = make()
+    try:
+        np.testing.assert_array_equal(from_tree, r.render(Q0, QE, F0))
+    finally:
+        r.close()
+    for bad in ([-1, 2, 1], [0, 0, 1], [-1, 5]):
+        with pytest.raises(ValueError) as from_tree_error:
+            Tree(bad)
+        with pytest.raises(ValueError) as from_renderer_error:
+            SARRenderer(bad, np.full(len(bad) - 1, 0.3), "rgb_array", 50)
+        assert str(from_renderer_error.value) == str(from_tree_error.value)
 
 
 def test_parents_need_not_be_sorted() -> None:

@@ -18,7 +18,6 @@ from gymnasium.vector import AutoresetMode
 
 from sar_gym import scenarios
 from sar_gym.envs import SARVectorEnv, SB3VecEnv
-from sar_gym.envs import core as envcore
 
 FIVE = "sar_gym/FiveLink-v0"
 N = 4
@@ -193,14 +192,23 @@ def test_parallel_equals_serial_bitwise():
 
 
 def test_default_parallelism_by_size():
-    """By default 64 sub-envs step in parallel (numba prange) and 4 serially."""
-    big = gym.make_vec(FIVE, num_envs=64, vectorization_mode="vector_entry_point")
-    small = gym.make_vec(FIVE, num_envs=4, vectorization_mode="vector_entry_point")
-    assert big.unwrapped._core.batch._step is envcore._step_parallel
-    assert small.unwrapped._core.batch._step is envcore._step_serial
-    obs, _ = big.reset(seed=0)
-    obs, rew, *_ = big.step(np.zeros((64, 5)))
-    assert obs.shape == (64, 50) and rew.shape == (64,) and np.all(np.isfinite(obs))
+    """By default 64 sub-envs step in parallel (threads over disjoint ranges) and 4 serially;
+    either way the result is bitwise that of an explicitly serial batch."""
+    for num in (64, 4):
+        default = gym.make_vec(FIVE, num_envs=num, vectorization_mode="vector_entry_point",
+                               omega_max=5.0)
+        serial = SARVectorEnv(num, parallel=False, task="five_link", omega_max=5.0)
+        threaded = SARVectorEnv(num, parallel=True, task="five_link", omega_max=5.0)
+        envs = (default, serial, threaded)
+        outs = [e.reset(seed=0)[0] for e in envs]
+        for a in actions_for((num, 5), 10, seed=num):
+            outs = [e.step(a) for e in envs]
+            for other in outs[1:]:
+                for u, v in zip(outs[0][:4], other[:4], strict=True):
+                    np.testing.assert_array_equal(u, v)
+                np.testing.assert_array_equal(outs[0][4]["forces"], other[4]["forces"])
+        obs, rew = outs[0][:2]
+        assert obs.shape == (num, 50) and rew.shape == (num,) and np.all(np.isfinite(obs))
 
 
 def test_info_arrays_and_masks():
@@ -236,12 +244,13 @@ def test_vector_nonfinite_actions_raise(bad_value):
     """A NaN/inf in any sub-env's action raises ValueError and leaves every sub-env unchanged."""
     venv = SARVectorEnv(N, task="five_link")
     venv.reset(seed=0)
-    Q = venv._core.batch.Q.copy()
+    before = (*venv.state, venv.observation())
     a = np.zeros((N, 5))
     a[2, 3] = bad_value
     with pytest.raises(ValueError, match="finite"):
         venv.step(a)
-    np.testing.assert_array_equal(venv._core.batch.Q, Q)
+    for x, y in zip(before, (*venv.state, venv.observation()), strict=True):
+        np.testing.assert_array_equal(x, y)
     obs, *_ = venv.step(np.zeros((N, 5)))
     assert np.all(np.isfinite(obs))
 
@@ -267,14 +276,14 @@ def test_vector_step_before_reset_and_bad_sizes_raise():
 
 # -- SB3VecEnv -------------------------------------------------------------------------------------
 def test_sb3_vec_env_spaces_and_step_types():
-    """SB3VecEnv resets to (4, 50) float32 and steps to (obs, float32 rewards, dones, infos)."""
+    """SB3VecEnv resets to (4, 50) float32 and steps to (obs, float64 rewards, dones, infos)."""
     env = SB3VecEnv(FIVE, num_envs=N, seed=0)
     obs = env.reset()
     assert obs.shape == (N, 50) and obs.dtype == np.float32
     assert env.observation_space.shape == (50,) and env.action_space.shape == (5,)
     obs, rewards, dones, infos = env.step(np.zeros((N, 5)))
     assert obs.shape == (N, 50) and obs.dtype == np.float32
-    assert rewards.shape == (N,) and rewards.dtype == np.float32
+    assert rewards.shape == (N,) and rewards.dtype == np.float64
     assert dones.shape == (N,) and dones.dtype == np.bool_ and not dones.any()
     assert isinstance(infos, list) and len(infos) == N and all(isinstance(i, dict) for i in infos)
     assert all("terminal_observation" not in i for i in infos)
@@ -301,7 +310,7 @@ def test_sb3_vec_env_truncation_and_same_step_autoreset():
         if k < 499:  # before the first done SB3VecEnv and SARVectorEnv agree
             assert not dones.any()
             np.testing.assert_array_equal(obs, n_obs)
-            np.testing.assert_allclose(rewards, n_rew.astype(np.float32), rtol=0, atol=0)
+            np.testing.assert_array_equal(rewards, n_rew)
         elif k == 499:
             assert dones.all() and n_trunc.all() and not n_term.any()
             for i, info in enumerate(infos):
@@ -387,3 +396,52 @@ def test_sb3_vec_normalize_wraps():
     assert np.all(np.isfinite(obs)) and np.abs(obs).max() <= 10.0
     assert not np.allclose(obs, raw)
     assert rewards.shape == (N,) and np.all(np.isfinite(rewards)) and not dones.any()
+
+
+def test_vector_state_and_set_state_with_indices():
+    """venv.state is every sub-env's (Q, Qdot, t); set_state(indices=...) places only those, and
+    they then continue like a single env placed at the same state."""
+    venv = SARVectorEnv(3, task="five_link")
+    venv.reset(seed=0)
+    venv.step(np.full((3, 5), 0.5))
+    single = gym.make(FIVE)
+    single.reset(seed=7)
+    single.step(np.full(5, -0.5))
+    s = single.unwrapped.state
+    before = venv.state
+    assert before.Q.shape == (3, 6, 2) and before.t.shape == (3,)
+    venv.set_state(s.Q[None], s.Qdot[None], s.t, indices=[1])
+    after = venv.state
+    for x, y in zip(before, after, strict=True):
+        np.testing.assert_array_equal(x[[0, 2]], y[[0, 2]])
+    np.testing.assert_array_equal(after.Q[1], s.Q)
+    assert after.t[1] == s.t
+    np.testing.assert_array_equal(venv.observation()[1], single.unwrapped.observation())
+    a = actions_for((3, 5), 5, seed=3)
+    for k in range(5):
+        obs, rew, *_ = venv.step(a[k])
+        s_obs, s_rew, *_ = single.step(a[k, 1])
+        np.testing.assert_allclose(obs[1], s_obs, atol=TOL, rtol=0)
+        np.testing.assert_allclose(rew[1], s_rew, atol=TOL, rtol=0)
+    with pytest.raises(ValueError, match="rod constraints"):
+        venv.set_state(2.0 * s.Q, s.Qdot)
+
+
+def test_reset_mask_with_seed_seeds_only_the_masked_like_sync():
+    """reset(seed=s, options={"reset_mask": m}) resets and seeds only the masked sub-envs, as
+    SyncVectorEnv: the others keep their state and generators (seen at their next autoreset)."""
+    kwargs = {"max_episode_steps": 4}
+    native = gym.make_vec(FIVE, num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
+    sync = gym.make_vec(FIVE, num_envs=3, vectorization_mode="sync", **kwargs)
+    for e in (native, sync):
+        e.reset(seed=0)
+        e.step(np.zeros((3, 5)))
+    mask = np.array([True, False, True])
+    a_obs, a_info = native.reset(seed=10, options={"reset_mask": mask})
+    b_obs, b_info = sync.reset(seed=10, options={"reset_mask": mask})
+    np.testing.assert_allclose(a_obs, b_obs, atol=TOL, rtol=0)
+    np.testing.assert_allclose(a_info["t"][mask], b_info["t"][mask], atol=TOL, rtol=0)
+    for a in actions_for((3, 5), 10, seed=1):  # every sub-env autoresets at least once
+        x, y = native.step(a), sync.step(a)
+        for u, v in zip(x[:4], y[:4], strict=True):
+            np.testing.assert_allclose(u, v, atol=TOL, rtol=0)

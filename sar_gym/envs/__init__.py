@@ -7,9 +7,18 @@
 | ``sar_gym/Chain-v0`` | a travelling wave along a chain | ``n_links`` |
 | ``sar_gym/RandomTree-v0`` | a random tree holding a random shape | ``n_links``, ``tree_seed`` |
 
-Every id has 10 s episodes (``max_episode_steps=500`` at the default ``dt=0.02``) and a
-``vector_entry_point``, so ``gym.make_vec(id, n, vectorization_mode="vector_entry_point")`` gives
-the native :class:`SARVectorEnv`.
+Every id has 10 s episodes, truncated by the env itself after ``round(10 / dt)`` steps (500 at the
+default ``dt=0.02``; ``env.spec.max_episode_steps`` follows ``dt``), and a ``vector_entry_point``,
+so ``gym.make_vec(id, n, vectorization_mode="vector_entry_point")`` gives the native
+:class:`SARVectorEnv`.
+
+| module | what |
+|---|---|
+| :mod:`~sar_gym.envs.spec` | what an env exposes: spaces, named observation fields, info |
+| :mod:`~sar_gym.envs.tasks` | the registered tasks, kwargs validation, per-episode draws |
+| :mod:`~sar_gym.envs.step` | the compiled step: action → transition → observation → reward |
+| :mod:`~sar_gym.envs.batch` | the state and buffers of B systems (no Gymnasium logic) |
+| :mod:`~sar_gym.envs.sar_env`, :mod:`~sar_gym.envs.vector`, :mod:`~sar_gym.envs.sb3` | the faces |
 """
 
 from __future__ import annotations
@@ -29,7 +38,6 @@ ENV_IDS = {
     "sar_gym/Chain-v0": {"task": "chain", "n_links": 5},
     "sar_gym/RandomTree-v0": {"task": "random_tree", "n_links": 5, "tree_seed": 0},
 }
-MAX_EPISODE_STEPS = 500  # 10 s at dt = 0.02 s
 
 
 def __getattr__(name: str) -> Any:
@@ -50,6 +58,6 @@ def register_envs() -> None:
             id=env_id,
             entry_point="sar_gym.envs.sar_env:SAREnv",
             vector_entry_point="sar_gym.envs.vector:SARVectorEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
+            max_episode_steps=None,  # the env truncates itself after 10 s at any dt
             kwargs=dict(kwargs),
         )

@@ -14,17 +14,18 @@ A :class:`SARRenderer` draws one planar tree of point masses joined by rigid rod
 runs headless without ``SDL_VIDEODRIVER``; ``"human"`` opens a window and paces itself with
 ``pygame.time.Clock.tick(fps)``. pygame is imported lazily, so the rest of sar_gym works without it.
 
-Edge ``j`` joins node ``parents[j + 1]`` (tail) to node ``j + 1`` (head); the y axis points up.
+It takes a :class:`~sar_gym.graph.Tree`, whose traversals it uses; the y axis points up.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 from numpy.typing import ArrayLike, NDArray
+
+from sar_gym.graph import Tree
 
 __all__ = ["SARRenderer"]
 
@@ -60,32 +61,6 @@ def _import_pygame() -> Any:
     return pygame
 
 
-def _bfs_order(parents: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Root-first (breadth-first) order of the nodes of the tree given by ``parents``.
-
-    Raises:
-        ValueError: if ``parents`` is not an arborescence rooted at node 0.
-    """
-    n = parents.size
-    if n < 2 or parents[0] != -1:
-        raise ValueError(f"parents must look like [-1, 0, ...] (2 nodes or more), got {parents}")
-    children: list[list[int]] = [[] for _ in range(n)]
-    for i in range(1, n):
-        p = int(parents[i])
-        if not 0 <= p < n or p == i:
-            raise ValueError(f"parents[{i}]={p} is not a valid parent index in [0, {n - 1}]")
-        children[p].append(i)
-    order: list[int] = []
-    queue: deque[int] = deque([0])
-    while queue:
-        k = queue.popleft()
-        order.append(k)
-        queue.extend(children[k])
-    if len(order) != n:
-        raise ValueError(f"parents {parents.tolist()} contains a cycle: not every node reaches 0")
-    return np.asarray(order, dtype=np.int64)
-
-
 def _nice_step(target: float) -> float:
     """Largest 1, 2 or 5 times a power of ten that does not exceed ``target``."""
     if not np.isfinite(target) or target <= 0:
@@ -102,8 +77,8 @@ class SARRenderer:
     """Draws a planar SAR system (a tree of point masses joined by rods) with pygame.
 
     Args:
-        parents: ``(n,)`` parent of every node, ``parents[0] == -1`` (node 0 is the root, the
-            leader); edge ``j`` joins ``parents[j + 1]`` (tail) to ``j + 1`` (head).
+        tree: the robot's :class:`~sar_gym.graph.Tree` (or its ``parents``, which must form one):
+            node 0 is the root, the leader; edge ``j`` joins ``parents[j + 1]`` to ``j + 1``.
         lengths: ``(n - 1,)`` rod lengths in metres, used to size the default view.
         render_mode: ``"human"`` (a window, :meth:`render` returns ``None``) or ``"rgb_array"``
             (an off-screen surface, :meth:`render` returns the frame).
@@ -129,7 +104,7 @@ class SARRenderer:
 
     def __init__(
         self,
-        parents: ArrayLike,
+        tree: Tree | ArrayLike,
         lengths: ArrayLike,
         render_mode: str,
         fps: float,
@@ -141,12 +116,10 @@ class SARRenderer:
     ) -> None:
         if render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
-        p = np.asarray(parents)
-        if p.ndim != 1 or not np.issubdtype(p.dtype, np.integer):
-            raise ValueError(f"parents must be a 1-D integer array, got {p!r}")
-        self.parents: NDArray[np.int64] = p.astype(np.int64)
-        self.n_nodes: int = int(self.parents.size)
-        self.order: NDArray[np.int64] = _bfs_order(self.parents)
+        self.tree: Tree = tree if isinstance(tree, Tree) else Tree(tree)  # validates
+        self.parents: NDArray[np.int64] = self.tree.parents
+        self.n_nodes: int = self.tree.n_nodes
+        self.order: NDArray[np.int64] = self.tree.order
         ell = np.asarray(lengths, dtype=np.float64)
         if ell.shape != (self.n_nodes - 1,):
             raise ValueError(f"lengths must have shape ({self.n_nodes - 1},), got {ell.shape}")
@@ -406,10 +379,7 @@ class SARRenderer:
 
         # The desired shape, ghosted, behind everything else.
         if Qd is not None and finite[0]:
-            P = np.empty((n, 2))
-            P[0] = Qa[0]
-            for i in self.order[1:]:
-                P[i] = P[self.parents[i]] + Qd[i - 1]
+            P = self.tree.nodes_from_edges(Qd, root=Qa[0])
             ok = np.all(np.isfinite(P), axis=1)
             G = self._to_screen(np.nan_to_num(P), center)
             for i in self.order[1:]:

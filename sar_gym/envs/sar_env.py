@@ -2,32 +2,28 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from numpy.typing import NDArray
 
 from sar_gym.envs import tasks
-from sar_gym.envs.core import (
-    EFFORT,
-    FL_X,
-    FL_Y,
-    MSE,
-    OBS_PER_EDGE,
-    PROJECTED,
-    RESIDUAL,
-    REWARD,
-    SATURATION,
-    TERMINATION_REASONS,
-    TRACKING,
-    VELOCITY,
-    SARBatch,
-)
+from sar_gym.envs.batch import SARBatch, sample_force
+from sar_gym.envs.spec import REWARD, TERMINATION_REASONS, SARSpec, info_one
 
-__all__ = ["SAREnv"]
+__all__ = ["SAREnv", "SARState", "render_fps"]
+
+
+class SARState(NamedTuple):
+    """A copy of an env's state: node positions Q (n, d) and velocities Qdot, and time t (s);
+    batched (B, ...) for a vector env."""
+
+    Q: NDArray[np.float64]
+    Qdot: NDArray[np.float64]
+    t: float | NDArray[np.float64]
 
 
 class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -65,7 +61,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     a_j and u_j = u_max · P_j a_j with P_j = I − r_ej r_ejᵀ/ℓ_j².
 
     Actions are held over the control period `dt`. Entries outside [-1, 1] are clipped; a wrong
-    shape or a NaN raises `ValueError`.
+    shape, a complex or non-numeric dtype, or a NaN raises `ValueError`.
 
     ## Observation Space
 
@@ -103,16 +99,27 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     `leader_force`: `"paper"` (default: the task's f_l; zero for Chain and RandomTree), `"none"`,
     `"random"` (a smooth force drawn per episode: three sinusoids of random direction, amplitude
-    up to 0.2 · total mass N each, 0.1-1 Hz, random phase), or a callable t ↦ f_l(t) of shape (2,).
+    up to 0.2 · total mass N each, 0.1-1 Hz, random phase), or a callable t ↦ f_l(t) of shape (2,)
+    (checked at `reset` and at every RK4 stage: anything but a finite real (2,) vector raises
+    `ValueError`).
 
     ## Episode End
 
     The episode terminates only on failure, with the reason in `info["termination_reason"]`:
-    a non-finite state, a singular constraint matrix J, or a rod spinning faster than `omega_max`
-    (50 rad/s by default, about 8 revolutions per second). The state then stays at its last finite
-    value, so no NaN or inf is ever returned. It is truncated after 10 s
-    (`max_episode_steps` = 500 at the default dt = 0.02 s; pass `max_episode_steps=round(10/dt)`
-    to `gym.make` if you change dt).
+    a non-finite state, a singular constraint matrix J, the projection failing to converge, or a
+    rod spinning faster than `omega_max` (50 rad/s by default, about 8 revolutions per second).
+    The state then stays at its last finite value, so no NaN or inf is ever returned. It is
+    truncated after 10 s, by the env itself: `max_episode_steps` = round(10/dt), 500 at the
+    default dt = 0.02 s, follows `dt` (`env.spec.max_episode_steps` and
+    `env.unwrapped.sar_spec.max_episode_steps` say it). For longer or shorter episodes pass
+    `episode_seconds`; `gym.make(..., max_episode_steps=N)` adds Gymnasium's `TimeLimit`, which
+    can only end an episode sooner.
+
+    ## State
+
+    `env.unwrapped.state` is a copy of (Q, Qdot, t), and `env.unwrapped.set_state(Q, Qdot, t=0.0)`
+    places the system, as MuJoCo envs do; the next observation is `env.unwrapped.observation()`.
+    A state off the rod constraints by more than 0.1% of a rod's length is refused.
 
     ## Arguments
 
@@ -130,11 +137,12 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `initial_state` | `"random"` | `"paper"` or `"random"` |
     | `leader_force` | `"paper"` | `"paper"`, `"none"`, `"random"` or a callable |
     | `action_mode` | `"tangential"` | `"tangential"` or `"projected"` |
-    | `dt` | 0.02 | control period, s (`env.unwrapped.dt`) |
+    | `dt` | 0.02 | control period, s (`env.unwrapped.dt`); `render_fps` is 1/dt |
     | `substeps` | 2 | RK4 steps per control period (⌈depth/250⌉ for trees deeper than 500) |
     | `u_max` | 2 k_c max ℓ_j | edge-input scale, m/s² (TwoLink 2.0, FiveLink 6.0) |
     | `reward_weights` | (1.0, 0.05, 0.01) | (tracking, velocity, effort) |
-    | `omega_max` | 50.0 | angular-speed limit, rad/s |
+    | `omega_max` | 50.0 | angular-speed limit, rad/s (at most 1e6) |
+    | `episode_seconds` | 10.0 | episode length, s (`max_episode_steps` = its round(·/dt)) |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |
 
@@ -169,25 +177,31 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         u_max: float | None = None,
         reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
         omega_max: float = 50.0,
+        episode_seconds: float = 10.0,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
         self.config = tasks.make_config(
             task, n_links=n_links, tree_seed=tree_seed, dt=dt, substeps=substeps, u_max=u_max,
-            action_mode=action_mode, reward_weights=reward_weights, omega_max=omega_max)
+            action_mode=action_mode, reward_weights=reward_weights, omega_max=omega_max,
+            episode_seconds=episode_seconds)
         tasks.check_modes(initial_state, leader_force)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "
+                             f"got {render_mode!r}")
         self.initial_state = initial_state
         self.leader_force_mode = leader_force
         self.render_mode = render_mode
         self.draw_forces = draw_forces
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
+        self.metadata = {**self.metadata, "render_fps": render_fps(self.config.dt)}
         self.system = self.config.scenario.system
-        self.n_edges = self.system.n_edges
-        self._batch = SARBatch(self.config, 1)
-        self.action_space, self.observation_space = spaces_for(self.config)
-        self._renderer = None
+        self.sar_spec: SARSpec = self.config.spec()
+        self._force = leader_force if callable(leader_force) else None
+        self._batch = SARBatch(self.config, self.sar_spec, 1, sampled_force=self._force is not None)
+        self.action_space = self.sar_spec.action_space()
+        self.observation_space = self.sar_spec.observation_space()
+        self._renderer: Any = None
+        self._steps = 0
         self._reset_done = False
 
     @property
@@ -199,6 +213,44 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def task(self) -> str:
         return self.config.scenario.name
 
+    # gym.make sets the registered spec, whose max_episode_steps is None: the env truncates
+    # itself after round(10 s / dt) steps, and says so here.
+    @property
+    def spec(self) -> Any:
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: Any) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self.sar_spec.max_episode_steps)
+        self._spec = value
+
+    _spec = None
+
+    # -- state -------------------------------------------------------------------------------------
+    @property
+    def state(self) -> SARState:
+        """A copy of the current (Q, Qdot, t)."""
+        b = self._batch
+        return SARState(b.Q[0].copy(), b.Qdot[0].copy(), b.t.item(0))
+
+    def set_state(self, Q: NDArray, Qdot: NDArray, t: float = 0.0) -> None:
+        """Place the system at (Q, Q̇) at time t, as at the start of an episode (the step count
+        restarts). Raises ValueError on a wrong shape, a non-finite value, or a state off the rod
+        constraints (eq. (hol)) by more than SARSystem.rod_tolerance."""
+        Q, Qdot, t = check_state(self.system, Q, Qdot, t)
+        samples = None
+        if self._force is not None:
+            samples = sample_force(self._force, np.array([t]), self._batch.params,
+                                   self.system.dim)[0]
+        self._batch.place(0, Q, Qdot, t, samples)
+        self._steps = 0
+        self._reset_done = True
+
+    def observation(self) -> NDArray[np.float32]:
+        """The observation of the current state."""
+        return self._batch.obs[0].copy()
+
     # -- Gymnasium API -----------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -207,11 +259,13 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         mode = (options or {}).get("initial_state", self.initial_state)
         tasks.check_modes(mode, self.leader_force_mode)
-        reset_env(self._batch, 0, self.config, mode, self.leader_force_mode, self.np_random)
+        tasks.reset_episode(self._batch, 0, self.config, mode, self.leader_force_mode,
+                            self.np_random)
+        self._steps = 0
         self._reset_done = True
         if self.render_mode == "human":
             self.render()
-        return self._batch.obs[0].copy(), step_info(self._batch, 0)
+        return self._batch.obs[0].copy(), info_one(self._batch, 0)
 
     def step(
         self, action: NDArray
@@ -219,14 +273,18 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if not self._reset_done:
             raise gym.error.ResetNeeded("call reset() before step()")
         batch = self._batch
-        batch.apply(action, self.action_space.shape, self.leader_force_mode)
+        batch.set_actions(action, self.action_space.shape)
+        batch.step(self._force)
+        self._steps += 1
         status = batch.status.item(0)
-        info = step_info(batch, 0)
+        info = info_one(batch, 0)
         if status:
             info["termination_reason"] = TERMINATION_REASONS[status]
         if self.render_mode == "human":
             self.render()
-        return batch.obs[0].copy(), batch.stat.item(0, REWARD), status != 0, False, info
+        truncated = self._steps >= self.sar_spec.max_episode_steps
+        return (batch.obs[0].copy(), batch.stat.item(0, REWARD), status != 0, truncated,
+                info)
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode is None:
@@ -239,54 +297,47 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self._renderer is None:
             from sar_gym.envs.rendering import SARRenderer
 
-            self._renderer = SARRenderer(self.system.tree.parents, self.system.lengths,
-                                         self.render_mode, self.metadata["render_fps"])
+            self._renderer = SARRenderer(self.system.tree, self.system.lengths, self.render_mode,
+                                         self.metadata["render_fps"])
         b = self._batch
-        return self._renderer.render(
-            b.Q[0], b.Rd[0], F=b.F[0, 1], leader_force=b.stat[0, FL_X:FL_Y + 1], t=float(b.t[0]),
-            draw_forces=self.draw_forces)
+        return self._renderer.render(b.Q[0], b.Rd[0], F=b.F[0], leader_force=b.leader_force[0],
+                                     t=b.t.item(0), draw_forces=self.draw_forces)
 
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
 
-
-# -- helpers shared with the vector env ---------------------------------------------------------
-def spaces_for(config) -> tuple[spaces.Box, spaces.Box]:
-    """(action space, observation space) of one environment, as documented in SAREnv."""
-    ne = config.scenario.system.n_edges
-    n_act = 2 * ne if config.action_mode == PROJECTED else ne
-    action_space = spaces.Box(-1.0, 1.0, (n_act,), dtype=np.float32)
-    w, w2 = config.omega_max, config.omega_max**2
-    high = np.tile(np.array([1, 1, w, w, 1, 1, w, w, w2, w2], dtype=np.float32), ne)
-    assert high.size == OBS_PER_EDGE * ne
-    return action_space, spaces.Box(-high, high, dtype=np.float32)
+    # A started renderer holds a pygame surface or window: a copy drops it and makes its own.
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_renderer": None}
 
 
-def reset_env(batch: SARBatch, b: int, config, initial_state: str, leader_force,
-              rng: np.random.Generator) -> None:
-    """Draw and place a new episode for system b of ``batch`` from ``rng``."""
-    Q, Qd = tasks.initial_state(config, initial_state, rng)
-    batch.set_leader_force(b, tasks.leader_force(config, leader_force, rng))
-    f_l = np.asarray(leader_force(0.0), dtype=float) if callable(leader_force) else None
-    batch.set_state(b, Q, Qd, 0.0, f_l)
+def render_fps(dt: float) -> float | int:
+    """1/dt frames per second: an int when 1/dt is one (50 at dt = 0.02), else the float, so that
+    human rendering keeps real time at any dt (never 0)."""
+    fps = 1.0 / dt
+    return round(fps) if abs(fps - round(fps)) < 1e-9 * fps and round(fps) >= 1 else fps
 
 
-def step_info(batch: SARBatch, b: int) -> dict[str, Any]:
-    """The documented per-step ``info`` of system b."""
-    st = batch.stat[b].tolist()  # one conversion to Python floats, not ten
-    return {
-        "t": batch.t.item(b),
-        "edge_error": batch.edge_error[b].copy(),
-        "mse": st[MSE],
-        "constraint_residual": st[RESIDUAL],
-        "forces": batch.F[b, 1].copy(),
-        "multipliers": batch.lam[b, 1].copy(),
-        "leader_force": batch.stat[b, FL_X:FL_Y + 1].copy(),
-        "node_positions": batch.Q[b].copy(),
-        "reward_tracking": st[TRACKING],
-        "reward_velocity": st[VELOCITY],
-        "reward_effort": st[EFFORT],
-        "saturation": st[SATURATION],
-    }
+def check_state(system: Any, Q: Any, Qdot: Any, t: Any) -> tuple[NDArray, NDArray, float]:
+    """(Q, Q̇, t) validated for :meth:`SAREnv.set_state`: shapes (n, d), finite, on the rod
+    constraints within ``system.rod_tolerance``; t a finite real."""
+    shape = (system.n_nodes, system.dim)
+    out = []
+    for name, X in (("Q", Q), ("Qdot", Qdot)):
+        A = np.asarray(X)
+        if A.shape != shape or A.dtype.kind not in "iuf":
+            raise ValueError(f"{name} must be a real array of shape {shape}, got {A.dtype} "
+                             f"{A.shape}")
+        if not np.all(np.isfinite(A)):
+            raise ValueError(f"{name} must be finite, got {A!r}")
+        out.append(A.astype(np.float64))
+    if isinstance(t, bool) or not isinstance(t, int | float | np.number) or not np.isfinite(t):
+        raise ValueError(f"t must be a finite real number, got {t!r}")
+    off = np.abs(np.linalg.norm(system.edge_coordinates(out[0]), axis=-1) / system.lengths - 1)
+    if np.any(off > system.rod_tolerance):
+        raise ValueError(
+            f"Q is off the rod constraints: a rod is {100 * off.max():.3g}% off its length "
+            f"(tolerance {100 * system.rod_tolerance:g}%); every |r_ej| must equal l_j (eq. (hol))")
+    return out[0], out[1], float(t)

@@ -1,6 +1,6 @@
 """The tasks behind the registered ids, and the per-episode draws of start state and leader force.
 
-Both the single and the vector environment build their :class:`~sar_gym.envs.core.EnvConfig` and
+Both the single and the vector environment build their :class:`EnvConfig` and
 draw their episodes here, from each sub-environment's own random generator, so that sub-env i of a
 vector env seeded s is the single env seeded s + i.
 """
@@ -8,13 +8,18 @@ vector env seeded s is the single env seeded s + i.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import scenarios
-from sar_gym.envs.core import FORCE_COMPONENTS, PROJECTED, TANGENTIAL, EnvConfig
-from sar_gym.scenarios import Scenario, nodes_from_edges
+from sar_gym.envs.batch import FORCE_COMPONENTS, SARBatch, sample_force
+from sar_gym.envs.spec import ObsLayout, SARSpec
+from sar_gym.envs.step import StepParams
+from sar_gym.scenarios import Scenario
 from sar_gym.trajectories import SinusoidalForce
 
 Array = NDArray[np.float64]
@@ -25,13 +30,16 @@ TASKS: dict[str, Callable[..., Scenario]] = {
     "chain": lambda n_links=5, tree_seed=None: scenarios.chain(n_links),
     "random_tree": lambda n_links=5, tree_seed=0: scenarios.random_tree(n_links, tree_seed),
 }
-ACTION_MODES = {"tangential": TANGENTIAL, "projected": PROJECTED}
+ACTION_MODES = ("tangential", "projected")
 INITIAL_STATES = ("paper", "random")
 LEADER_FORCES = ("paper", "none", "random")
-EPISODE_SECONDS = 10.0  # as the paper's runs
+EPISODE_SECONDS = 10.0  # as the paper's runs; max_episode_steps = round(EPISODE_SECONDS / dt)
 # Default RK4 substeps per 0.02 s control step: 2, and one more per DEPTH_PER_SUBSTEP rods of depth
 # (a 1000-rod chain needs h <= 0.0025 s; measured with scenarios.chain).
 DEPTH_PER_SUBSTEP = 250
+# omega_max bounds the observation's rates and omega_max² its accelerations, which must stay
+# finite in float32; beyond 1e6 rad/s no step of this integrator is meaningful anyway.
+OMEGA_MAX_LIMIT = 1e6
 
 # Random starts: each link's angle off the task's start, uniform in +-ANGLE_NOISE rad, and its
 # angular rate uniform in +-RATE_NOISE rad/s; the leader starts at the origin at rest.
@@ -42,6 +50,66 @@ RATE_NOISE = 1.0
 # RANDOM_FORCE_HZ and random phase.
 RANDOM_FORCE_ACCEL = 0.6
 RANDOM_FORCE_HZ = (0.1, 1.0)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines a task; see :class:`sar_gym.envs.SAREnv` for the meaning."""
+
+    scenario: Scenario
+    dt: float
+    substeps: int
+    u_max: float
+    action_mode: str
+    w_tracking: float
+    w_velocity: float
+    w_effort: float
+    omega_max: float
+    episode_seconds: float = EPISODE_SECONDS
+
+    @property
+    def max_episode_steps(self) -> int:
+        """The truncation length: the episode's seconds at this dt (500 at dt = 0.02 s)."""
+        return max(1, round(self.episode_seconds / self.dt))
+
+    def step_params(self, sampled_force: bool = False) -> StepParams:
+        """The compiled step's constants."""
+        return StepParams(self.dt, self.dt / self.substeps, self.substeps, self.u_max,
+                          self.omega_max, self.w_tracking, self.w_velocity, self.w_effort,
+                          bool(sampled_force))
+
+    def spec(self) -> SARSpec:
+        """The env spec of this task (:mod:`sar_gym.envs.spec`)."""
+        sc = self.scenario
+        return SARSpec(task=sc.name, obs=ObsLayout(sc.system.n_edges, sc.system.dim),
+                       action_mode=self.action_mode, lengths=np.array(sc.system.lengths),
+                       u_max=self.u_max, kc=sc.kc, kv=sc.kv, dt=self.dt,
+                       max_episode_steps=self.max_episode_steps, omega_max=self.omega_max)
+
+
+def _real(name: str, value: Any, *, low: float = 0.0, high: float = np.inf) -> float:
+    """``value`` as a float in (low, high], or a ValueError naming the parameter."""
+    try:  # an int beyond float64 (10**400) overflows here
+        x = float(value) if isinstance(value, Real) and not isinstance(value, bool) else np.nan
+    except OverflowError:
+        x = np.nan
+    if not np.isfinite(x) or not low < x <= high:
+        bound = f"in ({low:g}, {high:g}]" if np.isfinite(high) else f"> {low:g}"
+        raise ValueError(f"{name} must be a finite real number {bound}, got {value!r}")
+    return x
+
+
+def _integer(name: str, value: Any, *, low: int = 1) -> int:
+    """``value`` as an int >= low (bools and floats refused), or a ValueError naming it."""
+    if isinstance(value, bool) or not isinstance(value, Integral) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+    return value
 
 
 def make_config(
@@ -55,42 +123,50 @@ def make_config(
     action_mode: str = "tangential",
     reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
     omega_max: float = 50.0,
+    episode_seconds: float = EPISODE_SECONDS,
 ) -> EnvConfig:
-    """Validate the env kwargs and build the task's configuration (see SAREnv for each)."""
-    if task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; expected one of {sorted(TASKS)}")
-    kwargs = {k: v for k, v in (("n_links", n_links), ("tree_seed", tree_seed)) if v is not None}
+    """Validate the env kwargs and build the task's configuration (see SAREnv for each).
+
+    Raises:
+        ValueError: naming the parameter, what was expected and the bad value.
+    """
+    _choice("task", task, tuple(sorted(TASKS)))
+    kwargs: dict[str, int] = {}
+    if n_links is not None:
+        kwargs["n_links"] = _integer("n_links", n_links)
+    if tree_seed is not None:
+        kwargs["tree_seed"] = _integer("tree_seed", tree_seed, low=0)
     if task in ("two_link", "five_link") and kwargs:
         raise ValueError(f"task {task!r} is fixed by the paper; it takes no n_links or tree_seed")
     if task == "chain" and "tree_seed" in kwargs:
         raise ValueError("task 'chain' has one tree for each n_links; it takes no tree_seed")
+    dt = _real("dt (the control period, s)", dt)
+    _choice("action_mode", action_mode, ACTION_MODES)
+    omega_max = _real("omega_max (rad/s)", omega_max, high=OMEGA_MAX_LIMIT)
+    episode_seconds = _real("episode_seconds", episode_seconds)
+    if u_max is not None:
+        u_max = _real("u_max (m/s²)", u_max)
+    if substeps is not None:
+        substeps = _integer("substeps", substeps)
+    try:
+        w = np.asarray(reward_weights, dtype=float)
+    except (TypeError, ValueError):
+        w = np.full(1, np.nan)
+    if w.shape != (3,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("reward_weights must be 3 finite weights >= 0 (tracking, velocity, "
+                         f"effort), got {reward_weights!r}")
     scenario = TASKS[task](**kwargs)
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt (the control period, s) must be finite and > 0, got {dt}")
     if substeps is None:  # deep trees whip: tension, and so stiffness, grows with depth
         substeps = max(2, int(np.ceil(scenario.system.tree.depth.max() / DEPTH_PER_SUBSTEP)))
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps}")
-    if action_mode not in ACTION_MODES:
-        raise ValueError(f"action_mode must be one of {sorted(ACTION_MODES)}, got {action_mode!r}")
     if u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
         u_max = 2.0 * scenario.kc * float(np.max(scenario.system.lengths))
-    if not (np.isfinite(u_max) and u_max > 0):
-        raise ValueError(f"u_max must be finite and > 0, got {u_max}")
-    w = np.asarray(reward_weights, dtype=float)
-    if w.shape != (3,) or not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError(
-            f"reward_weights must be 3 finite weights >= 0 (tracking, velocity, effort), got {w}"
-        )
-    if not (np.isfinite(omega_max) and omega_max > 0):
-        raise ValueError(f"omega_max must be finite and > 0, got {omega_max}")
-    return EnvConfig(scenario, float(dt), int(substeps), float(u_max), ACTION_MODES[action_mode],
-                     float(w[0]), float(w[1]), float(w[2]), float(omega_max), EPISODE_SECONDS)
+    return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
+                     float(w[2]), omega_max, episode_seconds)
 
 
 def check_modes(initial_state: str, leader_force: object) -> None:
-    if initial_state not in INITIAL_STATES:
-        raise ValueError(f"initial_state must be one of {INITIAL_STATES}, got {initial_state!r}")
+    """Check the per-episode options (``initial_state``, ``leader_force``)."""
+    _choice("initial_state", initial_state, INITIAL_STATES)
     if not (callable(leader_force) or (isinstance(leader_force, str)
                                         and leader_force in LEADER_FORCES)):
         raise ValueError(
@@ -105,13 +181,13 @@ def initial_state(config: EnvConfig, mode: str, rng: np.random.Generator) -> tup
     if mode == "paper":
         return np.array(sc.Q0), np.array(sc.Qdot0)
     tree, ell = sc.system.tree, sc.system.lengths
-    Qe0 = sc.Q0[1:] - sc.Q0[tree.parents[1:]]
+    Qe0 = tree.edge_coordinates(sc.Q0)
     phi = np.arctan2(Qe0[:, 1], Qe0[:, 0]) + rng.uniform(-ANGLE_NOISE, ANGLE_NOISE, ell.size)
     rate = rng.uniform(-RATE_NOISE, RATE_NOISE, ell.size)
     radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
     tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
-    Q = nodes_from_edges(tree, ell[:, None] * radial)
-    Qd = nodes_from_edges(tree, (ell * rate)[:, None] * tangent)
+    Q = tree.nodes_from_edges(ell[:, None] * radial)
+    Qd = tree.nodes_from_edges((ell * rate)[:, None] * tangent)
     return Q, Qd
 
 
@@ -128,3 +204,20 @@ def leader_force(config: EnvConfig, mode: object, rng: np.random.Generator) -> S
         omega = 2 * np.pi * rng.uniform(*RANDOM_FORCE_HZ, K)
         return SinusoidalForce(amp, omega, rng.uniform(0.0, 2 * np.pi, K))
     return SinusoidalForce([0.0, 0.0])  # "none", and the zero bank behind a callable
+
+
+
+def reset_episode(batch: SARBatch, b: int, config: EnvConfig, initial_state_mode: str,
+                  leader_force_mode: object, rng: np.random.Generator) -> None:
+    """Draw a new episode for system b of ``batch`` from ``rng`` and place it at t = 0.
+
+    Raises:
+        ValueError: if a callable ``leader_force`` does not return a finite (d,) vector (the same
+            check as every step's).
+    """
+    Q, Qdot = initial_state(config, initial_state_mode, rng)
+    batch.set_leader_force(b, leader_force(config, leader_force_mode, rng))
+    samples = None
+    if callable(leader_force_mode):
+        samples = sample_force(leader_force_mode, np.zeros(1), batch.params, Q.shape[1])[0]
+    batch.place(b, Q, Qdot, 0.0, samples)

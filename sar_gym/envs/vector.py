@@ -1,16 +1,19 @@
 """The native vector env, :class:`SARVectorEnv`, and the core it shares with the SB3 adapter.
 
 Both it and :class:`sar_gym.envs.sb3.SB3VecEnv` step all sub-environments in one batched call of
-the core that :class:`SAREnv` uses with B = 1 (:class:`sar_gym.envs.core.SARBatch`), so sub-env i
-equals a single env seeded ``s + i``. They differ only in when a finished sub-env restarts:
-:class:`SARVectorEnv` on the *next* step, like Gymnasium's ``CartPoleVectorEnv``; ``SB3VecEnv``
-in the *same* step, returning the last observation in ``info["terminal_observation"]`` as SB3
+the compiled step that :class:`SAREnv` uses with B = 1 (:class:`~sar_gym.envs.batch.SARBatch`), so
+sub-env i equals a single env seeded ``s + i``. They differ only in when a finished sub-env
+restarts: :class:`SARVectorEnv` follows Gymnasium's ``autoreset_mode`` (``NEXT_STEP`` by default,
+like ``CartPoleVectorEnv``; ``SAME_STEP`` and ``DISABLED`` as ``SyncVectorEnv``); ``SB3VecEnv``
+restarts in the same step with the last observation in ``info["terminal_observation"]``, as SB3
 expects.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
+from numbers import Integral
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -20,87 +23,108 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from sar_gym.envs import core as C
 from sar_gym.envs import tasks
-from sar_gym.envs.core import TERMINATION_REASONS, SARBatch
-from sar_gym.envs.sar_env import reset_env, spaces_for
+from sar_gym.envs.batch import SARBatch, sample_force
+from sar_gym.envs.sar_env import SARState, check_state, render_fps
+from sar_gym.envs.spec import TERMINATION_REASONS, SARSpec, info_batch, info_one
 
 __all__ = ["SARVectorEnv"]
 
 PARALLEL_FROM = 64  # sub-envs from which stepping on all cores pays for the thread start-up
 
 
-class _VectorCore:
-    """B sub-environments of one task: seeding, stepping, resetting and ``info`` in batch."""
+def _count(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
 
-    def __init__(self, num_envs: int, max_episode_steps: int, parallel: bool | None,
+
+class VectorCore:
+    """B sub-environments of one task: seeding, stepping, resetting, state and ``info``."""
+
+    def __init__(self, num_envs: int, max_episode_steps: int | None, parallel: bool | None,
                  initial_state: str, leader_force: Any, env_kwargs: dict[str, Any]) -> None:
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
-        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(
-                f"max_episode_steps must be a positive integer, got {max_episode_steps}")
+        self.num_envs = _count("num_envs", num_envs)
         self.config = tasks.make_config(**env_kwargs)
+        spec = self.config.spec()
+        if max_episode_steps is not None:  # None: the task's own, round(10 s / dt)
+            spec = dataclasses.replace(
+                spec, max_episode_steps=_count("max_episode_steps", max_episode_steps))
+        self.spec: SARSpec = spec
         tasks.check_modes(initial_state, leader_force)
         self.initial_state = initial_state
         self.leader_force_mode = leader_force
-        self.num_envs = int(num_envs)
-        self.max_episode_steps = int(max_episode_steps)
-        parallel = num_envs >= PARALLEL_FROM if parallel is None else parallel
-        self.batch = SARBatch(self.config, self.num_envs, parallel=parallel)
-        self.single_action_space, self.single_observation_space = spaces_for(self.config)
+        self.force = leader_force if callable(leader_force) else None
+        parallel = self.num_envs >= PARALLEL_FROM if parallel is None else bool(parallel)
+        self.batch = SARBatch(self.config, spec, self.num_envs, parallel=parallel,
+                              sampled_force=self.force is not None)
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
-        self.rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
+        self.rngs: list[np.random.Generator] = [seeding.np_random()[0]
+                                                for _ in range(self.num_envs)]
+        self.reset_done = False
 
-    def seed_rngs(self, seed: int | Sequence[int | None] | None) -> None:
-        """Seed sub-env i with ``seed + i`` (an int) or ``seed[i]`` (a list), as SyncVectorEnv."""
+    @property
+    def max_episode_steps(self) -> int:
+        return self.spec.max_episode_steps
+
+    def seed_rngs(self, seed: int | Sequence[int | None] | None,
+                  mask: NDArray[np.bool_] | None = None) -> None:
+        """Seed sub-env i with ``seed + i`` (an int) or ``seed[i]`` (a list), as SyncVectorEnv;
+        with a reset ``mask``, only the sub-envs it selects.
+
+        Raises:
+            ValueError: on a seed that is not a non-negative integer (or None in a list), or a
+                list of the wrong length.
+        """
         if seed is None:
             return
-        seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+        if isinstance(seed, Integral) and not isinstance(seed, bool):
+            seeds: list[Any] = [int(seed) + i for i in range(self.num_envs)]
+        elif isinstance(seed, list | tuple):
+            seeds = list(seed)
+        else:
+            raise ValueError(f"seed must be an int, a list of {self.num_envs} ints (or None), or "
+                             f"None, got {seed!r}")
         if len(seeds) != self.num_envs:
-            raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}")
+            raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}: {seed!r}")
+        for s in seeds:
+            if s is not None and (isinstance(s, bool) or not isinstance(s, Integral) or s < 0):
+                raise ValueError(f"every seed must be a non-negative int or None, got {s!r}")
         for i, s in enumerate(seeds):
-            if s is not None:
-                self.rngs[i] = seeding.np_random(s)[0]
+            if s is not None and (mask is None or mask[i]):
+                self.rngs[i] = seeding.np_random(int(s))[0]
 
-    def reset_all(self, options: dict[str, Any] | None) -> None:
+    def reset(self, options: dict[str, Any] | None, mask: NDArray[np.bool_] | None = None
+              ) -> None:
+        """Reset every sub-env, or those in ``mask``."""
         mode = (options or {}).get("initial_state", self.initial_state)
         tasks.check_modes(mode, self.leader_force_mode)
-        for b in range(self.num_envs):
-            self.reset_one(b, mode)
+        for b in range(self.num_envs) if mask is None else np.flatnonzero(mask):
+            self.reset_one(int(b), mode)
+        self.reset_done = True
 
     def reset_one(self, b: int, mode: str | None = None) -> None:
-        reset_env(self.batch, b, self.config, mode or self.initial_state, self.leader_force_mode,
-                  self.rngs[b])
+        tasks.reset_episode(self.batch, b, self.config, mode or self.initial_state,
+                            self.leader_force_mode, self.rngs[b])
         self.steps[b] = 0
 
     def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """Advance every sub-env; returns (reward, terminated, truncated)."""
+        """Advance every sub-env; returns (reward (float64), terminated, truncated)."""
+        if not self.reset_done:
+            raise gym.error.ResetNeeded("call reset() before step()")
         batch = self.batch
-        batch.apply(actions, (self.num_envs, *self.single_action_space.shape),
-                    self.leader_force_mode)
+        batch.set_actions(actions, (self.num_envs, *self.spec.action_shape))
+        batch.step(self.force)
         self.steps += 1
-        return (batch.stat[:, C.REWARD].copy(), batch.status != 0,
-                self.steps >= self.max_episode_steps)
+        return (batch.stat[:, 0].copy(), batch.status != 0,
+                self.steps >= self.spec.max_episode_steps)
 
-    def info(self) -> dict[str, Any]:
-        """The documented ``info`` of SAREnv, as arrays with a leading sub-env axis."""
+    def info(self, mask: NDArray[np.bool_] | None = None) -> dict[str, Any]:
+        """The documented ``info`` of SAREnv, as arrays with a leading sub-env axis and the
+        ``_key`` masks of Gymnasium's vector info (True where ``mask`` is, by default
+        everywhere)."""
         b = self.batch
-        st = b.stat
-        info: dict[str, Any] = {
-            "t": b.t.copy(),
-            "edge_error": b.edge_error.copy(),
-            "mse": st[:, C.MSE].copy(),
-            "constraint_residual": st[:, C.RESIDUAL].copy(),
-            "forces": b.F[:, 1].copy(),
-            "multipliers": b.lam[:, 1].copy(),
-            "leader_force": st[:, C.FL_X:C.FL_Y + 1].copy(),
-            "node_positions": b.Q.copy(),
-            "reward_tracking": st[:, C.TRACKING].copy(),
-            "reward_velocity": st[:, C.VELOCITY].copy(),
-            "reward_effort": st[:, C.EFFORT].copy(),
-            "saturation": st[:, C.SATURATION].copy(),
-        }
+        info: dict[str, Any] = info_batch(b)
         failed = b.status != 0
         if np.any(failed):
             reasons = np.full(self.num_envs, None, dtype=object)
@@ -108,37 +132,60 @@ class _VectorCore:
                 reasons[i] = TERMINATION_REASONS[int(b.status[i])]
             info["termination_reason"] = reasons
             info["_termination_reason"] = failed.copy()
-        everyone = np.ones(self.num_envs, dtype=bool)
+        everyone = np.ones(self.num_envs, dtype=bool) if mask is None else mask.copy()
         for key in [k for k in info if not k.startswith("_")]:
             info.setdefault(f"_{key}", everyone)
         return info
 
+    def info_one(self, b: int) -> dict[str, Any]:
+        info = info_one(self.batch, b)
+        if self.batch.status[b]:
+            info["termination_reason"] = TERMINATION_REASONS[int(self.batch.status[b])]
+        return info
 
-class _CoreAccess:
-    """``dt`` and ``config`` of a vector env, read from its :class:`_VectorCore`."""
+    # -- state -------------------------------------------------------------------------------------
+    def state(self) -> SARState:
+        b = self.batch
+        return SARState(b.Q.copy(), b.Qdot.copy(), b.t.copy())
 
-    _core: _VectorCore
+    def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
+                  indices: Sequence[int] | None = None) -> None:
+        """Place sub-envs ``indices`` (all by default) at (Q, Q̇) at time t: Q, Qdot
+        (len(indices), n, d) or one (n, d) state for all; t a scalar or one per sub-env."""
+        idx = list(range(self.num_envs)) if indices is None else [int(i) for i in indices]
+        system = self.config.scenario.system
+        shape = (system.n_nodes, system.dim)
+        Qs = np.broadcast_to(np.asarray(Q), (len(idx), *shape)) if np.ndim(Q) == 2 else Q
+        Qds = np.broadcast_to(np.asarray(Qdot), (len(idx), *shape)) if np.ndim(Qdot) == 2 else Qdot
+        ts = np.broadcast_to(np.asarray(t, dtype=float), (len(idx),))
+        if len(Qs) != len(idx) or len(Qds) != len(idx):
+            raise ValueError(f"Q and Qdot must have shape {shape} or ({len(idx)}, *{shape})")
+        states = [check_state(system, Qs[k], Qds[k], float(ts[k])) for k in range(len(idx))]
+        for b, (Qb, Qdb, tb) in zip(idx, states, strict=True):
+            samples = None
+            if self.force is not None:
+                samples = sample_force(self.force, np.array([tb]), self.batch.params,
+                                       system.dim)[0]
+            self.batch.place(b, Qb, Qdb, tb, samples)
+            self.steps[b] = 0
+        self.reset_done = True
 
-    @property
-    def dt(self) -> float:
-        """The control period in seconds."""
-        return self._core.config.dt
 
-    @property
-    def config(self) -> C.EnvConfig:
-        return self._core.config
-
-
-class SARVectorEnv(_CoreAccess, VectorEnv):
+class SARVectorEnv(VectorEnv):
     """B SAR environments stepped in one batched call; see :class:`sar_gym.envs.SAREnv` for the
-    task, spaces, reward and ``info``. Finished sub-envs restart on the next step (Gymnasium's
-    ``AutoresetMode.NEXT_STEP``, as ``CartPoleVectorEnv``): that step ignores their action and
-    returns the reset observation with reward 0.
+    task, spaces, reward and ``info``.
+
+    Finished sub-envs restart according to ``autoreset_mode``, as in Gymnasium's vector envs:
+    ``NEXT_STEP`` (default, like ``CartPoleVectorEnv``): the next step ignores their action and
+    returns the reset observation with reward 0; ``SAME_STEP``: they restart at once, the last
+    observation and info in ``info["final_obs"]`` and ``info["final_info"]``; ``DISABLED``: the
+    user resets them with ``reset(options={"reset_mask": mask})``.
 
     Args:
         num_envs: B.
-        max_episode_steps: truncation length (500 = 10 s at dt = 0.02).
+        max_episode_steps: truncation length; by default the task's, round(10 s / dt).
         parallel: step on all cores; by default from 64 sub-envs.
+        autoreset_mode: a ``gymnasium.vector.AutoresetMode`` or its value.
         render_mode: ``"rgb_array"`` renders every sub-env.
         initial_state, leader_force, **env_kwargs: as for :class:`SAREnv`.
     """
@@ -149,49 +196,111 @@ class SARVectorEnv(_CoreAccess, VectorEnv):
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int = 500, *,
-                 parallel: bool | None = None, render_mode: str | None = None,
-                 initial_state: str = "random", leader_force: str | Callable = "paper",
-                 **env_kwargs: Any) -> None:
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, *,
+                 parallel: bool | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 render_mode: str | None = None, initial_state: str = "random",
+                 leader_force: str | Callable = "paper", **env_kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
-        self._core = _VectorCore(num_envs, max_episode_steps, parallel, initial_state,
-                                 leader_force, env_kwargs)
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "
+                             f"got {render_mode!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode must be one of {[m.value for m in AutoresetMode]}, "
+                             f"got {autoreset_mode!r}") from None
+        self._core = VectorCore(num_envs, max_episode_steps, parallel, initial_state,
+                                leader_force, env_kwargs)
         self.num_envs = self._core.num_envs
         self.render_mode = render_mode
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self._core.config.dt)}
-        self.single_action_space = self._core.single_action_space
-        self.single_observation_space = self._core.single_observation_space
+        self.autoreset_mode = mode
+        self.metadata = {**self.metadata, "render_fps": render_fps(self._core.config.dt),
+                         "autoreset_mode": mode}
+        self.sar_spec: SARSpec = self._core.spec
+        self.single_action_space = self.sar_spec.action_space()
+        self.single_observation_space = self.sar_spec.observation_space()
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._prev_done = np.zeros(self.num_envs, dtype=bool)
-        self._reset_done = False
         self._renderers: list[Any] | None = None
+
+    @property
+    def dt(self) -> float:
+        """The control period in seconds."""
+        return self._core.config.dt
+
+    @property
+    def config(self) -> tasks.EnvConfig:
+        return self._core.config
+
+    @property
+    def max_episode_steps(self) -> int:
+        return self._core.max_episode_steps
+
+    @property
+    def state(self) -> SARState:
+        """A copy of every sub-env's (Q, Qdot, t), with a leading sub-env axis."""
+        return self._core.state()
+
+    def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
+                  indices: Sequence[int] | None = None) -> None:
+        """Place sub-envs ``indices`` (all by default) at (Q, Q̇) at time t; see SAREnv."""
+        self._core.set_state(Q, Qdot, t, indices)
+        chosen = slice(None) if indices is None else list(indices)
+        self._prev_done[chosen] = False
+
+    def observation(self) -> NDArray[np.float32]:
+        """The observations of the current states."""
+        return self._core.batch.obs.copy()
 
     def reset(self, *, seed: int | list[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Reset every sub-env; ``seed=s`` seeds sub-env i with s + i, a list seeds each."""
-        super().reset(seed=seed if isinstance(seed, int) else None)
-        self._core.seed_rngs(seed)
-        self._core.reset_all(options)
-        self._prev_done[:] = False
-        self._reset_done = True
-        return self._core.batch.obs.copy(), self._core.info()
+        """Reset every sub-env (or those of ``options["reset_mask"]``); ``seed=s`` seeds sub-env
+        i with s + i, a list seeds each."""
+        mask = (options or {}).get("reset_mask")
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(f"options['reset_mask'] must be a boolean array of shape "
+                                 f"({self.num_envs},) with a True, got {mask!r}")
+            options = {k: v for k, v in options.items() if k != "reset_mask"}
+        self._core.seed_rngs(seed, mask)  # only the sub-envs that reset, as SyncVectorEnv
+        if isinstance(seed, Integral) and not isinstance(seed, bool):
+            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+        self._core.reset(options, mask)
+        self._prev_done[slice(None) if mask is None else mask] = False
+        return self._core.batch.obs.copy(), self._core.info(mask)
 
     def step(self, actions: NDArray) -> tuple[NDArray[np.float32], NDArray[np.float64],
                                              NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
-        if not self._reset_done:
-            raise gym.error.ResetNeeded("call reset() before step()")
-        reward, terminated, truncated = self._core.step(actions)
-        restarted = self._prev_done
-        for b in np.flatnonzero(restarted):  # next-step autoreset: the reset replaces the step
-            self._core.reset_one(int(b))
-        reward[restarted] = 0.0
-        terminated[restarted] = False
-        truncated[restarted] = False
-        info = self._core.info()
-        self._prev_done = terminated | truncated
-        return self._core.batch.obs.copy(), reward, terminated, truncated, info
+        core = self._core
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._prev_done.any():
+            raise gym.error.ResetNeeded(
+                f"sub-envs {np.flatnonzero(self._prev_done).tolist()} are done: reset them with "
+                "reset(options={'reset_mask': mask}) (autoreset_mode=DISABLED)")
+        reward, terminated, truncated = core.step(actions)
+        done = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            restarted = self._prev_done
+            for b in np.flatnonzero(restarted):  # the reset replaces the step
+                core.reset_one(int(b))
+            reward[restarted] = 0.0
+            terminated[restarted] = False
+            truncated[restarted] = False
+            done = terminated | truncated
+            info = core.info()
+        elif self.autoreset_mode == AutoresetMode.SAME_STEP:
+            final: dict[str, Any] = {}
+            for b in np.flatnonzero(done):
+                final = self._add_info(final, {"final_obs": core.batch.obs[b].copy(),
+                                               "final_info": core.info_one(int(b))}, int(b))
+                core.reset_one(int(b))
+            info = {**core.info(), **final}
+            done = np.zeros_like(done)  # restarted already
+        else:
+            info = core.info()
+        self._prev_done = done
+        return core.batch.obs.copy(), reward, terminated, truncated, info
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
         if self.render_mode is None:
@@ -199,18 +308,20 @@ class SARVectorEnv(_CoreAccess, VectorEnv):
             return None
         from sar_gym.envs.rendering import SARRenderer
 
-        core = self._core
-        system = core.config.scenario.system
+        system = self._core.config.scenario.system
         if self._renderers is None:
-            self._renderers = [SARRenderer(system.tree.parents, system.lengths, self.render_mode,
+            self._renderers = [SARRenderer(system.tree, system.lengths, self.render_mode,
                                            self.metadata["render_fps"])
                                for _ in range(self.num_envs)]
-        b = core.batch
-        fl = b.stat[:, C.FL_X:C.FL_Y + 1]
-        return tuple(r.render(b.Q[i], b.Rd[i], F=b.F[i, 1], leader_force=fl[i], t=float(b.t[i]))
+        b = self._core.batch
+        return tuple(r.render(b.Q[i], b.Rd[i], F=b.F[i], leader_force=b.leader_force[i],
+                              t=float(b.t[i]))
                      for i, r in enumerate(self._renderers))
 
     def close_extras(self, **kwargs: Any) -> None:
         for r in self._renderers or []:
             r.close()
         self._renderers = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_renderers": None}

@@ -1,0 +1,241 @@
+"""The state and buffers of B environments of one task: :class:`SARBatch`. No Gymnasium logic.
+
+It owns the records of :mod:`sar_gym.envs.step` and calls the compiled step, bound once to their
+types (:func:`sar_gym.kernel.bind`) so that a call pays no type dispatch. Every array is its own
+object (no views between buffers), so ``copy.deepcopy`` and ``pickle`` give a batch that
+continues exactly like the original.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from functools import cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sar_gym import kernel
+from sar_gym.envs import step as S
+from sar_gym.envs.spec import N_STAT, SARSpec
+from sar_gym.model import PROJECTED, TANGENTIAL, Trace, edge_inputs
+from sar_gym.trajectories import SinusoidalForce
+
+Array = NDArray[np.float64]
+
+FORCE_COMPONENTS = 3  # sinusoids per leader force (the paper's use one; random ones three)
+
+
+@cache
+def _pool() -> ThreadPoolExecutor:
+    """The threads that step a parallel batch, one per core, shared by every batch."""
+    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="sar_gym")
+
+
+class SARBatch:
+    """B systems of one task. After every :meth:`step` or :meth:`place`, ``out`` holds the
+    observation, the stat columns of :data:`~sar_gym.envs.spec.STAT`, the edge errors and f_l;
+    :attr:`F` and :attr:`lam` the forces and multipliers at the end of the period; ``status`` the
+    termination code (0 while alive).
+
+    Args:
+        config: the task (:class:`sar_gym.envs.tasks.EnvConfig`).
+        spec: its env spec.
+        num: B.
+        parallel: step the systems on all cores (threads over disjoint ranges of the batch);
+            worth it from ~64 systems.
+        sampled_force: f_l comes from a user callable, as samples, instead of sinusoids.
+    """
+
+    def __init__(self, config: Any, spec: SARSpec, num: int, parallel: bool = False,
+                 sampled_force: bool = False) -> None:
+        system = config.scenario.system
+        self.num = num
+        self.parallel = parallel
+        n, ne, d = system.n_nodes, system.n_edges, system.dim
+        self.plant = system.model
+        self.ctrl = system.model
+        self.params = config.step_params(sampled_force)
+        desired = config.scenario.desired
+        self.shape = S.Shape(desired.phi0, desired.amplitude, float(desired.omega), desired.phase)
+        S_ = 2 * config.substeps + 1
+        K = FORCE_COMPONENTS
+        self.forces = S.LeaderForces(np.zeros((num, K, d)), np.zeros((num, K)),
+                                     np.zeros((num, K)), np.zeros((num, d)),
+                                     np.zeros((num, S_, d)))
+        self.state = S.State(np.zeros((num, n, d)), np.zeros((num, n, d)), np.zeros(num),
+                             np.zeros(num, dtype=np.int64))
+        self.out = S.Outputs(np.zeros((num, spec.obs.size), dtype=np.float32),
+                             np.zeros((num, N_STAT)), np.zeros((num, ne)), np.zeros((num, d)),
+                             np.zeros((num, 3, ne, d)))
+        mode = PROJECTED if spec.action_mode == "projected" else TANGENTIAL
+        k = d if mode == PROJECTED else 1
+        self.buf = S.Buffers(
+            np.zeros((num, ne, k)), edge_inputs(mode, ne, d, batch=(num,)),
+            Trace(np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)),
+                  np.zeros((num, 2, ne))),
+            np.zeros((num, int(kernel.workspace_size(n, d)))))
+        self._bind()
+
+    def _records(self) -> tuple[Any, ...]:
+        return (self.plant, self.ctrl, self.params, self.shape, self.forces, self.state, self.out,
+                self.buf)
+
+    def _bind(self) -> None:
+        records = self._records()
+        self._step = kernel.bind(S.step_batch, *records, 0, 0)
+        self._place = kernel.bind(S.place, *records, 0)
+        # Threads step disjoint ranges of the batch (the compiled step releases the GIL).
+        workers = min(os.cpu_count() or 1, self.num) if self.parallel else 1
+        self._ranges = [(self.num * k // workers, self.num * (k + 1) // workers)
+                        for k in range(workers)]
+
+    # A bound step is a compiled entry point, which neither copies nor pickles: rebind instead.
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_step", "_place")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind()
+
+    # -- views -------------------------------------------------------------------------------------
+    @property
+    def Q(self) -> Array:
+        return self.state.Q
+
+    @property
+    def Qdot(self) -> Array:
+        return self.state.Qdot
+
+    @property
+    def t(self) -> Array:
+        return self.state.t
+
+    @property
+    def status(self) -> NDArray[np.int64]:
+        return self.state.status
+
+    @property
+    def obs(self) -> NDArray[np.float32]:
+        return self.out.obs
+
+    @property
+    def stat(self) -> Array:
+        return self.out.stat
+
+    @property
+    def edge_error(self) -> Array:
+        return self.out.edge_error
+
+    @property
+    def leader_force(self) -> Array:
+        return self.out.leader_force
+
+    @property
+    def F(self) -> Array:
+        """F at the end of the last period, (B, n, d)."""
+        return self.buf.trace.F[:, 1]
+
+    @property
+    def lam(self) -> Array:
+        """λ at the end of the last period, (B, n-1)."""
+        return self.buf.trace.lam[:, 1]
+
+    @property
+    def Rd(self) -> Array:
+        """Q_e,d(t) of every system, (B, n-1, d)."""
+        return self.out.Rd3[:, 0]
+
+    # -- state -------------------------------------------------------------------------------------
+    def set_leader_force(self, b: int, force: SinusoidalForce) -> None:
+        """Give system b the leader force ``force`` (at most FORCE_COMPONENTS sinusoids)."""
+        k = force.amplitude.shape[0]
+        if k > FORCE_COMPONENTS:
+            raise ValueError(f"a leader force may have at most {FORCE_COMPONENTS} sinusoids")
+        fo = self.forces
+        for X in (fo.amplitude, fo.omega, fo.phase):
+            X[b] = 0.0
+        fo.amplitude[b, :k] = force.amplitude
+        fo.omega[b, :k] = force.omega
+        fo.phase[b, :k] = force.phase
+        fo.offset[b] = force.offset
+
+    def place(self, b: int, Q: Array, Qdot: Array, t: float = 0.0,
+              force_samples: Array | None = None) -> None:
+        """Put system b at (Q, Q̇) at time t and report it (F and λ of a zero action).
+        ``force_samples`` (S, d): f_l at the stage times from t, for a user callable."""
+        st = self.state
+        st.Q[b] = Q
+        st.Qdot[b] = Qdot
+        st.t[b] = t
+        if force_samples is not None:
+            self.forces.samples[b] = force_samples
+            self.out.leader_force[b] = force_samples[0]
+        self._place(*self._records(), b)
+
+    # -- dynamics ----------------------------------------------------------------------------------
+    def set_actions(self, actions: Any, shape: tuple[int, ...]) -> None:
+        """Check ``actions`` against the env's action ``shape`` (with the batch axis for a vector
+        env) and copy them into the step's buffer.
+
+        Raises:
+            ValueError: on a wrong shape or a dtype that is not real numbers (complex, object).
+        """
+        a = np.asarray(actions)
+        if a.shape != shape:
+            raise ValueError(f"action must have shape {shape}, got {a.shape}")
+        if a.dtype.kind not in "iuf":
+            raise ValueError(f"action must hold real numbers, got dtype {a.dtype}: {a!r}")
+        np.copyto(self.buf.actions, a.reshape(self.buf.actions.shape))
+
+    def step(self, force: Callable[[float], Any] | None = None) -> None:
+        """Advance all systems one control period under ``buf.actions`` (set them first);
+        ``force`` is the user callable t -> f_l(t) when ``params.sampled_force``.
+
+        Raises:
+            ValueError: if an action is not finite (then nothing is changed), or ``force``
+                returns something that is not a finite (d,) vector.
+        """
+        if force is not None:
+            samples = sample_force(force, self.state.t, self.params, self.plant.dim)
+            np.copyto(self.forces.samples, samples)
+            self.out.leader_force[:] = samples[:, -1]
+        records = self._records()
+        if len(self._ranges) == 1:
+            ok = self._step(*records, 0, self.num)
+        else:  # check all first, so that a NaN anywhere changes nothing anywhere
+            ok = bool(np.isfinite(self.buf.actions).all()) and all(
+                _pool().map(lambda r: self._step(*records, *r), self._ranges))
+        if not ok:
+            bad = self.buf.actions.reshape(self.num, -1)
+            raise ValueError(f"actions must be finite, got {bad}")
+
+
+def sample_force(force: Callable[[float], Any], t0: Array, params: S.StepParams,
+                 dim: int) -> Array:
+    """A user's f_l(t) at the RK4 stage times of the coming step, (B, 2 substeps + 1, d).
+
+    Raises:
+        ValueError: if f_l(t) is not a finite real vector of shape (d,).
+    """
+    ts = np.asarray(t0, dtype=float)[:, None] + 0.5 * params.h * np.arange(2 * params.substeps + 1)
+    out = np.empty((*ts.shape, dim))
+    for idx, s in np.ndenumerate(ts):
+        out[idx] = check_force_value(force(float(s)), dim, float(s))
+    return out
+
+
+def check_force_value(value: Any, dim: int, t: float) -> Array:
+    """``value`` as a finite (d,) float vector, or a ValueError that says what f_l(t) returned."""
+    try:
+        v = np.asarray(value)
+        ok = v.shape == (dim,) and v.dtype.kind in "iuf" and bool(np.all(np.isfinite(v)))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(
+            f"leader_force(t) must return a finite real array of shape ({dim},); at t = {t:g} it "
+            f"returned {value!r}")
+    return v.astype(np.float64)

@@ -1,0 +1,200 @@
+"""What a sar_gym env exposes, in one place: :class:`SARSpec`.
+
+The single env, the vector env, the SB3 adapter, the baseline controller, the residual option and
+the evaluation all read the observation through :class:`ObsLayout`'s *named* fields, the step's
+diagnostics through :data:`STAT`'s named columns, and build ``info`` with :func:`info_one` /
+:func:`info_batch`; nobody else knows that a rod has ten numbers.
+
+Observation of rod j (paper's edge numbering, Section II): its direction r_ej/ℓ_j, rate ṙ_ej/ℓ_j,
+and the desired r_ej,d/ℓ_j, ṙ_ej,d/ℓ_j, r̈_ej,d/ℓ_j (the inputs of eq. (proposed_future_control)),
+each a d-vector, at index ``per_rod * j + field * d + a``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from sar_gym import kernel
+
+__all__ = [
+    "INFO_KEYS",
+    "N_STAT",
+    "OBS_FIELDS",
+    "STAT_COLUMNS",
+    "TERMINATION_REASONS",
+    "ObsLayout",
+    "SARSpec",
+    "info_batch",
+    "info_one",
+]
+
+# The observation's fields per rod, in order (each a d-vector in units of the rod's length).
+OBS_FIELDS = ("direction", "rate", "desired_direction", "desired_rate", "desired_acceleration")
+DIRECTION, RATE, DESIRED_DIRECTION, DESIRED_RATE, DESIRED_ACCELERATION = range(len(OBS_FIELDS))
+
+
+# The named columns of the step's per-system diagnostics ``stat`` (B, N_STAT).
+STAT_COLUMNS = ("reward", "tracking", "velocity", "effort", "mse", "residual", "peak_omega",
+                "saturation")
+REWARD, TRACKING, VELOCITY, EFFORT, MSE, RESIDUAL, PEAK_OMEGA, SATURATION = range(8)
+N_STAT = len(STAT_COLUMNS)
+
+# Termination codes: the kernel's status codes and the env's own.
+ANGULAR_SPEED = 4
+TERMINATION_REASONS = {
+    kernel.NONFINITE: "nonfinite: " + kernel.STATUS_MESSAGES[kernel.NONFINITE],
+    kernel.SINGULAR: "singular: " + kernel.STATUS_MESSAGES[kernel.SINGULAR],
+    kernel.DIVERGED: "diverged: " + kernel.STATUS_MESSAGES[kernel.DIVERGED],
+    ANGULAR_SPEED: "angular_speed: a link spun faster than omega_max",
+}
+
+# The documented per-step info keys (``termination_reason`` is added on failure).
+INFO_KEYS = ("t", "edge_error", "mse", "constraint_residual", "forces", "multipliers",
+             "leader_force", "node_positions", "reward_tracking", "reward_velocity",
+             "reward_effort", "saturation")
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """The observation of ``n_edges`` rods in ``dim`` dimensions: one row of ``per_rod`` numbers
+    per rod, its fields named by :data:`OBS_FIELDS`."""
+
+    n_edges: int
+    dim: int = 2
+
+    @property
+    def per_rod(self) -> int:
+        """Numbers per rod: 10 in the plane, 15 in space."""
+        return len(OBS_FIELDS) * self.dim
+
+    @property
+    def size(self) -> int:
+        return self.per_rod * self.n_edges
+
+    def slice(self, name: str) -> slice:
+        """The field's slice within one rod's row."""
+        k = OBS_FIELDS.index(name) if name in OBS_FIELDS else -1
+        if k < 0:
+            raise ValueError(f"unknown observation field {name!r}; expected one of {OBS_FIELDS}")
+        return slice(k * self.dim, (k + 1) * self.dim)
+
+    def rods(self, obs: NDArray) -> NDArray:
+        """``obs`` (..., size) as (..., n_edges, per_rod), a view where possible."""
+        obs = np.asarray(obs)
+        if obs.shape[-1] != self.size:
+            raise ValueError(f"observation must end in {self.size} numbers "
+                             f"({self.per_rod} per rod, {self.n_edges} rods), got {obs.shape}")
+        return obs.reshape((*obs.shape[:-1], self.n_edges, self.per_rod))
+
+    def field(self, obs: NDArray, name: str) -> NDArray:
+        """One field of every rod, (..., n_edges, dim), in units of the rod's length."""
+        return self.rods(obs)[..., self.slice(name)]
+
+    def high(self, omega_max: float) -> NDArray[np.float32]:
+        """The observation bounds (the env clips to them): 1 for directions, omega_max for
+        rates and omega_max² for the desired acceleration."""
+        w = float(omega_max)
+        per_field = np.array([1.0, w, 1.0, w, w * w], dtype=np.float32)
+        return np.tile(np.repeat(per_field, self.dim), self.n_edges)
+
+
+@dataclass(frozen=True)
+class SARSpec:
+    """Everything an env of one task exposes, shared by all its faces (``env.unwrapped.sar_spec``).
+
+    Attributes:
+        task: the scenario's name.
+        obs: the observation layout.
+        action_mode: ``"tangential"`` or ``"projected"``.
+        lengths: ℓ_j, (n-1,).
+        u_max: the edge-input scale, m/s².
+        kc, kv: the scenario's controller gains (the paper's 10 and 10).
+        dt: the control period, s.
+        max_episode_steps: the truncation length, ``round(episode_seconds / dt)``.
+        omega_max: the angular-speed limit, rad/s.
+    """
+
+    task: str
+    obs: ObsLayout
+    action_mode: str
+    lengths: NDArray[np.float64]
+    u_max: float
+    kc: float
+    kv: float
+    dt: float
+    max_episode_steps: int
+    omega_max: float
+
+    @property
+    def n_edges(self) -> int:
+        return self.obs.n_edges
+
+    @property
+    def dim(self) -> int:
+        return self.obs.dim
+
+    @property
+    def action_shape(self) -> tuple[int, ...]:
+        """(n-1,) tangential, (d(n-1),) projected."""
+        per = 1 if self.action_mode == "tangential" else self.dim
+        return (per * self.n_edges,)
+
+    def action_space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, self.action_shape, dtype=np.float32)
+
+    def observation_space(self) -> spaces.Box:
+        high = self.obs.high(self.omega_max)
+        return spaces.Box(-high, high, dtype=np.float32)
+
+
+def info_one(buffers: Any, b: int) -> dict[str, Any]:
+    """The documented ``info`` of system b (Python floats and fresh arrays).
+
+    ``buffers`` holds the step's outputs: ``t`` (B,), ``stat`` (B, N_STAT), ``edge_error``,
+    ``F``, ``lam``, ``leader_force`` and ``Q``.
+    """
+    st = buffers.stat[b].tolist()  # one conversion to Python floats, not eight
+    return {
+        "t": buffers.t.item(b),
+        "edge_error": buffers.edge_error[b].copy(),
+        "mse": st[MSE],
+        "constraint_residual": st[RESIDUAL],
+        "forces": buffers.F[b].copy(),
+        "multipliers": buffers.lam[b].copy(),
+        "leader_force": buffers.leader_force[b].copy(),
+        "node_positions": buffers.Q[b].copy(),
+        "reward_tracking": st[TRACKING],
+        "reward_velocity": st[VELOCITY],
+        "reward_effort": st[EFFORT],
+        "saturation": st[SATURATION],
+    }
+
+
+def info_batch(buffers: Any) -> dict[str, NDArray]:
+    """:func:`info_one` of every system as arrays with a leading sub-env axis (Gymnasium's vector
+    info, without the ``_key`` masks)."""
+    st = buffers.stat
+    return {
+        "t": buffers.t.copy(),
+        "edge_error": buffers.edge_error.copy(),
+        "mse": st[:, MSE].copy(),
+        "constraint_residual": st[:, RESIDUAL].copy(),
+        "forces": buffers.F.copy(),
+        "multipliers": buffers.lam.copy(),
+        "leader_force": buffers.leader_force.copy(),
+        "node_positions": buffers.Q.copy(),
+        "reward_tracking": st[:, TRACKING].copy(),
+        "reward_velocity": st[:, VELOCITY].copy(),
+        "reward_effort": st[:, EFFORT].copy(),
+        "saturation": st[:, SATURATION].copy(),
+    }
+
+
+def termination_reasons(status: NDArray) -> list[str | None]:
+    """The stated reason of each non-zero status code, None where the system is fine."""
+    return [TERMINATION_REASONS[int(s)] if s else None for s in status.tolist()]

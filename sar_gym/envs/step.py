@@ -1,0 +1,306 @@
+"""The env's step as named, compiled stages over B systems, in the manner of Gymnasium's ``phys2d``.
+
+One control period of system b is
+
+    action  → :func:`edge_inputs_from_action` (u_max · clip(a), held over the period)
+    f_l(t)  → :func:`leader_force_samples` (the leader's sinusoids at the RK4 stage times)
+    state   → :func:`transition` (kernel.integrate_one: the only physics)
+            → :func:`desired` (Q_e,d(t) and its exact derivatives)
+            → :func:`observation`, :func:`measurements`, :func:`reward`, :func:`terminal`
+
+and :func:`step_batch` composes them over a range of systems, without the GIL, so that threads
+can share a batch (:class:`~sar_gym.envs.batch.SARBatch`). The single
+env, the vector env and the SB3 adapter call the same compiled function, so they agree to the last
+bit. Every record is a named tuple: :class:`StepParams` (the task's constants), :class:`Shape`
+(the desired trajectory), :class:`LeaderForces`, and the batch's :class:`State`,
+:class:`Outputs` and :class:`Buffers`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from sar_gym import kernel
+from sar_gym.envs.spec import (
+    ANGULAR_SPEED,
+    DESIRED_ACCELERATION,
+    DESIRED_DIRECTION,
+    DESIRED_RATE,
+    DIRECTION,
+    EFFORT,
+    MSE,
+    OBS_FIELDS,
+    PEAK_OMEGA,
+    RATE,
+    RESIDUAL,
+    REWARD,
+    SATURATION,
+    TRACKING,
+    VELOCITY,
+)
+from sar_gym.model import EdgeInputs, Trace
+from sar_gym.trajectories import edge_angles_at, sinusoids_at
+
+Array = NDArray[np.float64]
+_N_FIELDS = len(OBS_FIELDS)
+
+
+class StepParams(NamedTuple):
+    """The constants of one task's step (see :class:`sar_gym.SAREnv` for their meaning)."""
+
+    dt: float
+    h: float  # the RK4 step, dt / substeps
+    substeps: int
+    u_max: float
+    omega_max: float
+    w_tracking: float
+    w_velocity: float
+    w_effort: float
+    sampled_force: bool  # f_l given as samples (a user callable) instead of sinusoids
+
+
+class Shape(NamedTuple):
+    """The desired edge trajectory φ_j(t) = φ0_j + A_j cos(ω t + ψ_j) of an EdgeAngleShape."""
+
+    phi0: Array
+    amplitude: Array
+    omega: float
+    phase: Array
+
+
+class LeaderForces(NamedTuple):
+    """f_l(t) of every system: offset + Σ_k amplitude_k cos(ω_k t + ψ_k), or given samples.
+
+    amplitude (B, K, d), omega and phase (B, K), offset (B, d); samples (B, 2 substeps + 1, d).
+    """
+
+    amplitude: Array
+    omega: Array
+    phase: Array
+    offset: Array
+    samples: Array
+
+
+class State(NamedTuple):
+    """The batch's state: Q, Qdot (B, n, d), t (B,) and the status code (B,) of the last step."""
+
+    Q: Array
+    Qdot: Array
+    t: Array
+    status: NDArray[np.int64]
+
+
+class Outputs(NamedTuple):
+    """What a step reports: obs (B, per_rod (n-1)) float32, stat (B, N_STAT), edge_error (B, n-1),
+    leader_force (B, d) f_l(t) at the end of the step, Rd3 (B, 3, n-1, d) Q_e,d and derivatives."""
+
+    obs: NDArray[np.float32]
+    stat: Array
+    edge_error: Array
+    leader_force: Array
+    Rd3: Array
+
+
+class Buffers(NamedTuple):
+    """Scratch the step owns: actions (B, n-1, k), the batched EdgeInputs, the kernel's Trace
+    (B, 2, ...): row 0 the start of the step, row 1 its end; work (B, workspace) floats."""
+
+    actions: Array
+    inputs: EdgeInputs
+    trace: Trace
+    work: Array
+
+
+_jit = njit(cache=True, error_model="numpy", fastmath={"contract"})
+_jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+
+
+# -- the stages -----------------------------------------------------------------------------------
+@_jit_inline
+def edge_inputs_from_action(params, action, w):
+    """w_j = u_max · clip(a_j, -1, 1) (the kernel applies it as u_j = w_j n̂_j or P_j w_j);
+    returns (Σ‖a_j‖² of the clipped action, the number of clipped entries)."""
+    effort = 0.0
+    clipped = 0
+    for j in range(action.shape[0]):
+        for c in range(action.shape[1]):
+            a = action[j, c]
+            if a < -1.0 or a > 1.0:
+                clipped += 1
+                a = min(max(a, -1.0), 1.0)
+            effort += a * a
+            w[j, c] = params.u_max * a
+    return effort, clipped
+
+
+@_jit_inline
+def leader_force_at(forces, b, t, out):
+    """f_l(t) of system b from its sinusoids, into ``out`` (d,)."""
+    sinusoids_at(t, forces.amplitude[b], forces.omega[b], forces.phase[b], forces.offset[b], out)
+
+
+@_jit_inline
+def leader_force_samples(params, forces, b, t, f_l):
+    """f_l at the RK4 stage times t + k h/2, k = 0 .. 2 substeps, into f_l (S, d)."""
+    for k in range(f_l.shape[0]):
+        leader_force_at(forces, b, t + 0.5 * params.h * k, f_l[k])
+
+
+@_jit_inline
+def transition(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, trace, work):
+    """One control period: ``n_steps`` projected RK4 steps of the kernel (0: only evaluate F and
+    λ at the current state)."""
+    return kernel.integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, max(n_steps, 1),
+                                trace, work)
+
+
+@_jit_inline
+def desired(shape, lengths, t, Rd3):
+    """Q_e,d(t), Q̇_e,d(t), Q̈_e,d(t) into Rd3 (3, n-1, 2), with exact derivatives."""
+    edge_angles_at(t, lengths, shape.phi0, shape.amplitude, shape.omega, shape.phase, Rd3[0],
+                   Rd3[1], Rd3[2])
+
+
+@_jit_inline
+def observation(model, omega_max, Q, Qdot, Rd3, obs):
+    """Per rod j: r_ej/ℓ_j, ṙ_ej/ℓ_j, r_ej,d/ℓ_j, ṙ_ej,d/ℓ_j, r̈_ej,d/ℓ_j (the inputs of
+    eq. (proposed_future_control)), clipped to the observation bounds."""
+    parents, lengths = model.parents, model.lengths
+    d = Q.shape[1]
+    per_rod = _N_FIELDS * d
+    w2 = omega_max * omega_max
+    for j in range(lengths.shape[0]):
+        i = j + 1
+        k = parents[i]
+        inv = 1.0 / lengths[j]
+        o = per_rod * j
+        for a in range(d):
+            obs[o + DIRECTION * d + a] = min(max((Q[i, a] - Q[k, a]) * inv, -1.0), 1.0)
+            obs[o + RATE * d + a] = min(max((Qdot[i, a] - Qdot[k, a]) * inv, -omega_max),
+                                        omega_max)
+            obs[o + DESIRED_DIRECTION * d + a] = min(max(Rd3[0, j, a] * inv, -1.0), 1.0)
+            obs[o + DESIRED_RATE * d + a] = min(max(Rd3[1, j, a] * inv, -omega_max), omega_max)
+            obs[o + DESIRED_ACCELERATION * d + a] = min(max(Rd3[2, j, a] * inv, -w2), w2)
+
+
+@_jit_inline
+def measurements(model, Q, Qdot, Rd3, stat, edge_error):
+    """The reward's error terms Σ‖e_c,j‖²/ℓ_j² and Σ‖e_v,j‖²/ℓ_j², the mean squared edge error,
+    the rod-length residual max_j |‖r_ej‖ − ℓ_j| and the fastest link's rate, into ``stat``;
+    ‖r_ej − r_ej,d‖ into ``edge_error``."""
+    parents, lengths = model.parents, model.lengths
+    d = Q.shape[1]
+    ne = lengths.shape[0]
+    track = 0.0
+    vel = 0.0
+    sq_err = 0.0
+    worst = 0.0
+    fastest = 0.0
+    for j in range(ne):
+        i = j + 1
+        k = parents[i]
+        inv = 1.0 / lengths[j]
+        rr = 0.0
+        ee = 0.0
+        vv = 0.0
+        for a in range(d):
+            r = Q[i, a] - Q[k, a]
+            v = Qdot[i, a] - Qdot[k, a]
+            rr += r * r
+            ee += (r - Rd3[0, j, a]) ** 2
+            vv += v * v
+            track += (r * inv - Rd3[0, j, a] * inv) ** 2
+            vel += (v * inv - Rd3[1, j, a] * inv) ** 2
+        edge_error[j] = np.sqrt(ee)
+        sq_err += ee
+        worst = max(worst, abs(np.sqrt(rr) - lengths[j]))
+        fastest = max(fastest, np.sqrt(vv) * inv)
+    stat[TRACKING] = track
+    stat[VELOCITY] = vel
+    stat[MSE] = sq_err / ne
+    stat[RESIDUAL] = worst
+    stat[PEAK_OMEGA] = fastest
+
+
+@_jit_inline
+def reward(params, n_edges, stat):
+    """r = −(w_c tracking + w_v velocity + w_u effort) / (n−1), into stat[REWARD]."""
+    stat[REWARD] = -(params.w_tracking * stat[TRACKING]
+                          + params.w_velocity * stat[VELOCITY]
+                          + params.w_effort * stat[EFFORT]) / n_edges
+
+
+@_jit_inline
+def terminal(params, status, stat):
+    """The step's status: the kernel's failure code, else ANGULAR_SPEED if a link spun faster
+    than omega_max, else OK."""
+    if status == kernel.OK and not stat[PEAK_OMEGA] <= params.omega_max:
+        return ANGULAR_SPEED
+    return status
+
+
+@_jit_inline
+def report(plant, params, shape, forces, b, state, out):
+    """Desired shape, observation, measurements and f_l at system b's current time."""
+    t = state.t[b]
+    desired(shape, plant.lengths, t, out.Rd3[b])
+    observation(plant, params.omega_max, state.Q[b], state.Qdot[b], out.Rd3[b], out.obs[b])
+    measurements(plant, state.Q[b], state.Qdot[b], out.Rd3[b], out.stat[b], out.edge_error[b])
+    if not params.sampled_force:
+        leader_force_at(forces, b, t, out.leader_force[b])
+
+
+# -- the composed step ----------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, nogil=True)
+def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
+    """Advance systems lo <= b < hi one control period under ``buf.actions`` (B, n-1, k);
+    returns False, changing nothing, if any of their actions is not finite. Releases the GIL, so
+    that threads can step disjoint ranges of one batch at once."""
+    actions = buf.actions
+    for b in range(lo, hi):
+        for j in range(actions.shape[1]):
+            for c in range(actions.shape[2]):
+                if not np.isfinite(actions[b, j, c]):
+                    return False
+    ne = actions.shape[1]
+    for b in range(lo, hi):
+        inputs = kernel.row(buf.inputs, b)
+        effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w)
+        if not params.sampled_force:
+            leader_force_samples(params, forces, b, state.t[b], forces.samples[b])
+        trace = Trace(buf.trace.Q[b], buf.trace.Qdot[b], buf.trace.F[b], buf.trace.lam[b])
+        status = transition(plant, ctrl, inputs, forces.samples[b], state.Q[b], state.Qdot[b],
+                            params.h, params.substeps, trace, buf.work[b])
+        if status == kernel.OK:
+            state.t[b] += params.dt
+        out.stat[b, EFFORT] = effort
+        out.stat[b, SATURATION] = clipped / (ne * actions.shape[2])
+        report(plant, params, shape, forces, b, state, out)
+        reward(params, ne, out.stat[b])
+        state.status[b] = terminal(params, status, out.stat[b])
+    return True
+
+
+@_jit
+def place(plant, ctrl, params, shape, forces, state, out, buf, b):
+    """Report system b at its current state, as at the start of an episode: F and λ of a zero
+    action (the leader force and gravity compensation only), the observation, no reward."""
+    inputs = kernel.row(buf.inputs, b)
+    inputs.w[:] = 0.0
+    t = state.t[b]
+    if not params.sampled_force:
+        leader_force_samples(params, forces, b, t, forces.samples[b])
+    tr = buf.trace
+    trace = Trace(tr.Q[b], tr.Qdot[b], tr.F[b], tr.lam[b])
+    no_steps = 0 * params.substeps  # an int64, not the literal 0: one kernel compilation
+    status = transition(plant, ctrl, inputs, forces.samples[b], state.Q[b], state.Qdot[b],
+                        params.h, no_steps, trace, buf.work[b])
+    tr.F[b, 1] = tr.F[b, 0]  # reported as the end of a step
+    tr.lam[b, 1] = tr.lam[b, 0]
+    out.stat[b, :] = 0.0
+    report(plant, params, shape, forces, b, state, out)
+    state.status[b] = status
