@@ -11,14 +11,17 @@ What happens, in order:
    periodic evaluation that logs PPO beside both analytic controllers on the same episodes);
 4. save DIR/model.zip, DIR/vecnormalize.pkl and DIR/policy.json;
 5. compare PPO, ``baseline`` (paper gains) and ``baseline_tuned`` on 50 held-out episodes of the
-   raw env, and write DIR/report.json, DIR/report.md, the learning curve, the tracking plot and a
-   GIF per policy.
+   raw env (agents/comparison.py, the pipeline ``python -m agents.evaluate`` runs too), and write
+   DIR/report.json, DIR/report.md, the learning curve, the tracking plot and a GIF per policy.
+
+Seeds: training uses ``--seed`` + i for its i-th env; tuning, validation and the final
+comparison use their own disjoint ranges (agents/seeds.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import platform
 import sys
 import time
@@ -32,10 +35,13 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
 from agents import report
+from agents.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
 from agents.callbacks import CompareCallback
-from agents.evaluate import EVAL_SEED, SUCCESS_FRACTION, analytic_policies, compare, make_eval_env
-from agents.policies import META_FILE, VECNORMALIZE_FILE, PPOPolicy
+from agents.comparison import run_comparison
+from agents.episodes import make_eval_env
+from agents.policies import PPOPolicy, analytic_policies
 from agents.ppo import DEFAULT_CONFIG, load_config, make_model, make_vec_env
+from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
 from agents.tuning import tune_gains
 
 
@@ -44,7 +50,7 @@ class Args:
     env: str = "sar_gym/TwoLink-v0"
     total_timesteps: int | None = None  # default: the config's n_timesteps
     n_envs: int | None = None  # default: the config's n_envs
-    seed: int = 0
+    seed: int = TRAINING_SEED
     out: Path | None = None  # default: runs/<env>-s<seed>
     config: Path = DEFAULT_CONFIG
     device: str = "cpu"
@@ -80,6 +86,7 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = load_config(args.env, args.config)
     total = args.total_timesteps or cfg.n_timesteps
     n_envs = args.n_envs or cfg.n_envs
+    check_training_seed(args.seed, n_envs)
     out = args.out or Path("runs") / f"{args.env.split('/')[-1]}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # small MLPs: threads cost more than they give on 2 cores
@@ -97,9 +104,7 @@ def main(argv: list[str] | None = None) -> dict:
     model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
     eval_freq = args.eval_freq or max(total // 10, n_envs)
     compare_cb = CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
-                                 eval_freq=eval_freq, residual_scale=cfg.residual_scale,
-                                 residual_gains=cfg.residual_gains,
-                                 residual_gate=cfg.residual_gate, verbose=1)
+                                 eval_freq=eval_freq, residual=cfg.residual, verbose=1)
     checkpoints = CheckpointCallback(save_freq=max(eval_freq // n_envs, 1),
                                      save_path=str(out / "checkpoints"), name_prefix="ppo",
                                      save_vecnormalize=True)
@@ -108,56 +113,39 @@ def main(argv: list[str] | None = None) -> dict:
                 tb_log_name="ppo")
     train_seconds = time.perf_counter() - t0
 
-    # -- 3. save what evaluation needs
-    model.save(out / "model.zip")
+    # -- 3. save what evaluation needs: model.zip, vecnormalize.pkl, policy.json
+    model.save(out / MODEL_FILE)
     if isinstance(venv, VecNormalize):
         venv.save(str(out / VECNORMALIZE_FILE))
-    meta = {"env_id": args.env, "residual_scale": cfg.residual_scale,
-            "residual_gains": cfg.residual_gains, "residual_gate": cfg.residual_gate,
-            "tuned_gains": tuned,
-            "config": cfg.raw, "seed": args.seed}
-    (out / META_FILE).write_text(json.dumps(meta, indent=2))
+    write_meta(out, args.env, cfg.residual, tuned, cfg.raw, args.seed)
 
-    # -- 4. the fair comparison on held-out episodes of the raw env
-    probe = make_eval_env(args.env, 1)
-    policies = {"ppo": PPOPolicy.load(out / "model.zip", probe, device=args.device),
-                **analytic_policies(probe, tuned)}
-    summary, runs = compare(args.env, policies, args.eval_episodes, EVAL_SEED)
-    extra = {
-        "env_id": args.env, "episodes": args.eval_episodes, "seed": EVAL_SEED,
-        "success_fraction": SUCCESS_FRACTION, "tuned_gains": tuned,
+    # -- 4. the fair comparison on held-out episodes of the raw env (agents/comparison.py)
+    policies = {"ppo": PPOPolicy.load(out, args.env, device=args.device),
+                **analytic_policies(make_eval_env(args.env, 1), tuned)}
+    meta = {
+        "tuned_gains": tuned,
         "training": {"total_timesteps": total, "n_envs": n_envs, "seed": args.seed,
                      "wall_time_s": round(train_seconds, 1),
-                     "residual_scale": cfg.residual_scale, "config": str(args.config)},
-        "machine": {"platform": platform.platform(), "cpus": _cpus(),
+                     "residual_scale": cfg.residual.scale if cfg.residual else None,
+                     "config": portable_path(args.config, out)},
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count() or 0,
                     "python": platform.python_version(), "torch": torch.__version__},
         "learning_curve": compare_cb.to_dict(),
     }
-    report.write(out, summary, extra)
+    summary = run_comparison(args.env, policies, out, episodes=args.eval_episodes,
+                             seed=EVAL_SEED, meta=meta, gifs=args.gifs)
     report.learning_curve(compare_cb.points,
                           {k: v["rms_edge_error"] for k, v in compare_cb.baselines.items()},
                           out / "learning_curve.png")
-    report.tracking_plot(runs, probe.config.scenario.system.lengths, out / "tracking.png")
-    if args.gifs:
-        for name, pol in policies.items():
-            report.gif(args.env, pol, out / f"{name}.gif", seed=EVAL_SEED)
 
-    print(f"\ntrained in {train_seconds:.0f} s; {args.eval_episodes} held-out episodes per policy "
-          "(mean [95% bootstrap CI]):\n")
-    print(report.markdown_table(summary))
     ppo, base, tuned_rms = (summary[k]["rms_edge_error"]["mean"]
                             for k in ("ppo", "baseline", "baseline_tuned"))
-    print(f"\nRMS edge error: PPO {ppo:.4f} m, paper gains {base:.4f} m, tuned gains "
+    print(f"\ntrained in {train_seconds:.0f} s on {args.eval_episodes} held-out episodes per "
+          f"policy: RMS edge error PPO {ppo:.4f} m, paper gains {base:.4f} m, tuned gains "
           f"{tuned_rms:.4f} m -> PPO is {'better' if ppo < base else 'worse'} than the paper's "
           f"gains and {'better' if ppo < tuned_rms else 'worse'} than the tuned gains.")
     print(f"artifacts in {out}/ (report.md, report.json, model.zip, learning_curve.png, ...)")
     return summary
-
-
-def _cpus() -> int:
-    import os
-
-    return os.cpu_count() or 0
 
 
 if __name__ == "__main__":

@@ -2,10 +2,16 @@
 
 | module | what |
 |---|---|
+| :mod:`agents.seeds` | every seed range (training, tuning, validation, evaluation), disjoint |
+| :mod:`agents.kwargs_parser` | rl-zoo3's ``policy_kwargs`` string, parsed without ``eval`` |
 | :mod:`agents.ppo` | hyperparameters (rl-zoo3 format), vectorised training envs, the PPO factory |
-| :mod:`agents.residual` | the residual option: the analytic action plus a learned correction |
+| :mod:`agents.residual` | the residual option (:class:`ResidualSettings`): baseline + correction |
+| :mod:`agents.artifacts` | a run's files (model.zip, vecnormalize.pkl, policy.json), checked |
 | :mod:`agents.policies` | one ``predict(raw_obs)`` for PPO, residual PPO and the baselines |
+| :mod:`agents.episodes` | episodes of one policy on the raw env and their metrics |
 | :mod:`agents.tuning` | the small documented gain search behind ``baseline_tuned`` |
-| :mod:`agents.evaluate` | the fair comparison on held-out seeds (``python -m agents.evaluate``) |
+| :mod:`agents.callbacks` | the evaluation during training, beside the analytic controllers |
+| :mod:`agents.comparison` | the fair comparison on held-out seeds (train.py and evaluate) |
+| :mod:`agents.evaluate` | its CLI for a saved run (``python -m agents.evaluate``) |
 | :mod:`agents.report` | report.json / report.md, bootstrap CIs, plots and GIFs |
 """

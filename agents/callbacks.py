@@ -8,31 +8,32 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.evaluate import make_eval_env, run_episodes
+from agents.episodes import make_eval_env, run_episodes
 from agents.policies import PPOPolicy
+from agents.residual import Residual, ResidualSettings
+from agents.seeds import VALIDATION_SEED
 from sar_gym.baselines import DecentralizedController
-
-VALIDATION_SEED = 900_000  # disjoint from training, tuning (500 000) and evaluation (1 000 000)
 
 
 class CompareCallback(BaseCallback):
     """Every ``eval_freq`` environment steps, evaluate the current PPO policy (deterministic) on
-    ``episodes`` fixed validation episodes and log it next to the analytic controllers' scores on
-    the very same episodes (``eval/<policy>_<metric>`` in TensorBoard); keeps the points for the
-    learning-curve plot.
+    ``episodes`` fixed validation episodes (seeded from VALIDATION_SEED) and log it next to the
+    analytic controllers' scores on the very same episodes (``eval/<policy>_<metric>`` in
+    TensorBoard); keeps the points for the learning-curve plot.
+
+    Args:
+        analytic: name -> gains (``{}`` for the paper's, ``{"kc": .., "kv": ..}`` otherwise).
+        residual: the residual settings PPO trains with (None: plain PPO).
     """
 
-    def __init__(self, env_id: str, analytic: dict[str, dict[str, float | None]],
-                 eval_freq: int, episodes: int = 10, residual_scale: float | None = None,
-                 residual_gains: dict[str, float] | None = None,
-                 residual_gate: float | None = None, verbose: int = 0) -> None:
+    def __init__(self, env_id: str, analytic: dict[str, dict[str, Any]], eval_freq: int,
+                 episodes: int = 10, residual: ResidualSettings | None = None,
+                 verbose: int = 0) -> None:
         super().__init__(verbose)
         self.env_id = env_id
         self.eval_freq = int(eval_freq)
-        self.residual_scale = residual_scale
-        self.residual_gains = residual_gains or {}
-        self.residual_gate = residual_gate
         self.env = make_eval_env(env_id, episodes)
+        self.residual = Residual(self.env, residual) if residual is not None else None
         self.baselines: dict[str, dict[str, float]] = {}
         for name, gains in analytic.items():
             policy = DecentralizedController(self.env, gains.get("kc"), gains.get("kv"))
@@ -43,11 +44,8 @@ class CompareCallback(BaseCallback):
 
     def _policy(self) -> PPOPolicy:
         venv = self.model.get_env()
-        obs_rms = venv.obs_rms if isinstance(venv, VecNormalize) and venv.norm_obs else None
-        residual = (DecentralizedController(self.env, **self.residual_gains)
-                    if self.residual_scale is not None else None)
-        return PPOPolicy(self.model, obs_rms, residual=residual,
-                         residual_scale=self.residual_scale, residual_gate=self.residual_gate)
+        vn = venv if isinstance(venv, VecNormalize) else None
+        return PPOPolicy(self.model, vn, self.residual)
 
     def evaluate_now(self) -> dict[str, float]:
         m = run_episodes(self.env, self._policy(), VALIDATION_SEED).metrics

@@ -8,21 +8,20 @@ to the paper's controller).
 
 from __future__ import annotations
 
-import json
-import pickle
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from agents.residual import residual_action
+from agents.artifacts import ModelEnvMismatch, SavedRun, find_run
+from agents.residual import Residual
 from sar_gym.baselines import DecentralizedController
 
-VECNORMALIZE_FILE = "vecnormalize.pkl"
-META_FILE = "policy.json"
+POLICY_NAMES = ("ppo", "baseline", "baseline_tuned")
 
 
 class PPOPolicy:
@@ -30,55 +29,72 @@ class PPOPolicy:
 
     Args:
         model: the SB3 PPO model.
-        obs_rms: VecNormalize's observation statistics (None: the model saw raw observations).
-        residual: the baseline it corrects, with ``residual_scale``, for the residual option.
+        vecnormalize: the VecNormalize it was trained under (its observation statistics are
+            applied, never updated); None: the model saw raw observations.
+        residual: the baseline it corrects, for the residual option.
     """
 
-    def __init__(self, model: PPO, obs_rms: Any = None, clip_obs: float = 10.0,
-                 epsilon: float = 1e-8, residual: DecentralizedController | None = None,
-                 residual_scale: float | None = None, residual_gate: float | None = None) -> None:
+    def __init__(self, model: PPO, vecnormalize: VecNormalize | None = None,
+                 residual: Residual | None = None) -> None:
         self.model = model
-        self.obs_rms = obs_rms
-        self.clip_obs = clip_obs
-        self.epsilon = epsilon
+        self.vecnormalize = vecnormalize
         self.residual = residual
-        self.residual_scale = residual_scale
-        self.residual_gate = residual_gate
 
     def normalize(self, obs: NDArray) -> NDArray[np.float32]:
-        if self.obs_rms is None:
+        if self.vecnormalize is None:
             return np.asarray(obs, dtype=np.float32)
-        o = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
-        return np.clip(o, -self.clip_obs, self.clip_obs).astype(np.float32)
+        return np.asarray(self.vecnormalize.normalize_obs(obs), dtype=np.float32)
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
         a, _ = self.model.predict(self.normalize(observation), deterministic=deterministic)
         if self.residual is not None:
-            a = residual_action(self.residual, observation, a, self.residual_scale,
-                                self.residual_gate)
+            a = self.residual.action(observation, a)
         return np.asarray(a, dtype=np.float32), None
 
     @classmethod
-    def load(cls, model_path: str | Path, env: Any, device: str = "auto") -> PPOPolicy:
-        """Load ``model.zip`` with the ``vecnormalize.pkl`` and ``policy.json`` saved beside it."""
-        model_path = Path(model_path)
-        folder = model_path.parent
-        model = PPO.load(model_path, device=device)
-        obs_rms, clip_obs, eps = None, 10.0, 1e-8
-        vn_path = folder / VECNORMALIZE_FILE
-        if vn_path.exists():
-            with open(vn_path, "rb") as f:  # VecNormalize's own pickle, read without a venv
-                vn: VecNormalize = pickle.load(f)
-            if vn.norm_obs:
-                obs_rms, clip_obs, eps = vn.obs_rms, vn.clip_obs, vn.epsilon
-        meta = json.loads((folder / META_FILE).read_text()) if (folder / META_FILE).exists() else {}
-        scale = meta.get("residual_scale")
-        gains = meta.get("residual_gains") or {}
-        residual = DecentralizedController(env, **gains) if scale is not None else None
-        return cls(model, obs_rms, clip_obs, eps, residual, scale, meta.get("residual_gate"))
+    def load(cls, path: str | Path | SavedRun, env_id: str, device: str = "auto",
+             env_kwargs: dict[str, Any] | None = None) -> PPOPolicy:
+        """The run at ``path`` (``DIR``, ``DIR/model.zip`` or ``DIR/model``) for ``env_id``:
+        ``model.zip`` with the ``vecnormalize.pkl`` and ``policy.json`` beside it.
+
+        Raises FileNotFoundError for a missing model and ModelEnvMismatch for a model of
+        another env (by ``policy.json``'s ``env_id``, or by the spaces where it has none).
+        """
+        run = path if isinstance(path, SavedRun) else find_run(path)
+        run.check_env(env_id)
+        probe = gym.make(env_id, **(env_kwargs or {}))
+        model = PPO.load(run.model, device=device)
+        _check_fits(run, env_id, model, probe)
+        vn = None
+        if run.vecnormalize is not None:
+            try:  # SB3's own loader, on a one-env venv of the env's spaces
+                vn = VecNormalize.load(str(run.vecnormalize), DummyVecEnv([lambda: probe]))
+            except AssertionError as e:
+                raise ModelEnvMismatch(f"{run.vecnormalize} does not fit {env_id}: {e}") from e
+            vn.training = False
+        residual = Residual(probe, run.residual) if run.residual is not None else None
+        return cls(model, vn, residual)
 
 
-def baseline_policy(env: Any, kc: float | None = None, kv: float | None = None):
+def _check_fits(run: SavedRun, env_id: str, model: PPO, env: gym.Env) -> None:
+    """ModelEnvMismatch unless the model's spaces have the env's shapes."""
+    for what, mine, theirs in (("observations", model.observation_space, env.observation_space),
+                               ("actions", model.action_space, env.action_space)):
+        if mine.shape != theirs.shape:
+            raise ModelEnvMismatch(f"{run.model} was trained on {what} of shape {mine.shape}; "
+                                   f"{env_id} has {what} of shape {theirs.shape}")
+
+
+def baseline_policy(env: Any, kc: float | None = None,
+                    kv: float | None = None) -> DecentralizedController:
     """The paper's decentralized controller (kc, kv default to the paper's gains)."""
     return DecentralizedController(env, kc=kc, kv=kv)
+
+
+def analytic_policies(env: Any, tuned: dict[str, Any] | None) -> dict[str, Any]:
+    """``baseline`` (the paper's gains) and, given the tuned gains, ``baseline_tuned``."""
+    policies = {"baseline": baseline_policy(env)}
+    if tuned is not None:
+        policies["baseline_tuned"] = baseline_policy(env, tuned["kc"], tuned["kv"])
+    return policies

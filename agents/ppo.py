@@ -3,7 +3,8 @@
 ``hyperparams/ppo.yml`` is in rl-zoo3's format, so the same file drives ``train.py`` and
 ``python -m rl_zoo3.train --algo ppo --env sar_gym/TwoLink-v0 --gym-packages sar_gym -conf
 hyperparams/ppo.yml``. Keys read here: ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``,
-``env_wrapper`` (the residual option) and ``policy_kwargs``; the rest go to PPO as they are.
+``env_wrapper`` (the residual option, :class:`ResidualSettings`) and ``policy_kwargs`` (parsed,
+never evaluated: :mod:`agents.kwargs_parser`); the rest go to PPO as they are.
 """
 
 from __future__ import annotations
@@ -18,14 +19,15 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 import sar_gym  # noqa: F401  (registers the envs)
-from agents.residual import ResidualVecEnv
+from agents.kwargs_parser import parse_policy_kwargs
+from agents.residual import ResidualSettings, ResidualVecEnv
 from sar_gym.envs import SB3VecEnv
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "hyperparams" / "ppo.yml"
 RESIDUAL_WRAPPER = "agents.residual.ResidualActionWrapper"
 
 
-@dataclass
+@dataclass(frozen=True)
 class PPOConfig:
     """One env's entry of the hyperparameter file, split into what we build and what PPO takes."""
 
@@ -33,10 +35,8 @@ class PPOConfig:
     n_envs: int = 8
     n_timesteps: int = 100_000
     policy: str = "MlpPolicy"
-    normalize: dict[str, Any] | None = None
-    residual_scale: float | None = None  # None: plain PPO; a float: the residual option
-    residual_gains: dict[str, float] = field(default_factory=dict)  # its base controller's kc, kv
-    residual_gate: float | None = None
+    normalize: dict[str, Any] | None = None  # VecNormalize's kwargs; None: no normalisation
+    residual: ResidualSettings | None = None  # None: plain PPO
     ppo_kwargs: dict[str, Any] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -50,37 +50,32 @@ def load_config(env_id: str, path: str | Path | None = None) -> PPOConfig:
         raise ValueError(f"{path} has no entry for {env_id!r}; it has {sorted(table)}")
     raw = dict(table[env_id])
     hp = dict(raw)
-    cfg = PPOConfig(env_id=env_id, n_envs=int(hp.pop("n_envs", 8)),
-                    n_timesteps=int(float(hp.pop("n_timesteps", 1e5))),
-                    policy=hp.pop("policy", "MlpPolicy"), raw=raw)
+    n_envs = int(hp.pop("n_envs", 8))
+    n_timesteps = int(float(hp.pop("n_timesteps", 1e5)))
+    policy = hp.pop("policy", "MlpPolicy")
     normalize = hp.pop("normalize", False)
     if isinstance(normalize, str):
-        normalize = ast.literal_eval(normalize)
+        normalize = ast.literal_eval(normalize)  # literals only
     if normalize is True:  # rl-zoo3: VecNormalize with its defaults
         normalize = {}
-    cfg.normalize = None if normalize is False or normalize is None else dict(normalize)
-    wrapper = hp.pop("env_wrapper", None)
-    if wrapper is not None:
-        items = wrapper if isinstance(wrapper, list) else [wrapper]
-        for item in items:
-            name, kwargs = (next(iter(item.items())) if isinstance(item, dict) else (item, {}))
-            if name != RESIDUAL_WRAPPER:
-                raise ValueError(f"the only env_wrapper known is {RESIDUAL_WRAPPER}, got {name}")
-            kwargs = dict(kwargs or {})
-            cfg.residual_scale = float(kwargs.pop("scale", 0.5))
-            cfg.residual_gains = {k: float(v) for k, v in kwargs.items() if k in ("kc", "kv")}
-            cfg.residual_gate = None if kwargs.get("gate") is None else float(kwargs["gate"])
+    residual = _residual(hp.pop("env_wrapper", None))
     if isinstance(hp.get("policy_kwargs"), str):
-        hp["policy_kwargs"] = _eval_policy_kwargs(hp["policy_kwargs"])
-    cfg.ppo_kwargs = hp
-    return cfg
+        hp["policy_kwargs"] = parse_policy_kwargs(hp["policy_kwargs"])
+    return PPOConfig(env_id, n_envs, n_timesteps, policy,
+                     None if normalize in (False, None) else dict(normalize), residual, hp, raw)
 
 
-def _eval_policy_kwargs(text: str) -> dict[str, Any]:
-    """rl-zoo3 writes policy_kwargs as a Python expression such as ``dict(net_arch=[64, 64])``."""
-    import torch.nn as nn
-
-    return eval(text, {"dict": dict, "nn": nn})  # trusted, repository-local configuration
+def _residual(wrapper: Any) -> ResidualSettings | None:
+    """rl-zoo3's ``env_wrapper`` entry: only the residual wrapper, with or without kwargs."""
+    if wrapper is None:
+        return None
+    settings = None
+    for item in wrapper if isinstance(wrapper, list) else [wrapper]:
+        name, kwargs = next(iter(item.items())) if isinstance(item, dict) else (item, {})
+        if name != RESIDUAL_WRAPPER:
+            raise ValueError(f"the only env_wrapper known is {RESIDUAL_WRAPPER}, got {name}")
+        settings = ResidualSettings.from_kwargs(kwargs)
+    return settings
 
 
 def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None,
@@ -88,9 +83,8 @@ def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, A
     """The training env: the native batch through its SB3 adapter, the residual option if the
     config asks for it, episode statistics (VecMonitor) and VecNormalize where configured."""
     venv: VecEnv = SB3VecEnv(cfg.env_id, num_envs=n_envs, seed=seed, **(env_kwargs or {}))
-    if cfg.residual_scale is not None:
-        venv = ResidualVecEnv(venv, scale=cfg.residual_scale, gate=cfg.residual_gate,
-                              **cfg.residual_gains)
+    if cfg.residual is not None:
+        venv = ResidualVecEnv(venv, cfg.residual)
     venv = VecMonitor(venv)
     if normalize and cfg.normalize is not None:
         kwargs = dict(cfg.normalize)

@@ -115,20 +115,23 @@ def learning_curve(points: list[dict[str, float]], baselines: dict[str, float], 
 
 def tracking_plot(runs: dict[str, Any], lengths: NDArray, path: Path) -> None:
     """Q_e per rod for each policy on the first evaluation episode, the paper's Fig. 2c/3c style:
-    x and y columns, one row per rod, the desired trajectory dashed."""
+    one column per coordinate, one row per rod, the desired trajectory dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     ne = len(lengths)
-    fig, axes = plt.subplots(ne, 2, figsize=(8, 1.6 * ne + 0.9), sharex=True, squeeze=False)
+    dim = next(iter(runs.values())).trace["Qe"].shape[-1] if runs else 2
+    axes_names = "xyz"[:dim]
+    fig, axes = plt.subplots(ne, dim, figsize=(4 * dim, 1.6 * ne + 0.9), sharex=True,
+                             squeeze=False)
     colors = {"ppo": "tab:blue", "baseline": "tab:orange", "baseline_tuned": "tab:green"}
     desired_drawn = False
     for name, run in runs.items():
         tr = run.trace
         for j in range(ne):
-            for a, coord in enumerate("xy"):
+            for a, coord in enumerate(axes_names):
                 ax = axes[j, a]
                 ax.plot(tr["t"], tr["Qe"][:, j, a], color=colors.get(name, "gray"), lw=1.3,
                         label=POLICY_LABELS.get(name, name) if (j, a) == (0, 0) else None)
@@ -156,7 +159,8 @@ def gif(env_id: str, policy: Any, path: Path, seed: int, seconds: float = 4.0,
     env = gym.make(env_id, render_mode="rgb_array")
     obs, _ = env.reset(seed=seed)
     frames = []
-    steps = round(seconds / env.unwrapped.dt)
+    dt = env.unwrapped.sar_spec.dt
+    steps = round(seconds / dt)
     for k in range(steps):
         if k % every == 0:
             frames.append(Image.fromarray(env.render()).resize((size, size)))
@@ -165,6 +169,6 @@ def gif(env_id: str, policy: Any, path: Path, seed: int, seconds: float = 4.0,
         if terminated or truncated:
             break
     env.close()
-    duration = int(1000 * every * env.unwrapped.dt)
+    duration = int(1000 * every * dt)
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=duration, loop=0,
                    optimize=True)

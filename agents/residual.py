@@ -6,12 +6,16 @@ With ``gate`` set, each rod's correction is weighted by w_j = tanh(e_j / gate), 
 e_j = sqrt(‖e_c,j‖²/ℓ_j² + (‖e_v,j‖/ℓ_j / GATE_RATE)²) is the rod's normalised tracking error:
 the correction fades out on target, so a network's small constant output cannot bias the
 steady state.
-The same rule serves a single Gymnasium env (:class:`ResidualActionWrapper`, usable as rl-zoo3's
+
+The settings travel as one record, :class:`ResidualSettings` (from the yml's ``env_wrapper``
+kwargs, into and out of ``policy.json``); :class:`Residual` binds them to an env. The same rule
+serves a single Gymnasium env (:class:`ResidualActionWrapper`, usable as rl-zoo3's
 ``env_wrapper``) and the native batch (:class:`ResidualVecEnv`, an SB3 ``VecEnvWrapper``).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -20,48 +24,95 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sar_gym.baselines import DecentralizedController
-from sar_gym.envs.core import OBS_PER_EDGE
+from sar_gym.envs.spec import ObsLayout
 
 GATE_RATE = 10.0  # rad/s of rate error that weigh like one rod length of position error
 
 
-def error_gate(obs: NDArray, n_edges: int, gate: float) -> NDArray:
+@dataclass(frozen=True)
+class ResidualSettings:
+    """The residual option's settings.
+
+    Attributes:
+        scale: the correction's authority, as a fraction of u_max.
+        kc, kv: the baseline's gains (None: the scenario's, the paper's 10 and 10).
+        gate: fade the correction out on target (see the module docstring); None: never.
+    """
+
+    scale: float = 0.5
+    kc: float | None = None
+    kv: float | None = None
+    gate: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("scale", "kc", "kv", "gate"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, float(v))
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict[str, Any] | None) -> ResidualSettings:
+        """From the yml's ``env_wrapper: - agents.residual.ResidualActionWrapper: {...}``."""
+        kwargs = dict(kwargs or {})
+        unknown = set(kwargs) - {"scale", "kc", "kv", "gate"}
+        if unknown:
+            raise ValueError(f"unknown residual settings {sorted(unknown)}; "
+                             "expected scale, kc, kv, gate")
+        return cls(**kwargs)
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any]) -> ResidualSettings | None:
+        """From ``policy.json`` (keys ``residual_scale``, ``residual_gains``, ``residual_gate``);
+        None for plain PPO."""
+        if meta.get("residual_scale") is None:
+            return None
+        gains = meta.get("residual_gains") or {}
+        return cls(meta["residual_scale"], gains.get("kc"), gains.get("kv"),
+                   meta.get("residual_gate"))
+
+    def to_meta(self) -> dict[str, Any]:
+        """The ``policy.json`` keys :meth:`from_meta` reads."""
+        gains = {k: v for k, v in (("kc", self.kc), ("kv", self.kv)) if v is not None}
+        return {"residual_scale": self.scale, "residual_gains": gains,
+                "residual_gate": self.gate}
+
+
+def error_gate(obs: NDArray, layout: ObsLayout, gate: float) -> NDArray:
     """w_j = tanh(e_j / gate) per rod, (B, n-1), from the observation's own error terms."""
-    o = np.asarray(obs, dtype=float).reshape(-1, n_edges, OBS_PER_EDGE)
-    e_c = np.sum((o[..., 0:2] - o[..., 4:6]) ** 2, axis=-1)
-    e_v = np.sum((o[..., 2:4] - o[..., 6:8]) ** 2, axis=-1) / GATE_RATE**2
-    return np.tanh(np.sqrt(e_c + e_v) / gate)
+    o = np.asarray(obs, dtype=float).reshape(-1, layout.size)
+    e_c = np.sum((layout.field(o, "direction") - layout.field(o, "desired_direction")) ** 2, -1)
+    e_v = np.sum((layout.field(o, "rate") - layout.field(o, "desired_rate")) ** 2, -1)
+    return np.tanh(np.sqrt(e_c + e_v / GATE_RATE**2) / gate)
 
 
-def residual_action(baseline: DecentralizedController, obs: NDArray, correction: NDArray,
-                    scale: float, gate: float | None = None) -> NDArray[np.float32]:
-    """clip(baseline(obs) + scale * w * correction, -1, 1), for one observation or a batch."""
-    base, _ = baseline.predict(obs)
-    c = np.clip(np.asarray(correction, dtype=np.float32), -1.0, 1.0)
-    if gate is not None:
-        ne = baseline.n_edges
-        w = error_gate(obs, ne, gate)
-        c = (c.reshape(w.shape[0], ne, -1) * w[..., None]).reshape(c.shape)
-    a = base + scale * c
-    return np.clip(a, -1.0, 1.0).astype(np.float32)
+class Residual:
+    """The residual rule bound to one env (any face: single, vector, SB3): its baseline
+    controller and its observation layout."""
+
+    def __init__(self, env: Any, settings: ResidualSettings) -> None:
+        self.settings = settings
+        self.layout = env.unwrapped.sar_spec.obs
+        self.baseline = DecentralizedController(env, settings.kc, settings.kv)
+
+    def action(self, obs: NDArray, correction: NDArray) -> NDArray[np.float32]:
+        """clip(baseline(obs) + scale * w * correction, -1, 1), for one observation or a batch."""
+        base, _ = self.baseline.predict(obs)
+        c = np.clip(np.asarray(correction, dtype=np.float32), -1.0, 1.0)
+        s = self.settings
+        if s.gate is not None:
+            w = error_gate(obs, self.layout, s.gate)
+            c = (c.reshape(*w.shape, -1) * w[..., None]).reshape(c.shape)
+        return np.clip(base + s.scale * c, -1.0, 1.0).astype(np.float32)
 
 
 class ResidualActionWrapper(gym.Wrapper):
-    """Single-env residual wrapper (for rl-zoo3's ``env_wrapper``).
-
-    Args:
-        env: a sar_gym env.
-        scale: the correction's authority, as a fraction of u_max.
-        kc, kv: the baseline's gains (the scenario's by default).
-        gate: fade the correction out on target (see the module docstring); None: never.
+    """Single-env residual wrapper (rl-zoo3's ``env_wrapper``); kwargs as :class:`ResidualSettings`.
     """
 
     def __init__(self, env: gym.Env, scale: float = 0.5, kc: float | None = None,
                  kv: float | None = None, gate: float | None = None) -> None:
         super().__init__(env)
-        self.scale = float(scale)
-        self.gate = gate
-        self.baseline = DecentralizedController(env, kc, kv)
+        self.residual = Residual(env, ResidualSettings(scale, kc, kv, gate))
         self._obs: NDArray | None = None
 
     def reset(self, **kwargs: Any):
@@ -70,8 +121,8 @@ class ResidualActionWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action: NDArray):
-        a = residual_action(self.baseline, self._obs, action, self.scale, self.gate)
-        obs, reward, terminated, truncated, info = self.env.step(a)
+        obs, reward, terminated, truncated, info = self.env.step(
+            self.residual.action(self._obs, action))
         self._obs = obs
         return obs, reward, terminated, truncated, info
 
@@ -79,12 +130,9 @@ class ResidualActionWrapper(gym.Wrapper):
 class ResidualVecEnv(VecEnvWrapper):
     """Batched residual wrapper over an SB3 ``VecEnv`` of sar_gym envs (same rule)."""
 
-    def __init__(self, venv: VecEnv, scale: float = 0.5, kc: float | None = None,
-                 kv: float | None = None, gate: float | None = None) -> None:
+    def __init__(self, venv: VecEnv, settings: ResidualSettings) -> None:
         super().__init__(venv)
-        self.scale = float(scale)
-        self.gate = gate
-        self.baseline = DecentralizedController(venv, kc, kv)
+        self.residual = Residual(venv, settings)
         self._obs: NDArray | None = None
 
     def reset(self) -> NDArray:
@@ -92,8 +140,7 @@ class ResidualVecEnv(VecEnvWrapper):
         return self._obs
 
     def step_async(self, actions: NDArray) -> None:
-        self.venv.step_async(
-            residual_action(self.baseline, self._obs, actions, self.scale, self.gate))
+        self.venv.step_async(self.residual.action(self._obs, actions))
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()

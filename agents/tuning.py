@@ -2,7 +2,9 @@
 
 A small, documented grid search: k_c in KC_GRID times k_v in KV_GRID, each pair scored by its mean
 return over TUNING_EPISODES random-start episodes seeded from TUNING_SEED (disjoint from the
-training seeds and from the evaluation seeds of :mod:`agents.evaluate`). The best pair wins.
+training, validation and evaluation seeds, :mod:`agents.seeds`). The best pair wins.
+Tuned gains belong to one env: :func:`tuned_gains_for` reuses a run's saved search only when the
+run trained on that very env.
 """
 
 from __future__ import annotations
@@ -11,18 +13,18 @@ from typing import Any
 
 import numpy as np
 
+from agents.episodes import make_eval_env, run_episodes
+from agents.policies import baseline_policy
+from agents.seeds import TUNING_SEED
+
 KC_GRID = (5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0)
 KV_GRID = (2.5, 5.0, 10.0, 20.0, 40.0, 80.0)
-TUNING_SEED = 500_000
 TUNING_EPISODES = 16
 
 
 def tune_gains(env_id: str, env_kwargs: dict[str, Any] | None = None,
                episodes: int = TUNING_EPISODES, seed: int = TUNING_SEED) -> dict[str, Any]:
     """Grid-search (k_c, k_v) for the highest mean return; returns the gains and the grid."""
-    from agents.evaluate import make_eval_env, run_episodes
-    from agents.policies import baseline_policy
-
     env = make_eval_env(env_id, episodes, env_kwargs)
     scores = np.zeros((len(KC_GRID), len(KV_GRID)))
     for a, kc in enumerate(KC_GRID):
@@ -33,4 +35,14 @@ def tune_gains(env_id: str, env_kwargs: dict[str, Any] | None = None,
     a, b = np.unravel_index(np.argmax(scores), scores.shape)
     return {"kc": KC_GRID[a], "kv": KV_GRID[b], "mean_return": float(scores[a, b]),
             "grid": {"kc": list(KC_GRID), "kv": list(KV_GRID), "mean_return": scores.tolist()},
-            "episodes": episodes, "seed": seed}
+            "episodes": episodes, "seed": seed, "env_id": env_id}
+
+
+def tuned_gains_for(env_id: str, saved: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``env_id``'s tuned gains: those in ``saved`` (a run's ``policy.json``) when that run
+    trained on ``env_id``, else a fresh :func:`tune_gains` (never another env's gains)."""
+    saved = saved or {}
+    tuned = saved.get("tuned_gains")
+    if tuned and saved.get("env_id") == env_id and tuned.get("env_id", env_id) == env_id:
+        return tuned
+    return tune_gains(env_id)

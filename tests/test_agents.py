@@ -23,14 +23,15 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 import sar_gym  # noqa: F401  (registers the envs)
 import train
-from agents import evaluate, report, tuning
+from agents import comparison, episodes, evaluate, report, seeds, tuning
 from agents.policies import PPOPolicy
 from agents.ppo import DEFAULT_CONFIG, RESIDUAL_WRAPPER, load_config
 from agents.residual import (
+    Residual,
     ResidualActionWrapper,
+    ResidualSettings,
     ResidualVecEnv,
     error_gate,
-    residual_action,
 )
 from sar_gym.baselines import DecentralizedController
 from sar_gym.envs import ENV_IDS, SB3VecEnv
@@ -124,7 +125,7 @@ def test_report_json_meta(smoke_report):
     meta = smoke_report["meta"]
     assert meta["env_id"] == ENV
     assert meta["episodes"] == EPISODES
-    assert meta["seed"] == evaluate.EVAL_SEED
+    assert meta["seed"] == seeds.EVAL_SEED
     assert meta["training"]["total_timesteps"] == TIMESTEPS
     assert meta["training"]["wall_time_s"] >= 0
     assert {"kc", "kv"} <= set(meta["tuned_gains"])
@@ -146,29 +147,51 @@ def test_report_md_contains_table(smoke, smoke_report):
 
 
 def test_policy_json_matches_config(smoke):
-    """policy.json records the residual option of the config the run used."""
+    """policy.json records the residual option of the config the run used, in the keys the
+    committed results/*/policy.json files have."""
     meta = json.loads((smoke[0] / "policy.json").read_text())
     cfg = load_config(ENV)
     assert meta["env_id"] == ENV
-    assert meta["residual_scale"] == cfg.residual_scale
-    assert meta["residual_gate"] == cfg.residual_gate
-    assert meta["residual_gains"] == cfg.residual_gains
+    assert {"residual_scale", "residual_gains", "residual_gate", "tuned_gains", "config",
+            "seed"} <= set(meta)
+    assert ResidualSettings.from_meta(meta) == cfg.residual
+    assert meta["residual_scale"] == cfg.residual.scale
+
+
+def test_report_json_has_no_absolute_paths(smoke, smoke_report):
+    """No path of this machine in report.json: the config is stored relative to the repo."""
+    strings = list(_strings(smoke_report))
+    assert strings
+    for text in strings:
+        assert not os.path.isabs(text), text
+        assert str(REPO) not in text and str(smoke[0]) not in text, text
+    assert smoke_report["meta"]["training"]["config"] == "hyperparams/ppo.yml"
+
+
+def _strings(tree):
+    if isinstance(tree, str):
+        yield tree
+    elif isinstance(tree, dict):
+        for v in tree.values():
+            yield from _strings(v)
+    elif isinstance(tree, list):
+        for v in tree:
+            yield from _strings(v)
 
 
 def test_ppo_policy_acts_on_raw_obs_like_training_stack(smoke):
     """PPOPolicy.load normalises raw obs with the saved stats and adds the residual's baseline."""
     out, _ = smoke
     cfg = load_config(ENV)
-    probe = evaluate.make_eval_env(ENV, 1)
-    policy = PPOPolicy.load(out / "model.zip", probe, device="cpu")
+    probe = episodes.make_eval_env(ENV, 1)
+    policy = PPOPolicy.load(out / "model.zip", ENV, device="cpu")
     raw = _obs_batch(n=5, seed=123)
     vn = VecNormalize.load(str(out / "vecnormalize.pkl"), SB3VecEnv(ENV, num_envs=5))
     vn.training = False
     normed = vn.normalize_obs(raw) if vn.norm_obs else raw
     a, _ = policy.model.predict(normed, deterministic=True)
-    if cfg.residual_scale is not None:
-        base = DecentralizedController(probe, **cfg.residual_gains)
-        a = residual_action(base, raw, a, cfg.residual_scale, cfg.residual_gate)
+    if cfg.residual is not None:
+        a = Residual(probe, cfg.residual).action(raw, a)
     got, _ = policy.predict(raw)
     np.testing.assert_allclose(got, a, rtol=0, atol=1e-6)
     one, _ = policy.predict(raw[0])
@@ -180,11 +203,11 @@ def test_ppo_policy_acts_on_raw_obs_like_training_stack(smoke):
 
 def test_baseline_evaluation_is_deterministic():
     """The baseline on the same seeds gives identical metrics twice, and others on other seeds."""
-    probe = evaluate.make_eval_env(ENV, 1)
+    probe = episodes.make_eval_env(ENV, 1)
     pol = {"baseline": DecentralizedController(probe)}
-    a, runs_a = evaluate.compare(ENV, pol, EPISODES, evaluate.EVAL_SEED)
-    b, runs_b = evaluate.compare(ENV, pol, EPISODES, evaluate.EVAL_SEED)
-    c, _ = evaluate.compare(ENV, pol, EPISODES, evaluate.EVAL_SEED + 1000)
+    a, runs_a = comparison.compare(ENV, pol, EPISODES, seeds.EVAL_SEED)
+    b, runs_b = comparison.compare(ENV, pol, EPISODES, seeds.EVAL_SEED)
+    c, _ = comparison.compare(ENV, pol, EPISODES, seeds.EVAL_SEED + 1000)
     assert a == b
     for k, v in runs_a["baseline"].metrics.items():
         np.testing.assert_array_equal(v, runs_b["baseline"].metrics[k])
@@ -196,7 +219,7 @@ def test_evaluate_cli_reproduces_training_report(smoke, smoke_report, tmp_path):
     """`python -m agents.evaluate --model model.zip` reproduces the smoke run's report numbers."""
     out, _ = smoke
     summary = evaluate.main(["--env", ENV, "--model", str(out / "model.zip"),
-                             "--episodes", str(EPISODES), "--seed", str(evaluate.EVAL_SEED),
+                             "--episodes", str(EPISODES), "--seed", str(seeds.EVAL_SEED),
                              "--out", str(tmp_path), "--no-plots"])
     rep = json.loads((tmp_path / "report.json").read_text())
     assert set(rep) == {*POLICIES, "meta"}
@@ -249,7 +272,7 @@ def test_worst_half_mean():
 def test_summarize_adds_worst_half_rms():
     """summarize gives mean and CI per metric and adds worst_half_rms."""
     rng = np.random.default_rng(0)
-    metrics = {m: rng.uniform(0.0, 1.0, 8) for m in evaluate.METRICS}
+    metrics = {m: rng.uniform(0.0, 1.0, 8) for m in episodes.METRICS}
     s = report.summarize(metrics)
     assert set(report.COLUMNS) <= set(s)
     _check_stats(s, "summary")
@@ -261,7 +284,7 @@ def test_summarize_adds_worst_half_rms():
 def test_markdown_table_row_per_policy():
     """markdown_table has a header, a rule and one row per policy."""
     rng = np.random.default_rng(1)
-    summary = {name: report.summarize({m: rng.uniform(0.0, 1.0, 6) for m in evaluate.METRICS})
+    summary = {name: report.summarize({m: rng.uniform(0.0, 1.0, 6) for m in episodes.METRICS})
                for name in POLICIES}
     lines = report.markdown_table(summary).splitlines()
     assert len(lines) == 2 + len(POLICIES)
@@ -291,7 +314,7 @@ def test_load_config_every_registered_id(env_id):
     if isinstance(raw.get("normalize"), str):
         assert cfg.normalize == ast.literal_eval(raw["normalize"])
     if "env_wrapper" in raw:
-        assert cfg.residual_scale is not None
+        assert isinstance(cfg.residual, ResidualSettings)
 
 
 def test_load_config_unknown_id_raises():
@@ -325,15 +348,13 @@ def test_load_config_parses_custom_file(tmp_path):
     cfg = load_config(ENV, path)
     assert (cfg.n_envs, cfg.n_timesteps, cfg.policy) == (3, 2000, "MlpPolicy")
     assert cfg.normalize == {"norm_obs": True, "norm_reward": False}
-    assert cfg.residual_scale == 0.25
-    assert cfg.residual_gains == {"kc": 20.0, "kv": 5.0}
-    assert cfg.residual_gate == 0.1
+    assert cfg.residual == ResidualSettings(scale=0.25, kc=20.0, kv=5.0, gate=0.1)
     assert cfg.ppo_kwargs == {"n_steps": 64, "policy_kwargs": {
         "log_std_init": -1.0, "net_arch": {"pi": [32], "vf": [32]}}}
     five = load_config("sar_gym/FiveLink-v0", path)  # the wrapper named without kwargs
-    assert five.residual_scale == 0.5 and five.residual_gains == {} and five.residual_gate is None
+    assert five.residual == ResidualSettings(scale=0.5)
     chain = load_config("sar_gym/Chain-v0", path)
-    assert chain.normalize is None and chain.residual_scale is None
+    assert chain.normalize is None and chain.residual is None
 
 
 def test_load_config_normalize_true_means_defaults(tmp_path):
@@ -365,13 +386,13 @@ def _obs_batch(env_id: str = ENV, n: int = 6, seed: int = 0) -> np.ndarray:
 def test_residual_action_zero_correction_is_baseline(gate):
     """With a zero correction the residual action is the baseline's, batched and single."""
     env = gym.make(ENV)
-    base = DecentralizedController(env)
+    res = Residual(env, ResidualSettings(scale=0.5, gate=gate))
     obs = _obs_batch()
     zero = np.zeros((obs.shape[0], *env.action_space.shape), dtype=np.float32)
-    expected, _ = base.predict(obs)
-    np.testing.assert_array_equal(residual_action(base, obs, zero, 0.5, gate), expected)
-    np.testing.assert_array_equal(residual_action(base, obs[0], zero[0], 0.5, gate), expected[0])
-    full = residual_action(base, obs, np.ones_like(zero), 0.5, gate)
+    expected, _ = DecentralizedController(env).predict(obs)
+    np.testing.assert_array_equal(res.action(obs, zero), expected)
+    np.testing.assert_array_equal(res.action(obs[0], zero[0]), expected[0])
+    full = res.action(obs, np.ones_like(zero))
     assert np.all(np.abs(full) <= 1.0) and not np.array_equal(full, expected)
 
 
@@ -399,35 +420,38 @@ def test_residual_wrapper_zero_actions_reproduce_baseline(gate):
 
 def test_error_gate_zero_on_target_one_far():
     """error_gate is ~0 with r = r_d and rdot = rdot_d, and ~1 far from the target."""
-    ne = 2
-    obs = _obs_batch().reshape(-1, ne, 10).copy()
-    on = obs.copy()
-    on[..., 4:6] = on[..., 0:2]
-    on[..., 6:8] = on[..., 2:4]
-    w_on = error_gate(on.reshape(len(on), -1), ne, 0.1)
-    assert w_on.shape == (len(on), ne)
+    layout = gym.make(ENV).unwrapped.sar_spec.obs
+    on = _on_target(_obs_batch(), layout)
+    w_on = error_gate(on, layout, 0.1)
+    assert w_on.shape == (len(on), layout.n_edges)
     np.testing.assert_allclose(w_on, 0.0, atol=1e-6)
     far = on.copy()
-    far[..., 4:6] = -far[..., 0:2]  # each rod pointing opposite to its target
-    w_far = error_gate(far.reshape(len(far), -1), ne, 0.1)
+    layout.field(far, "desired_direction")[...] = -layout.field(far, "direction")  # opposite
+    w_far = error_gate(far, layout, 0.1)
     np.testing.assert_allclose(w_far, 1.0, atol=1e-6)
-    w_one = error_gate(far[0].reshape(-1), ne, 0.1)  # a single observation
+    w_one = error_gate(far[0], layout, 0.1)  # a single observation
     np.testing.assert_allclose(w_one, w_far[:1])
+
+
+def _on_target(obs: np.ndarray, layout) -> np.ndarray:
+    """``obs`` with every rod exactly on its desired direction and rate."""
+    on = np.array(obs, copy=True)
+    layout.field(on, "desired_direction")[...] = layout.field(on, "direction")
+    layout.field(on, "desired_rate")[...] = layout.field(on, "rate")
+    return on
 
 
 def test_gate_fades_the_correction_on_target():
     """With a gate, a correction on target changes nothing; far from it, it acts in full."""
     env = gym.make(ENV)
     base = DecentralizedController(env)
-    obs = _obs_batch().reshape(-1, 2, 10).copy()
-    obs[..., 4:6] = obs[..., 0:2]
-    obs[..., 6:8] = obs[..., 2:4]
-    obs[..., 8:10] = 0.0
-    obs = obs.reshape(len(obs), -1)
-    c = np.full((len(obs), 2), 0.3, dtype=np.float32)
-    np.testing.assert_allclose(residual_action(base, obs, c, 0.5, 0.1), base.predict(obs)[0],
-                               atol=1e-6)
-    ungated = residual_action(base, obs, c, 0.5, None)
+    layout = env.unwrapped.sar_spec.obs
+    obs = _on_target(_obs_batch(), layout)
+    layout.field(obs, "desired_acceleration")[...] = 0.0
+    c = np.full((len(obs), layout.n_edges), 0.3, dtype=np.float32)
+    gated = Residual(env, ResidualSettings(scale=0.5, gate=0.1)).action(obs, c)
+    np.testing.assert_allclose(gated, base.predict(obs)[0], atol=1e-6)
+    ungated = Residual(env, ResidualSettings(scale=0.5)).action(obs, c)
     np.testing.assert_allclose(ungated, np.clip(base.predict(obs)[0] + 0.15, -1, 1), atol=1e-6)
 
 
@@ -436,7 +460,8 @@ def test_gate_fades_the_correction_on_target():
 def test_residual_vec_env_matches_single_wrappers(corrections, gate):
     """ResidualVecEnv over SB3VecEnv equals ResidualActionWrapper over single envs seeded s + i."""
     n, seed, steps = 3, 11, 50
-    venv = ResidualVecEnv(SB3VecEnv(ENV, num_envs=n, seed=seed), scale=0.5, gate=gate)
+    venv = ResidualVecEnv(SB3VecEnv(ENV, num_envs=n, seed=seed),
+                          ResidualSettings(scale=0.5, gate=gate))
     singles = [ResidualActionWrapper(gym.make(ENV), scale=0.5, gate=gate) for _ in range(n)]
     vobs = venv.reset()
     sobs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)])

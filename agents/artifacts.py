@@ -1,0 +1,106 @@
+"""The files a training run leaves in its folder, found and checked before anything runs.
+
+| file | written by | read with |
+|---|---|---|
+| ``model.zip`` | SB3's ``PPO.save`` | ``PPO.load`` (holds cloudpickle: trusted files only) |
+| ``vecnormalize.pkl`` | ``VecNormalize.save`` | ``VecNormalize.load`` (a pickle: the same) |
+| ``policy.json`` | :func:`write_meta` | :func:`find_run` (plain JSON) |
+
+``policy.json`` holds ``env_id``, the residual settings (``residual_scale``, ``residual_gains``,
+``residual_gate``: :meth:`ResidualSettings.to_meta`), ``tuned_gains``, ``config`` and ``seed``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agents.residual import ResidualSettings
+
+MODEL_FILE = "model.zip"
+VECNORMALIZE_FILE = "vecnormalize.pkl"
+META_FILE = "policy.json"
+REPO = Path(__file__).resolve().parents[1]
+
+
+class ModelEnvMismatch(ValueError):
+    """A saved model evaluated on an env it was not trained on."""
+
+
+@dataclass(frozen=True)
+class SavedRun:
+    """A training run's folder: its ``model.zip`` and what ``policy.json`` says about it."""
+
+    model: Path
+    meta: dict[str, Any]
+
+    @property
+    def folder(self) -> Path:
+        return self.model.parent
+
+    @property
+    def env_id(self) -> str | None:
+        return self.meta.get("env_id")
+
+    @property
+    def residual(self) -> ResidualSettings | None:
+        return ResidualSettings.from_meta(self.meta)
+
+    @property
+    def vecnormalize(self) -> Path | None:
+        path = self.folder / VECNORMALIZE_FILE
+        return path if path.is_file() else None
+
+    def check_env(self, env_id: str) -> None:
+        """ModelEnvMismatch unless ``policy.json`` names ``env_id`` (or names no env)."""
+        if self.env_id is not None and self.env_id != env_id:
+            raise ModelEnvMismatch(
+                f"{self.model} was trained on {self.env_id} (its {META_FILE}), not on {env_id}: "
+                f"evaluate it with --env {self.env_id}, or pass a model trained on {env_id}")
+
+
+def find_run(path: str | Path) -> SavedRun:
+    """The run at ``path``: a train.py folder ``DIR``, ``DIR/model.zip`` or ``DIR/model`` (SB3's
+    name without ``.zip``). FileNotFoundError saying what was expected otherwise."""
+    path = Path(path)
+    if path.is_dir():
+        model = path / MODEL_FILE
+        if not model.is_file():
+            raise FileNotFoundError(f"{path} is a folder without {MODEL_FILE}; expected a "
+                                    f"train.py output folder (holding {MODEL_FILE}, "
+                                    f"{VECNORMALIZE_FILE} and {META_FILE}) or a model's .zip")
+    elif path.is_file():
+        model = path
+    elif path.suffix != ".zip" and path.with_name(path.name + ".zip").is_file():
+        model = path.with_name(path.name + ".zip")
+    else:
+        raise FileNotFoundError(f"no model at {path}; expected a train.py output folder DIR, "
+                                f"DIR/{MODEL_FILE} or DIR/model")
+    meta_path = model.parent / META_FILE
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    return SavedRun(model, meta)
+
+
+def write_meta(folder: Path, env_id: str, residual: ResidualSettings | None,
+               tuned_gains: dict[str, Any] | None, config: dict[str, Any], seed: int) -> Path:
+    """``policy.json``: what evaluating the run's model needs besides the model itself."""
+    residual_keys = (residual.to_meta() if residual is not None else
+                     {"residual_scale": None, "residual_gains": {}, "residual_gate": None})
+    meta = {"env_id": env_id, **residual_keys, "tuned_gains": tuned_gains, "config": config,
+            "seed": seed}
+    path = Path(folder) / META_FILE
+    path.write_text(json.dumps(meta, indent=2))
+    return path
+
+
+def portable_path(path: str | Path, out: str | Path) -> str:
+    """``path`` for a report in ``out``, never absolute: relative to ``out`` when inside it, else
+    to the repository when inside it, else relative to ``out`` (``../..``)."""
+    p, base = Path(path).resolve(), Path(out).resolve()
+    for root in (base, REPO):
+        if p.is_relative_to(root):
+            return p.relative_to(root).as_posix()
+    return Path(os.path.relpath(p, base)).as_posix()
