@@ -46,10 +46,16 @@ _PROJECTION_FAIL = 1e-10
 _PROJECTION_ITERS = 4
 
 # numpy's error model: no Python-style zero-division checks in the hot loops; FMA contraction.
-_jit = njit(cache=True, error_model="numpy", fastmath={"contract"})
+# No reference counting (numba's NRT) in the compute functions: they allocate nothing and return
+# no array, and the atomic incref/decref numba emits for every array pulled out of a record cost
+# 3-4x the arithmetic of a small tree. Only the batched entry points, which allocate their
+# scratch, run with NRT (_jit_nrt).
+_jit = njit(cache=True, error_model="numpy", fastmath={"contract"}, _nrt=False)
+_jit_nrt = njit(cache=True, error_model="numpy", fastmath={"contract"})
 # The small functions of the RK4 stage are inlined in numba's IR: numba compiles each function
-# into a module of its own, so without this every stage pays a dozen calls (2x slower).
-_jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+# into a module of its own, so without this every stage pays a dozen calls.
+_jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always",
+                   _nrt=False)
 
 
 def bind(fn: Any, *args: Any) -> Callable[..., Any]:
@@ -78,6 +84,15 @@ def all_finite(X):
             if not np.isfinite(X[i, a]):
                 return False
     return True
+
+
+@_jit_inline
+def copy_into(dst, src):
+    """dst[:] = src for 2-D arrays, as a plain loop: numba's slice assignment allocates a
+    temporary whenever it cannot rule out overlap, which costs more than the copy here."""
+    for i in range(src.shape[0]):
+        for a in range(src.shape[1]):
+            dst[i, a] = src[i, a]
 
 
 @_jit_inline
@@ -139,9 +154,9 @@ def solver_size(n, d):
 
 @_jit_inline
 def factor(model, Qe, J, S):
-    """Factor J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)) into the :class:`Scratch` ``sc``;
-    False if it is singular. Dense Cholesky with the model's L_e for small trees, the O(n) tree
-    elimination of :func:`tree_factor` beyond.
+    """Factor J = L_e ⊙ Q_e Q_e^T (the matrix of eq. (Lambda)) into J (dense, (n-1, n-1)) or the
+    solver memory S; False if it is singular. Dense Cholesky with the model's L_e for small trees,
+    the O(n) tree elimination of :func:`tree_factor` beyond.
     """
     ne = Qe.shape[0]
     if ne > DENSE_MAX_EDGES:
@@ -214,7 +229,7 @@ def subtract_internal(model, X, w, Qe):
             X[k, a] += inv_m[k] * f
 
 
-@_jit
+@_jit_inline
 def _tree_views(S, n, d):
     """A (n, d, d): each subtree's inverse articulated mass; s (n-1,): r_j^T A_head r_j;
     b (n, d): each subtree's bias acceleration; T (d, d): scratch."""
@@ -514,7 +529,7 @@ def forces_one(ctrl, inputs, idx, f_l, Qe, Qe_dot, U, F):
 
 
 # -- the integrator -------------------------------------------------------------------------------
-@_jit
+@_jit_inline
 def project_one(model, Q, Qdot, sc):
     """Mass-weighted projection onto the position and velocity constraints; returns a status.
 
@@ -596,21 +611,22 @@ def integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, t
             if not (all_finite(sc.F) and all_finite_1d(sc.lam)):
                 return NONFINITE
             if r < trace.Q.shape[0]:
-                trace.Q[r] = Q
-                trace.Qdot[r] = Qdot
-                trace.F[r] = sc.F
-                trace.lam[r] = sc.lam
+                copy_into(trace.Q[r], Q)
+                copy_into(trace.Qdot[r], Qdot)
+                copy_into(trace.F[r], sc.F)
+                for j in range(sc.lam.shape[0]):
+                    trace.lam[r, j] = sc.lam[j]
             r += 1
         if step == n_steps:
             break
-        K_Q[0] = Qdot
+        copy_into(K_Q[0], Qdot)
         for stage in range(1, 4):
             c = 0.5 * h if stage < 3 else h
             for i in range(n):
                 for a in range(d):
                     Qs[i, a] = Q[i, a] + c * K_Q[stage - 1, i, a]
                     Qdots[i, a] = Qdot[i, a] + c * K_Qdot[stage - 1, i, a]
-            K_Q[stage] = Qdots
+            copy_into(K_Q[stage], Qdots)
             sidx = idx + 1 if stage < 3 else idx + 2
             if not _rhs(plant, ctrl, inputs, f_l, sidx, Qs, Qdots, sc, K_Qdot[stage]):
                 finite = all_finite(sc.F) and all_finite(Qs) and all_finite(Qdots)
@@ -629,13 +645,13 @@ def integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, t
             return code
         if not (all_finite(Qs) and all_finite(Qdots)):
             return NONFINITE
-        Q[:] = Qs
-        Qdot[:] = Qdots
+        copy_into(Q, Qs)
+        copy_into(Qdot, Qdots)
     return OK
 
 
 # -- batched entry points -------------------------------------------------------------------------
-@_jit
+@_jit_inline
 def row(inputs, b):
     """System b's :class:`~sar_gym.model.EdgeInputs` from a batched record."""
     return EdgeInputs(inputs.mode, inputs.w[b], inputs.kc[b], inputs.kv[b], inputs.Rd[b],
@@ -643,24 +659,37 @@ def row(inputs, b):
 
 
 @_jit
-def integrate(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status):
-    """Batched :func:`integrate_one`: Q, Qdot (B, n, d) updated in place; ``inputs`` and
-    ``trace`` batched records; f_l (B, S, d); status (B,)."""
-    work = np.empty(workspace_size(Q.shape[1], Q.shape[2]))
+def _integrate_batch(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status,
+                     work):
     for b in range(Q.shape[0]):
         tr = Trace(trace.Q[b], trace.Qdot[b], trace.F[b], trace.lam[b])
         status[b] = integrate_one(plant, ctrl, row(inputs, b), f_l[b], Q[b], Qdot[b], h, n_steps,
                                   record_every, tr, work)
 
 
+@_jit_nrt
+def integrate(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status):
+    """Batched :func:`integrate_one`: Q, Qdot (B, n, d) updated in place; ``inputs`` and
+    ``trace`` batched records; f_l (B, S, d); status (B,)."""
+    work = np.empty(workspace_size(Q.shape[1], Q.shape[2]))
+    _integrate_batch(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status,
+                     work)
+
+
 @_jit
-def accelerations(model, Q, Qdot, F, Qddot, lam, status):
-    """Batched Theorem 1: Q, Qdot, F, Qddot (B, n, d); lam (B, n-1); status (B,)."""
+def _accelerations_batch(model, Q, Qdot, F, Qddot, lam, status, work):
     B, n, d = Q.shape
-    sc = scratch(np.empty(workspace_size(n, d)), n, d)
+    sc = scratch(work, n, d)
     for b in range(B):
         ok = accelerations_one(model, Q[b], Qdot[b], F[b], sc, lam[b], Qddot[b])
         status[b] = OK if ok else SINGULAR
+
+
+@_jit_nrt
+def accelerations(model, Q, Qdot, F, Qddot, lam, status):
+    """Batched Theorem 1: Q, Qdot, F, Qddot (B, n, d); lam (B, n-1); status (B,)."""
+    work = np.empty(workspace_size(Q.shape[1], Q.shape[2]))
+    _accelerations_batch(model, Q, Qdot, F, Qddot, lam, status, work)
 
 
 @_jit

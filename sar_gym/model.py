@@ -50,6 +50,18 @@ class Model(NamedTuple):
     dim: int
     L_e: Array
 
+    # Copies and unpickled records stay read-only: numba compiles read-only arrays to another
+    # type, so a writeable copy would run other machine code (and differ in the last bits).
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        return _frozen, tuple(self)
+
+
+def _frozen(*fields: object) -> Model:
+    for f in fields:
+        if isinstance(f, np.ndarray):
+            f.flags.writeable = False
+    return Model(*fields)  # type: ignore[arg-type]
+
 
 def make_model(parents: NDArray[np.int64], order: NDArray[np.int64], masses: Array,
                lengths: Array, gravity: float, dim: int) -> Model:
@@ -66,6 +78,8 @@ def make_model(parents: NDArray[np.int64], order: NDArray[np.int64], masses: Arr
         L_e = np.zeros((0, 0))
     arrays = [np.array(parents, dtype=np.int64), np.array(order, dtype=np.int64), m, inv_m,
               np.array(lengths, dtype=np.float64), np.ascontiguousarray(L_e)]
+    for a in arrays:  # the record is immutable: its arrays too
+        a.flags.writeable = False
     p, o, m, inv_m, ell, L_e = arrays
     return Model(p, o, m, inv_m, ell, float(gravity), int(dim), L_e)
 

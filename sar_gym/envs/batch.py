@@ -36,7 +36,7 @@ def _pool() -> ThreadPoolExecutor:
 
 class SARBatch:
     """B systems of one task. After every :meth:`step` or :meth:`place`, ``out`` holds the
-    observation, the stat columns of :data:`~sar_gym.envs.spec.STAT`, the edge errors and f_l;
+    observation, the columns of :data:`~sar_gym.envs.spec.STAT_COLUMNS`, the edge errors and f_l;
     :attr:`F` and :attr:`lam` the forces and multipliers at the end of the period; ``status`` the
     termination code (0 while alive).
 
@@ -87,6 +87,13 @@ class SARBatch:
         records = self._records()
         self._step = kernel.bind(S.step_batch, *records, 0, 0)
         self._place = kernel.bind(S.place, *records, 0)
+        # Views of the action buffer for the shapes the faces pass: rebuilt here, never copied
+        # (a copied view would be a separate array that the step no longer reads).
+        acts = self.buf.actions
+        self._action_views = {acts.shape: acts,
+                              (self.num, acts[0].size): acts.reshape(self.num, -1)}
+        if self.num == 1:
+            self._action_views[(acts[0].size,)] = acts.reshape(-1)
         # Threads step disjoint ranges of the batch (the compiled step releases the GIL).
         workers = min(os.cpu_count() or 1, self.num) if self.parallel else 1
         self._ranges = [(self.num * k // workers, self.num * (k + 1) // workers)
@@ -94,7 +101,8 @@ class SARBatch:
 
     # A bound step is a compiled entry point, which neither copies nor pickles: rebind instead.
     def __getstate__(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items() if k not in ("_step", "_place")}
+        skip = ("_step", "_place", "_action_views")
+        return {k: v for k, v in self.__dict__.items() if k not in skip}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -188,29 +196,46 @@ class SARBatch:
             raise ValueError(f"action must have shape {shape}, got {a.shape}")
         if a.dtype.kind not in "iuf":
             raise ValueError(f"action must hold real numbers, got dtype {a.dtype}: {a!r}")
-        np.copyto(self.buf.actions, a.reshape(self.buf.actions.shape))
+        view = self._action_views.get(shape)
+        np.copyto(self.buf.actions.reshape(shape) if view is None else view, a)
 
-    def step(self, force: Callable[[float], Any] | None = None) -> None:
+    def step(self, force: Callable[[float], Any] | None = None,
+             skip: NDArray[np.bool_] | None = None) -> None:
         """Advance all systems one control period under ``buf.actions`` (set them first);
-        ``force`` is the user callable t -> f_l(t) when ``params.sampled_force``.
+        ``force`` is the user callable t -> f_l(t) when ``params.sampled_force``. ``skip``: the
+        systems whose step the caller discards (a vector env's restarting sub-envs): their
+        actions count as zeros and ``force`` is not called for them.
 
         Raises:
             ValueError: if an action is not finite (then nothing is changed), or ``force``
                 returns something that is not a finite (d,) vector.
         """
-        if force is not None:
-            samples = sample_force(force, self.state.t, self.params, self.plant.dim)
-            np.copyto(self.forces.samples, samples)
-            self.out.leader_force[:] = samples[:, -1]
+        if skip is not None and skip.any():
+            self.buf.actions[skip] = 0.0
         records = self._records()
+        if len(self._ranges) > 1 or force is not None:
+            # check first, so that a NaN anywhere changes nothing anywhere (the compiled step
+            # checks its own range only, and a callable force is sampled before it runs)
+            if not np.isfinite(self.buf.actions).all():
+                self._refuse()
+        if force is not None:
+            live = slice(None) if skip is None else ~skip
+            samples = np.zeros_like(self.forces.samples)
+            samples[live] = sample_force(force, self.state.t[live], self.params, self.plant.dim)
+            np.copyto(self.forces.samples, samples)
         if len(self._ranges) == 1:
             ok = self._step(*records, 0, self.num)
-        else:  # check all first, so that a NaN anywhere changes nothing anywhere
-            ok = bool(np.isfinite(self.buf.actions).all()) and all(
-                _pool().map(lambda r: self._step(*records, *r), self._ranges))
+        else:
+            ok = all(_pool().map(lambda r: self._step(*records, *r), self._ranges))
         if not ok:
-            bad = self.buf.actions.reshape(self.num, -1)
-            raise ValueError(f"actions must be finite, got {bad}")
+            self._refuse()
+        if force is not None:  # f_l at the end of the step, where it advanced
+            moved = self.state.status == 0
+            self.out.leader_force[moved] = self.forces.samples[moved, -1]
+
+    def _refuse(self) -> None:
+        bad = self.buf.actions.reshape(self.num, -1)
+        raise ValueError(f"actions must be finite, got {bad}")
 
 
 def sample_force(force: Callable[[float], Any], t0: Array, params: S.StepParams,
@@ -223,7 +248,12 @@ def sample_force(force: Callable[[float], Any], t0: Array, params: S.StepParams,
     ts = np.asarray(t0, dtype=float)[:, None] + 0.5 * params.h * np.arange(2 * params.substeps + 1)
     out = np.empty((*ts.shape, dim))
     for idx, s in np.ndenumerate(ts):
-        out[idx] = check_force_value(force(float(s)), dim, float(s))
+        try:
+            value = force(float(s))
+        except Exception as e:
+            raise ValueError(f"leader_force(t) raised {type(e).__name__}: {e} at t = {s:g}; it "
+                             f"must return a finite real array of shape ({dim},)") from e
+        out[idx] = check_force_value(value, dim, float(s))
     return out
 
 

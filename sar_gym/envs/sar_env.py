@@ -138,7 +138,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `leader_force` | `"paper"` | `"paper"`, `"none"`, `"random"` or a callable |
     | `action_mode` | `"tangential"` | `"tangential"` or `"projected"` |
     | `dt` | 0.02 | control period, s (`env.unwrapped.dt`); `render_fps` is 1/dt |
-    | `substeps` | 2 | RK4 steps per control period (⌈depth/250⌉ for trees deeper than 500) |
+    | `substeps` | max(2, ⌈dt/h⌉) | RK4 steps per period, h = 10 ms (less for trees over 250 deep) |
     | `u_max` | 2 k_c max ℓ_j | edge-input scale, m/s² (TwoLink 2.0, FiveLink 6.0) |
     | `reward_weights` | (1.0, 0.05, 0.01) | (tracking, velocity, effort) |
     | `omega_max` | 50.0 | angular-speed limit, rad/s (at most 1e6) |
@@ -192,7 +192,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.initial_state = initial_state
         self.leader_force_mode = leader_force
         self.render_mode = render_mode
-        self.draw_forces = draw_forces
+        if not isinstance(draw_forces, bool | np.bool_):
+            raise ValueError(f"draw_forces must be a bool, got {draw_forces!r}")
+        self.draw_forces = bool(draw_forces)
         self.metadata = {**self.metadata, "render_fps": render_fps(self.config.dt)}
         self.system = self.config.scenario.system
         self.sar_spec: SARSpec = self.config.spec()
@@ -333,11 +335,20 @@ def check_state(system: Any, Q: Any, Qdot: Any, t: Any) -> tuple[NDArray, NDArra
         if not np.all(np.isfinite(A)):
             raise ValueError(f"{name} must be finite, got {A!r}")
         out.append(A.astype(np.float64))
-    if isinstance(t, bool) or not isinstance(t, int | float | np.number) or not np.isfinite(t):
+    real = isinstance(t, int | float | np.integer | np.floating) and not isinstance(t, bool)
+    if not real or not np.isfinite(t):
         raise ValueError(f"t must be a finite real number, got {t!r}")
-    off = np.abs(np.linalg.norm(system.edge_coordinates(out[0]), axis=-1) / system.lengths - 1)
+    Qe, Qe_dot = system.edge_coordinates(out[0]), system.edge_coordinates(out[1])
+    off = np.abs(np.linalg.norm(Qe, axis=-1) / system.lengths - 1)
     if np.any(off > system.rod_tolerance):
         raise ValueError(
             f"Q is off the rod constraints: a rod is {100 * off.max():.3g}% off its length "
             f"(tolerance {100 * system.rod_tolerance:g}%); every |r_ej| must equal l_j (eq. (hol))")
+    # eq. (vel_const): r_ej . rdot_ej = 0; the radial rate |r.rdot| / l^2 must be ~0 (rad/s)
+    radial = np.abs(np.sum(Qe * Qe_dot, axis=-1)) / system.lengths**2
+    scale = max(1.0, float(np.max(np.linalg.norm(Qe_dot, axis=-1) / system.lengths)))
+    if np.any(radial > system.rod_tolerance * scale):
+        raise ValueError(
+            f"Qdot stretches a rod at {radial.max():.3g} rad/s; every r_ej . rdot_ej must be 0 "
+            "(eq. (vel_const))")
     return out[0], out[1], float(t)

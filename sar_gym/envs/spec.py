@@ -2,7 +2,7 @@
 
 The single env, the vector env, the SB3 adapter, the baseline controller, the residual option and
 the evaluation all read the observation through :class:`ObsLayout`'s *named* fields, the step's
-diagnostics through :data:`STAT`'s named columns, and build ``info`` with :func:`info_one` /
+diagnostics through :data:`STAT_COLUMNS`' named columns, and build ``info`` with :func:`info_one` /
 :func:`info_batch`; nobody else knows that a rod has ten numbers.
 
 Observation of rod j (paper's edge numbering, Section II): its direction r_ej/ℓ_j, rate ṙ_ej/ℓ_j,
@@ -30,6 +30,7 @@ __all__ = [
     "ObsLayout",
     "SARSpec",
     "info_batch",
+    "info_list",
     "info_one",
 ]
 
@@ -152,22 +153,20 @@ class SARSpec:
         return spaces.Box(-high, high, dtype=np.float32)
 
 
-def info_one(buffers: Any, b: int) -> dict[str, Any]:
-    """The documented ``info`` of system b (Python floats and fresh arrays).
-
-    ``buffers`` holds the step's outputs: ``t`` (B,), ``stat`` (B, N_STAT), ``edge_error``,
-    ``F``, ``lam``, ``leader_force`` and ``Q``.
-    """
-    st = buffers.stat[b].tolist()  # one conversion to Python floats, not eight
+def info_one(batch: Any, b: int) -> dict[str, Any]:
+    """The documented ``info`` (:data:`INFO_KEYS`) of system b of a
+    :class:`~sar_gym.envs.batch.SARBatch`: Python floats and fresh arrays."""
+    out, state, trace = batch.out, batch.state, batch.buf.trace
+    st = out.stat[b].tolist()  # one conversion to Python floats, not eight
     return {
-        "t": buffers.t.item(b),
-        "edge_error": buffers.edge_error[b].copy(),
+        "t": state.t.item(b),
+        "edge_error": out.edge_error[b].copy(),
         "mse": st[MSE],
         "constraint_residual": st[RESIDUAL],
-        "forces": buffers.F[b].copy(),
-        "multipliers": buffers.lam[b].copy(),
-        "leader_force": buffers.leader_force[b].copy(),
-        "node_positions": buffers.Q[b].copy(),
+        "forces": trace.F[b, 1].copy(),
+        "multipliers": trace.lam[b, 1].copy(),
+        "leader_force": out.leader_force[b].copy(),
+        "node_positions": state.Q[b].copy(),
         "reward_tracking": st[TRACKING],
         "reward_velocity": st[VELOCITY],
         "reward_effort": st[EFFORT],
@@ -175,24 +174,33 @@ def info_one(buffers: Any, b: int) -> dict[str, Any]:
     }
 
 
-def info_batch(buffers: Any) -> dict[str, NDArray]:
+def info_batch(batch: Any) -> dict[str, NDArray]:
     """:func:`info_one` of every system as arrays with a leading sub-env axis (Gymnasium's vector
     info, without the ``_key`` masks)."""
-    st = buffers.stat
+    out, state, trace = batch.out, batch.state, batch.buf.trace
+    st = out.stat
     return {
-        "t": buffers.t.copy(),
-        "edge_error": buffers.edge_error.copy(),
+        "t": state.t.copy(),
+        "edge_error": out.edge_error.copy(),
         "mse": st[:, MSE].copy(),
         "constraint_residual": st[:, RESIDUAL].copy(),
-        "forces": buffers.F.copy(),
-        "multipliers": buffers.lam.copy(),
-        "leader_force": buffers.leader_force.copy(),
-        "node_positions": buffers.Q.copy(),
+        "forces": trace.F[:, 1].copy(),
+        "multipliers": trace.lam[:, 1].copy(),
+        "leader_force": out.leader_force.copy(),
+        "node_positions": state.Q.copy(),
         "reward_tracking": st[:, TRACKING].copy(),
         "reward_velocity": st[:, VELOCITY].copy(),
         "reward_effort": st[:, EFFORT].copy(),
         "saturation": st[:, SATURATION].copy(),
     }
+
+
+def info_list(batch: Any) -> list[dict[str, Any]]:
+    """:func:`info_one` of every system (for SB3's list of infos), from one copy of the batch's
+    arrays: each dict's arrays are rows of that copy, its scalars Python floats."""
+    arrays = info_batch(batch)
+    columns = {k: (v.tolist() if v.ndim == 1 else v) for k, v in arrays.items()}
+    return [{k: columns[k][b] for k in INFO_KEYS} for b in range(len(arrays["t"]))]
 
 
 def termination_reasons(status: NDArray) -> list[str | None]:

@@ -115,8 +115,10 @@ class Buffers(NamedTuple):
     work: Array
 
 
-_jit = njit(cache=True, error_model="numpy", fastmath={"contract"})
-_jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+# As in the kernel: no reference counting (nothing here allocates or returns an array).
+_jit = njit(cache=True, error_model="numpy", fastmath={"contract"}, _nrt=False)
+_jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always",
+                   _nrt=False)
 
 
 # -- the stages -----------------------------------------------------------------------------------
@@ -255,7 +257,7 @@ def report(plant, params, shape, forces, b, state, out):
 
 
 # -- the composed step ----------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, nogil=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, nogil=True, _nrt=False)
 def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
     """Advance systems lo <= b < hi one control period under ``buf.actions`` (B, n-1, k);
     returns False, changing nothing, if any of their actions is not finite. Releases the GIL, so
@@ -290,7 +292,9 @@ def place(plant, ctrl, params, shape, forces, state, out, buf, b):
     """Report system b at its current state, as at the start of an episode: F and λ of a zero
     action (the leader force and gravity compensation only), the observation, no reward."""
     inputs = kernel.row(buf.inputs, b)
-    inputs.w[:] = 0.0
+    for j in range(inputs.w.shape[0]):
+        for c in range(inputs.w.shape[1]):
+            inputs.w[j, c] = 0.0
     t = state.t[b]
     if not params.sampled_force:
         leader_force_samples(params, forces, b, t, forces.samples[b])
@@ -299,8 +303,10 @@ def place(plant, ctrl, params, shape, forces, state, out, buf, b):
     no_steps = 0 * params.substeps  # an int64, not the literal 0: one kernel compilation
     status = transition(plant, ctrl, inputs, forces.samples[b], state.Q[b], state.Qdot[b],
                         params.h, no_steps, trace, buf.work[b])
-    tr.F[b, 1] = tr.F[b, 0]  # reported as the end of a step
-    tr.lam[b, 1] = tr.lam[b, 0]
-    out.stat[b, :] = 0.0
+    kernel.copy_into(tr.F[b, 1], tr.F[b, 0])  # reported as the end of a step
+    for j in range(tr.lam.shape[2]):
+        tr.lam[b, 1, j] = tr.lam[b, 0, j]
+    for k in range(out.stat.shape[1]):
+        out.stat[b, k] = 0.0
     report(plant, params, shape, forces, b, state, out)
     state.status[b] = status

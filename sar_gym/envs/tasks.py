@@ -34,9 +34,13 @@ ACTION_MODES = ("tangential", "projected")
 INITIAL_STATES = ("paper", "random")
 LEADER_FORCES = ("paper", "none", "random")
 EPISODE_SECONDS = 10.0  # as the paper's runs; max_episode_steps = round(EPISODE_SECONDS / dt)
-# Default RK4 substeps per 0.02 s control step: 2, and one more per DEPTH_PER_SUBSTEP rods of depth
-# (a 1000-rod chain needs h <= 0.0025 s; measured with scenarios.chain).
-DEPTH_PER_SUBSTEP = 250
+# The default RK4 step h: at most H_MAX s, and H_MAX * DEPTH_PER_H / depth for trees deeper than
+# DEPTH_PER_H rods, whose tension, and so stiffness, grows with depth (a 1000-rod chain needs
+# h <= 2.5 ms: measured with scenarios.chain); substeps = max(2, ceil(dt / h)).
+H_MAX = 0.01
+DEPTH_PER_H = 250
+# dt bounds: below 1e-4 s an episode has 1e5+ steps; beyond 100 s it is one step long.
+DT_RANGE = (1e-4, 100.0)
 # omega_max bounds the observation's rates and omega_max² its accelerations, which must stay
 # finite in float32; beyond 1e6 rad/s no step of this integrator is meaningful anyway.
 OMEGA_MAX_LIMIT = 1e6
@@ -140,7 +144,10 @@ def make_config(
         raise ValueError(f"task {task!r} is fixed by the paper; it takes no n_links or tree_seed")
     if task == "chain" and "tree_seed" in kwargs:
         raise ValueError("task 'chain' has one tree for each n_links; it takes no tree_seed")
-    dt = _real("dt (the control period, s)", dt)
+    dt = _real("dt (the control period, s)", dt, high=DT_RANGE[1])
+    if dt < DT_RANGE[0]:
+        raise ValueError(f"dt (the control period, s) must be in [{DT_RANGE[0]:g}, "
+                         f"{DT_RANGE[1]:g}], got {dt!r}")
     _choice("action_mode", action_mode, ACTION_MODES)
     omega_max = _real("omega_max (rad/s)", omega_max, high=OMEGA_MAX_LIMIT)
     episode_seconds = _real("episode_seconds", episode_seconds)
@@ -156,12 +163,18 @@ def make_config(
         raise ValueError("reward_weights must be 3 finite weights >= 0 (tracking, velocity, "
                          f"effort), got {reward_weights!r}")
     scenario = TASKS[task](**kwargs)
-    if substeps is None:  # deep trees whip: tension, and so stiffness, grows with depth
-        substeps = max(2, int(np.ceil(scenario.system.tree.depth.max() / DEPTH_PER_SUBSTEP)))
+    if substeps is None:
+        substeps = default_substeps(dt, int(scenario.system.tree.depth.max()))
     if u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
         u_max = 2.0 * scenario.kc * float(np.max(scenario.system.lengths))
     return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
                      float(w[2]), omega_max, episode_seconds)
+
+
+def default_substeps(dt: float, depth: int) -> int:
+    """RK4 steps per control period: h = dt / substeps at most H_MAX s, less for deep trees."""
+    h = H_MAX * min(1.0, DEPTH_PER_H / max(depth, 1))
+    return max(2, int(np.ceil(dt / h - 1e-9)))
 
 
 def check_modes(initial_state: str, leader_force: object) -> None:
@@ -187,8 +200,8 @@ def initial_state(config: EnvConfig, mode: str, rng: np.random.Generator) -> tup
     radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
     tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
     Q = tree.nodes_from_edges(ell[:, None] * radial)
-    Qd = tree.nodes_from_edges((ell * rate)[:, None] * tangent)
-    return Q, Qd
+    Qdot = tree.nodes_from_edges((ell * rate)[:, None] * tangent)
+    return Q, Qdot
 
 
 def leader_force(config: EnvConfig, mode: object, rng: np.random.Generator) -> SinusoidalForce:
