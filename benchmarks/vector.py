@@ -93,7 +93,9 @@ def run(quick: bool) -> list[Row]:
     size = SIZES[quick]
     steps, warmup = size["steps"], size["warmup"]
     native = gym.make_vec(ENV_ID, NUM_ENVS, vectorization_mode="vector_entry_point")
-    sync = gym.make_vec(ENV_ID, NUM_ENVS, vectorization_mode="sync")
+    # A TimeLimit per sub-env (the env also truncates itself at the same 500 steps), so that
+    # _stagger can spread their episode ends as the native env's autoresets are spread.
+    sync = gym.make_vec(ENV_ID, NUM_ENVS, vectorization_mode="sync", max_episode_steps=EPISODE)
     windows = [windowed(native, steps, warmup),
                windowed(sync, size["sync_steps"], warmup, before=lambda: _stagger(sync))]
     sb3, skipped = None, ""

@@ -418,7 +418,7 @@ def test_issue13_7_sb3_set_attr_honours_indices():
     assert [s.t for s in env.get_attr("state")] == [0.02, 0.0, 0.5]
     assert env.get_attr("state", indices=[2])[0].t == 0.5
     before = env.get_attr("state")
-    obs0 = env.env_method("reset", indices=[0])[0]
+    obs0, _ = env.env_method("reset", indices=[0])[0]  # (obs, info), as DummyVecEnv
     after = env.get_attr("state")
     assert_bitwise(after[1:], before[1:])
     assert after[0].t == 0.0 and not np.array_equal(after[0].Q, before[0].Q)

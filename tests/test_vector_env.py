@@ -20,6 +20,7 @@ from sar_gym import scenarios
 from sar_gym.envs import SARVectorEnv, SB3VecEnv
 
 FIVE = "sar_gym/FiveLink-v0"
+TWO_ID = "sar_gym/TwoLink-v0"
 N = 4
 TOL = 1e-6
 
@@ -445,3 +446,279 @@ def test_reset_mask_with_seed_seeds_only_the_masked_like_sync():
         x, y = native.step(a), sync.step(a)
         for u, v in zip(x[:4], y[:4], strict=True):
             np.testing.assert_allclose(u, v, atol=TOL, rtol=0)
+
+
+# -- review findings -------------------------------------------------------------------------------
+def test_review_sb3_attrs_reach_the_batch():
+    """get_attr reads SAREnv's attributes from the batch; set_attr of the episode options changes
+    the batch; a shared one on a subset, a read-only or unknown one raise naming it."""
+    env = SB3VecEnv(FIVE, num_envs=2, seed=0)
+    single = gym.make(FIVE).unwrapped
+    assert env.get_attr("initial_state") == ["random", "random"]
+    assert env.get_attr("leader_force_mode") == ["paper", "paper"]
+    assert env.get_attr("task") == [single.task] * 2 == ["five_link"] * 2
+    assert env.get_attr("dt") == [single.dt] * 2
+    for sar_spec in env.get_attr("sar_spec"):
+        assert sar_spec.task == single.sar_spec.task
+        assert sar_spec.max_episode_steps == single.sar_spec.max_episode_steps
+        np.testing.assert_array_equal(sar_spec.lengths, single.sar_spec.lengths)
+    for config, system, spec in zip(env.get_attr("config"), env.get_attr("system"),
+                                    env.get_attr("spec"), strict=True):
+        assert config.dt == single.config.dt and config.u_max == single.config.u_max
+        assert system is config.scenario.system and system.n_nodes == single.system.n_nodes
+        assert spec.id == FIVE and spec.max_episode_steps == gym.make(FIVE).spec.max_episode_steps
+    assert SB3VecEnv(num_envs=2, task="two_link").get_attr("spec") == [None, None]
+    assert env.get_attr("metadata")[0]["render_fps"] == single.metadata["render_fps"]
+
+    env.set_attr("initial_state", "paper")
+    assert env._core.initial_state == "paper" and env.get_attr("initial_state") == ["paper"] * 2
+    env.reset()
+    for s in env.get_attr("state"):
+        np.testing.assert_array_equal(s.Q, scenarios.five_link().Q0)
+    env.set_attr("leader_force_mode", "none")
+    assert env._core.leader_force_mode == "none"
+    env.reset()
+    np.testing.assert_array_equal(np.stack([i["leader_force"] for i in env.reset_infos]), 0.0)
+    _, _, _, infos = env.step(np.zeros((2, 5)))
+    np.testing.assert_array_equal(np.stack([i["leader_force"] for i in infos]), 0.0)
+
+    with pytest.raises(ValueError, match=r"initial_state.*'bogus'"):
+        env.set_attr("initial_state", "bogus")
+    with pytest.raises(ValueError, match="shared"):
+        env.set_attr("initial_state", "random", indices=[0])
+    with pytest.raises(ValueError, match="callable"):
+        env.set_attr("leader_force_mode", lambda t: np.zeros(2))
+    with pytest.raises(ValueError, match=r"'dt'.*read-only"):
+        env.set_attr("dt", 0.01)
+    with pytest.raises(ValueError, match=r"'reset'.*read-only"):
+        env.set_attr("reset", None)
+    assert env.get_attr("initial_state") == ["paper"] * 2 and env.dt == 0.02
+    with pytest.raises(AttributeError, match="no_such_thing"):
+        env.get_attr("no_such_thing")
+    with pytest.raises(AttributeError, match="no_such_method"):
+        env.env_method("no_such_method")
+    views = env.get_attr("unwrapped")
+    assert [v.unwrapped for v in views] == views
+    for v, s in zip(views, env.get_attr("state"), strict=True):
+        np.testing.assert_array_equal(v.state.Q, s.Q)
+
+
+BAD_INDICES = [[5], [-1], 2, -1, [True], True, [0.0], "0", [0, 2], 1.5]
+
+
+@pytest.mark.parametrize("indices", BAD_INDICES, ids=[repr(i) for i in BAD_INDICES])
+def test_review_bad_indices_raise_value_error(indices):
+    """get_attr, set_attr, env_method and env_is_wrapped refuse an index that is not an int in
+    range(num_envs) (negative and bool included) with a ValueError showing it and the range."""
+    env = SB3VecEnv(TWO_ID, num_envs=2, seed=0)
+    env.reset()
+    before = env.get_attr("state")
+    calls = [lambda: env.get_attr("dt", indices), lambda: env.set_attr("foo", 1, indices),
+             lambda: env.env_method("observation", indices=indices),
+             lambda: env.env_is_wrapped(object, indices),
+             lambda: env.set_attr("state", (before[0].Q, before[0].Qdot), indices)]
+    for call in calls:
+        with pytest.raises(ValueError, match=r"range\(0, 2\)") as e:
+            call()
+        assert repr(indices) in str(e.value)
+    for x, y in zip(before, env.get_attr("state"), strict=True):
+        np.testing.assert_array_equal(x.Q, y.Q)
+    # what DummyVecEnv takes: None, an int, a sequence (numpy ints, repeats, a range)
+    assert len(env.get_attr("dt", np.int64(1))) == 1
+    assert len(env.get_attr("dt", [1, 1])) == 2 and len(env.get_attr("dt", range(2))) == 2
+
+
+def test_review_sb3_reset_uses_each_sub_envs_options():
+    """set_options([{"initial_state": "paper"}, {}]) starts sub-env 0 at Q0 and sub-env 1 from
+    its seeded random start, as DummyVecEnv; options are used once, checked before any reset."""
+    Q0 = scenarios.five_link().Q0
+    env = SB3VecEnv(FIVE, num_envs=2, seed=0)
+    env.set_options([{"initial_state": "paper"}, {}])
+    obs = env.reset()
+    states = env.get_attr("state")
+    np.testing.assert_array_equal(states[0].Q, Q0)
+    ref, _ = gym.make(FIVE).reset(seed=1)
+    np.testing.assert_array_equal(obs[1], ref)
+    assert not np.allclose(states[1].Q, Q0)
+    env.reset()  # the options were used once
+    assert not np.allclose(env.get_attr("state")[0].Q, Q0)
+    env.set_options({"initial_state": "paper"})  # one dict for all
+    env.reset()
+    for s in env.get_attr("state"):
+        np.testing.assert_array_equal(s.Q, Q0)
+    env.step(np.zeros((2, 5)))
+    before = env.get_attr("state")
+    env.set_options([{}, {"initial_state": "bogus"}])
+    with pytest.raises(ValueError, match=r"initial_state.*'bogus'"):
+        env.reset()
+    for x, y in zip(before, env.get_attr("state"), strict=True):  # nothing was reset
+        np.testing.assert_array_equal(x.Q, y.Q)
+        assert x.t == y.t == 0.02
+
+
+def test_review_set_state_checks_everything_before_placing():
+    """set_state refuses a bad index (out of range, negative, bool, float, repeated) or a bad
+    state anywhere in the batch with a ValueError, and then no sub-env has changed."""
+    def force(t):
+        if t > 1.0:
+            return np.array([np.nan, 0.0])
+        return np.array([0.1, 0.0])
+
+    Q0 = scenarios.five_link().Q0
+    venv = SARVectorEnv(3, task="five_link", leader_force=force)
+    venv.reset(seed=0)
+    venv.step(np.full((3, 5), 0.5))
+    before = (*venv.state, venv.observation())
+    zero = np.zeros_like(Q0)
+    off = Q0 * 2.0
+    bad_calls = [
+        ((Q0, zero, 0.0, [0, 100]), r"\[0, 100\]"),
+        ((Q0, zero, 0.0, [0, -1]), r"\[0, -1\]"),
+        ((Q0, zero, 0.0, [True]), r"\[True\]"),
+        ((Q0, zero, 0.0, [0.0]), r"\[0\.0\]"),
+        ((Q0, zero, 0.0, [1, 1]), r"distinct.*\[1, 1\]"),
+        ((np.stack([Q0, off]), np.stack([zero, zero]), 0.0, [0, 1]), "rod constraints"),
+        ((np.stack([Q0, Q0]), zero, 0.0, [0, 1, 2]), "shape"),
+        ((Q0, zero, [0.0, True], [0, 1]), "t must be"),
+        ((Q0, zero, [0.0, 0.5], [0, 1, 2]), "t must be"),
+        ((Q0, zero, [0.0, 2.0], [0, 1]), "leader_force"),  # f_l(2.0) is NaN
+    ]
+    for args, match in bad_calls:
+        with pytest.raises(ValueError, match=match):
+            venv.set_state(*args)
+        for x, y in zip(before, (*venv.state, venv.observation()), strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=repr(args[3]))
+    venv.set_state(Q0, zero, [0.0, 0.5], [2, 0])  # t per index, in the order of the indices
+    assert list(venv.state.t) == [0.5, 0.02, 0.0]
+
+
+def test_review_env_kwargs_of_the_vector_faces():
+    """draw_forces (an SAREnv kwarg) is accepted by the vector faces, and honoured by
+    SARVectorEnv's rendering; an unknown kwarg raises a ValueError listing the valid ones; no
+    task (and no env_id) raises a clear ValueError."""
+    venv = gym.make_vec(FIVE, 2, vectorization_mode="vector_entry_point", draw_forces=False)
+    assert venv.unwrapped.draw_forces is False
+    assert SB3VecEnv(FIVE, num_envs=2, draw_forces=False).num_envs == 2
+    makers = {
+        "make_vec": lambda **kw: gym.make_vec(FIVE, 2, vectorization_mode="vector_entry_point",
+                                              **kw),
+        "SARVectorEnv": lambda **kw: SARVectorEnv(2, task="five_link", **kw),
+        "SB3VecEnv": lambda **kw: SB3VecEnv(FIVE, num_envs=2, **kw),
+    }
+    for name, make in makers.items():
+        with pytest.raises(ValueError, match=r"unknown kwarg.*'bogus'.*valid kwargs.*omega_max"
+                           ) as e:
+            make(bogus=1)
+        assert "make_config" not in str(e.value), name
+        assert "draw_forces" in str(e.value) and "initial_state" in str(e.value), name
+        with pytest.raises(ValueError, match=r"draw_forces.*'no'"):
+            make(draw_forces="no")
+    with pytest.raises(ValueError, match=r"env_id.*task=.*five_link"):
+        SB3VecEnv(num_envs=2)
+    with pytest.raises(ValueError, match=r"task=.*five_link"):
+        SARVectorEnv(2)
+    with pytest.raises(ValueError, match="does not render"):
+        SB3VecEnv(FIVE, num_envs=2, render_mode="rgb_array")
+
+    pytest.importorskip("pygame")
+    frames = {}
+    for draw in (True, False):
+        v = SARVectorEnv(2, task="five_link", render_mode="rgb_array", draw_forces=draw)
+        v.reset(seed=0)
+        v.step(np.zeros((2, 5)))
+        frames[draw] = v.render()
+        v.close()
+        single = gym.make(FIVE, render_mode="rgb_array", draw_forces=draw)
+        single.reset(seed=0)
+        single.step(np.zeros(5))
+        np.testing.assert_array_equal(frames[draw][0], single.render())
+        single.close()
+    assert not np.array_equal(frames[True][0], frames[False][0])
+
+
+def test_review_env_method_reset_gives_obs_and_info():
+    """env_method("reset") returns (obs, info) per sub-env, as DummyVecEnv's envs, with
+    SAREnv's seed and options; get_attr("unwrapped") gives the SubEnv views."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sar_gym.envs.sb3 import SubEnv
+    from sar_gym.envs.spec import INFO_KEYS
+
+    env = SB3VecEnv(FIVE, num_envs=2, seed=0)
+    dummy = DummyVecEnv([lambda: gym.make(FIVE)] * 2)
+    env.reset()
+    dummy.reset()
+    ours, theirs = env.env_method("reset", indices=[1]), dummy.env_method("reset", indices=[1])
+    assert len(ours) == len(theirs) == 1
+    (obs, info), (d_obs, d_info) = ours[0], theirs[0]
+    assert obs.shape == d_obs.shape and obs.dtype == d_obs.dtype
+    assert set(info) == set(d_info) == set(INFO_KEYS)
+    np.testing.assert_array_equal(obs, env.get_attr("unwrapped")[1].observation())
+    (obs, info), = env.env_method("reset", seed=5, indices=1)
+    ref_obs, ref_info = gym.make(FIVE).reset(seed=5)
+    np.testing.assert_array_equal(obs, ref_obs)
+    np.testing.assert_array_equal(info["forces"], ref_info["forces"])
+    (_, info), = env.env_method("reset", options={"initial_state": "paper"}, indices=[0])
+    np.testing.assert_array_equal(info["node_positions"], scenarios.five_link().Q0)
+    views = env.get_attr("unwrapped")
+    assert all(isinstance(v, SubEnv) for v in views) and len(views) == 2
+
+
+@pytest.mark.parametrize("parallel", [False, True], ids=["serial", "threaded"])
+def test_review_next_step_ignores_restarting_actions(parallel):
+    """NEXT_STEP: a restarting sub-env's action is ignored, whatever it is (NaN, inf, huge): the
+    step equals the one with zeros there, and SyncVectorEnv's; a callable leader force is not
+    evaluated beyond the episode's end for it. A NaN in a stepped sub-env still raises."""
+    calls: list[float] = []
+
+    def force(t):
+        calls.append(t)
+        return np.array([0.1, 0.0]) if t <= 0.06 + 1e-9 else np.array([np.nan, 0.0])
+
+    kwargs = {"max_episode_steps": 3, "leader_force": force}
+    envs = [SARVectorEnv(2, task="five_link", parallel=parallel, **kwargs) for _ in range(3)]
+    sync = gym.make_vec(FIVE, 2, vectorization_mode="sync", **kwargs)
+    for e in (*envs, sync):
+        e.reset(seed=0)
+    a = np.full((2, 5), 0.3)
+    for _ in range(3):
+        outs = [e.step(a) for e in (*envs, sync)]
+    assert outs[0][3].all()  # both truncated: the next step restarts them
+    calls.clear()
+    filler = [np.zeros((2, 5)), np.full((2, 5), np.nan), np.full((2, 5), -np.inf)]
+    outs = [e.step(x) for e, x in zip(envs, filler, strict=True)] + [sync.step(filler[1])]
+    assert max(calls) <= 0.02 + 1e-9  # only the resets' f_l(0 .. dt), never f_l(0.06 + ...)
+    for other in outs[1:]:
+        for u, v in zip(outs[0][:4], other[:4], strict=True):
+            np.testing.assert_allclose(u, v, atol=TOL, rtol=0)
+        np.testing.assert_allclose(outs[0][4]["leader_force"], other[4]["leader_force"],
+                                   atol=TOL, rtol=0)
+    assert np.all(outs[0][1] == 0.0) and np.all(outs[0][4]["t"] == 0.0)
+    # and they continue alike
+    outs = [e.step(a) for e in (*envs, sync)]
+    for other in outs[1:]:
+        for u, v in zip(outs[0][:4], other[:4], strict=True):
+            np.testing.assert_allclose(u, v, atol=TOL, rtol=0)
+        np.testing.assert_allclose(outs[0][4]["leader_force"], other[4]["leader_force"],
+                                   atol=TOL, rtol=0)
+    bad = a.copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        envs[0].step(bad)
+    # one sub-env restarting, the other stepped: only the restarting one's action is free
+    venv = SARVectorEnv(2, task="five_link", parallel=parallel, max_episode_steps=3)
+    venv.reset(seed=0)
+    venv.step(a)
+    venv.set_state(*(x[0] for x in venv.state), indices=[1])  # sub-env 1 restarts its count
+    venv.step(a)
+    _, _, _, trunc, _ = venv.step(a)
+    assert list(trunc) == [True, False]
+    before = (*venv.state, venv.observation())
+    with pytest.raises(ValueError, match="finite"):  # sub-env 1 is stepped: its NaN counts
+        venv.step(np.full((2, 5), np.nan))
+    for x, y in zip(before, (*venv.state, venv.observation()), strict=True):
+        np.testing.assert_array_equal(x, y)
+    mixed = a.copy()
+    mixed[0] = np.nan
+    _, rew, _, _, info = venv.step(mixed)
+    assert rew[0] == 0.0 and info["t"][0] == 0.0 and info["t"][1] == pytest.approx(0.08)

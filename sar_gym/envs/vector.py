@@ -7,11 +7,15 @@ restarts: :class:`SARVectorEnv` follows Gymnasium's ``autoreset_mode`` (``NEXT_S
 like ``CartPoleVectorEnv``; ``SAME_STEP`` and ``DISABLED`` as ``SyncVectorEnv``); ``SB3VecEnv``
 restarts in the same step with the last observation in ``info["terminal_observation"]``, as SB3
 expects.
+
+Both accept the kwargs of :class:`SAREnv`; ``draw_forces`` matters only where the face renders
+(:class:`SARVectorEnv`), and any other name raises a ValueError that lists the valid ones.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Callable, Sequence
 from numbers import Integral
 from typing import Any, ClassVar
@@ -26,7 +30,7 @@ from numpy.typing import NDArray
 from sar_gym.envs import tasks
 from sar_gym.envs.batch import SARBatch, sample_force
 from sar_gym.envs.sar_env import SARState, check_state, render_fps
-from sar_gym.envs.spec import TERMINATION_REASONS, SARSpec, info_batch, info_one
+from sar_gym.envs.spec import REWARD, TERMINATION_REASONS, SARSpec, info_batch, info_one
 
 __all__ = ["SARVectorEnv"]
 
@@ -39,11 +43,65 @@ def _count(name: str, value: Any) -> int:
     return int(value)
 
 
+# The task kwargs that every face passes on to tasks.make_config.
+CONFIG_KWARGS = tuple(inspect.signature(tasks.make_config).parameters)
+
+
+def face_params(cls: type) -> tuple[str, ...]:
+    """The named parameters of a face's constructor (its own kwargs, not the task's)."""
+    return tuple(name for name, p in inspect.signature(cls.__init__).parameters.items()
+                 if name != "self" and p.kind is not inspect.Parameter.VAR_KEYWORD)
+
+
+def check_env_kwargs(face: str, env_kwargs: dict[str, Any], own: Sequence[str],
+                     task_hint: str = "") -> dict[str, Any]:
+    """``env_kwargs`` checked to be :func:`tasks.make_config`'s, with a ``task``.
+
+    Raises:
+        ValueError: naming an unknown kwarg and listing the valid ones (``own``, the face's
+            parameters, and the task's), or saying that ``task`` is missing.
+    """
+    unknown = sorted(set(env_kwargs) - set(CONFIG_KWARGS))
+    if unknown:
+        valid = sorted({*own, *CONFIG_KWARGS})
+        raise ValueError(f"{face} got unknown kwarg(s) {', '.join(map(repr, unknown))}; the "
+                         f"valid kwargs are {', '.join(valid)}")
+    if "task" not in env_kwargs:
+        raise ValueError(f"{face} needs {task_hint}task=... (one of {sorted(tasks.TASKS)})")
+    return env_kwargs
+
+
+def check_indices(indices: Any, num_envs: int, distinct: bool = False) -> list[int]:
+    """``indices`` (None: all, an int, or a sequence of ints) as a list of sub-env indices.
+
+    Raises:
+        ValueError: with the repr of ``indices`` and the valid range, on anything but ints in
+            ``range(num_envs)`` (bools and negative indices included), or with ``distinct`` on
+            a repeated index.
+    """
+    if indices is None:
+        return list(range(num_envs))
+    items = [indices] if isinstance(indices, Integral | bool | np.bool_) else indices
+    try:
+        items = list(items)
+    except TypeError:
+        items = None
+    ok = items is not None and all(
+        isinstance(i, Integral) and not isinstance(i, bool | np.bool_) and 0 <= i < num_envs
+        for i in items)
+    if not ok or (distinct and len(set(items)) != len(items)):
+        what = "distinct ints" if distinct else "ints"
+        raise ValueError(f"indices must be None, an int or {what} in range(0, {num_envs}) "
+                         f"(0 <= i < {num_envs}), got {indices!r}")
+    return [int(i) for i in items]
+
+
 class VectorCore:
     """B sub-environments of one task: seeding, stepping, resetting, state and ``info``."""
 
     def __init__(self, num_envs: int, max_episode_steps: int | None, parallel: bool | None,
                  initial_state: str, leader_force: Any, env_kwargs: dict[str, Any]) -> None:
+        """``env_kwargs``: :func:`tasks.make_config`'s (the face checks them first)."""
         self.num_envs = _count("num_envs", num_envs)
         self.config = tasks.make_config(**env_kwargs)
         spec = self.config.spec()
@@ -94,11 +152,18 @@ class VectorCore:
             if s is not None and (mask is None or mask[i]):
                 self.rngs[i] = seeding.np_random(int(s))[0]
 
+    def mode(self, options: dict[str, Any] | None) -> str:
+        """The start of the next episode: ``options["initial_state"]``, else the env's; checked."""
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options must be a dict or None, got {options!r}")
+        mode = (options or {}).get("initial_state", self.initial_state)
+        tasks.check_modes(mode, self.leader_force_mode)
+        return mode
+
     def reset(self, options: dict[str, Any] | None, mask: NDArray[np.bool_] | None = None
               ) -> None:
         """Reset every sub-env, or those in ``mask``."""
-        mode = (options or {}).get("initial_state", self.initial_state)
-        tasks.check_modes(mode, self.leader_force_mode)
+        mode = self.mode(options)
         for b in range(self.num_envs) if mask is None else np.flatnonzero(mask):
             self.reset_one(int(b), mode)
         self.reset_done = True
@@ -108,15 +173,27 @@ class VectorCore:
                             self.leader_force_mode, self.rngs[b])
         self.steps[b] = 0
 
-    def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """Advance every sub-env; returns (reward (float64), terminated, truncated)."""
+    def step(self, actions: NDArray, skip: NDArray[np.bool_] | None = None
+             ) -> tuple[NDArray, NDArray, NDArray]:
+        """Advance every sub-env; returns (reward (float64), terminated, truncated).
+
+        ``skip``: the sub-envs whose step the caller discards (they restart, NEXT_STEP
+        autoreset). Their actions are replaced by zeros, so they may be anything (NaN
+        included, within the batch's shape and real dtype), and a callable leader force is
+        not evaluated for them.
+        """
         if not self.reset_done:
             raise gym.error.ResetNeeded("call reset() before step()")
         batch = self.batch
-        batch.set_actions(actions, (self.num_envs, *self.spec.action_shape))
-        batch.step(self.force)
+        shape = (self.num_envs, *self.spec.action_shape)
+        a = np.asarray(actions)
+        if skip is not None and skip.any() and a.shape == shape and a.dtype.kind in "iuf":
+            a = a.copy()
+            a[skip] = 0  # anything goes there, NaN included: the step is discarded
+        batch.set_actions(a, shape)  # says what is wrong with a bad shape or dtype
+        batch.step(self.force, skip)
         self.steps += 1
-        return (batch.stat[:, 0].copy(), batch.status != 0,
+        return (batch.stat[:, REWARD].copy(), batch.status != 0,
                 self.steps >= self.spec.max_episode_steps)
 
     def info(self, mask: NDArray[np.bool_] | None = None) -> dict[str, Any]:
@@ -149,26 +226,48 @@ class VectorCore:
         return SARState(b.Q.copy(), b.Qdot.copy(), b.t.copy())
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
-                  indices: Sequence[int] | None = None) -> None:
+                  indices: Any = None) -> list[int]:
         """Place sub-envs ``indices`` (all by default) at (Q, Q̇) at time t: Q, Qdot
-        (len(indices), n, d) or one (n, d) state for all; t a scalar or one per sub-env."""
-        idx = list(range(self.num_envs)) if indices is None else [int(i) for i in indices]
+        (len(indices), n, d) or one (n, d) state for all; t a scalar or one per sub-env.
+        Returns the indices placed.
+
+        Everything is checked before anything is placed, so on an error no sub-env changes.
+
+        Raises:
+            ValueError: on an index that is not an int in range(num_envs) (bools and negative
+                ones included) or is repeated, on shapes that do not fit, or on a state that
+                :func:`check_state` refuses.
+        """
+        idx = check_indices(indices, self.num_envs, distinct=True)
         system = self.config.scenario.system
         shape = (system.n_nodes, system.dim)
-        Qs = np.broadcast_to(np.asarray(Q), (len(idx), *shape)) if np.ndim(Q) == 2 else Q
-        Qds = np.broadcast_to(np.asarray(Qdot), (len(idx), *shape)) if np.ndim(Qdot) == 2 else Qdot
-        ts = np.broadcast_to(np.asarray(t, dtype=float), (len(idx),))
-        if len(Qs) != len(idx) or len(Qds) != len(idx):
-            raise ValueError(f"Q and Qdot must have shape {shape} or ({len(idx)}, *{shape})")
-        states = [check_state(system, Qs[k], Qds[k], float(ts[k])) for k in range(len(idx))]
-        for b, (Qb, Qdb, tb) in zip(idx, states, strict=True):
-            samples = None
-            if self.force is not None:
-                samples = sample_force(self.force, np.array([tb]), self.batch.params,
-                                       system.dim)[0]
-            self.batch.place(b, Qb, Qdb, tb, samples)
+        k = len(idx)
+        per_env = []
+        for name, X in (("Q", Q), ("Qdot", Qdot)):
+            A = np.asarray(X)
+            if A.ndim == 2:
+                A = np.broadcast_to(A, (k, *A.shape))
+            elif A.ndim != 3 or len(A) != k:
+                raise ValueError(f"{name} must have shape {shape} or ({k}, *{shape}) for "
+                                 f"indices {idx}, got {A.shape}")
+            per_env.append(A)
+        ts = np.asarray(t, dtype=object)
+        if ts.ndim == 0:
+            t_each = [ts.item()] * k
+        elif ts.shape == (k,):
+            t_each = list(ts)
+        else:
+            raise ValueError(f"t must be a number or {k} numbers (one per index), got {t!r}")
+        states = [check_state(system, per_env[0][j], per_env[1][j], t_each[j]) for j in range(k)]
+        samples: list[Any] = [None] * k
+        if self.force is not None:
+            samples = list(sample_force(self.force, np.array([s[2] for s in states]),
+                                        self.batch.params, system.dim))
+        for b, (Qb, Qdb, tb), fb in zip(idx, states, samples, strict=True):
+            self.batch.place(b, Qb, Qdb, tb, fb)
             self.steps[b] = 0
         self.reset_done = True
+        return idx
 
 
 class SARVectorEnv(VectorEnv):
@@ -176,10 +275,12 @@ class SARVectorEnv(VectorEnv):
     task, spaces, reward and ``info``.
 
     Finished sub-envs restart according to ``autoreset_mode``, as in Gymnasium's vector envs:
-    ``NEXT_STEP`` (default, like ``CartPoleVectorEnv``): the next step ignores their action and
-    returns the reset observation with reward 0; ``SAME_STEP``: they restart at once, the last
-    observation and info in ``info["final_obs"]`` and ``info["final_info"]``; ``DISABLED``: the
-    user resets them with ``reset(options={"reset_mask": mask})``.
+    ``NEXT_STEP`` (default, like ``CartPoleVectorEnv``): the next step ignores their action (it
+    may be anything of the batch's real dtype, NaN included: it is replaced by zeros, and a
+    callable ``leader_force`` is not evaluated for them) and returns the reset observation with
+    reward 0; ``SAME_STEP``: they restart at once, the last observation and info in
+    ``info["final_obs"]`` and ``info["final_info"]``; ``DISABLED``: the user resets them with
+    ``reset(options={"reset_mask": mask})``.
 
     Args:
         num_envs: B.
@@ -187,7 +288,9 @@ class SARVectorEnv(VectorEnv):
         parallel: step on all cores; by default from 64 sub-envs.
         autoreset_mode: a ``gymnasium.vector.AutoresetMode`` or its value.
         render_mode: ``"rgb_array"`` renders every sub-env.
-        initial_state, leader_force, **env_kwargs: as for :class:`SAREnv`.
+        draw_forces: draw the force arrows when rendering, as for :class:`SAREnv`.
+        initial_state, leader_force, **env_kwargs: as for :class:`SAREnv` (``task`` is
+            required); an unknown kwarg raises a ValueError listing the valid ones.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -199,8 +302,12 @@ class SARVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, *,
                  parallel: bool | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 render_mode: str | None = None, initial_state: str = "random",
-                 leader_force: str | Callable = "paper", **env_kwargs: Any) -> None:
+                 render_mode: str | None = None, draw_forces: bool = True,
+                 initial_state: str = "random", leader_force: str | Callable = "paper",
+                 **env_kwargs: Any) -> None:
+        check_env_kwargs("SARVectorEnv", env_kwargs, face_params(SARVectorEnv))
+        if not isinstance(draw_forces, bool | np.bool_):
+            raise ValueError(f"draw_forces must be a bool, got {draw_forces!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
@@ -213,6 +320,7 @@ class SARVectorEnv(VectorEnv):
                                 leader_force, env_kwargs)
         self.num_envs = self._core.num_envs
         self.render_mode = render_mode
+        self.draw_forces = bool(draw_forces)
         self.autoreset_mode = mode
         self.metadata = {**self.metadata, "render_fps": render_fps(self._core.config.dt),
                          "autoreset_mode": mode}
@@ -244,10 +352,11 @@ class SARVectorEnv(VectorEnv):
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
                   indices: Sequence[int] | None = None) -> None:
-        """Place sub-envs ``indices`` (all by default) at (Q, Q̇) at time t; see SAREnv."""
-        self._core.set_state(Q, Qdot, t, indices)
-        chosen = slice(None) if indices is None else list(indices)
-        self._prev_done[chosen] = False
+        """Place sub-envs ``indices`` (all by default) at (Q, Q̇) at time t; see SAREnv. Every
+        index (an int in range(num_envs)) and state is checked before any is placed: on a
+        ValueError no sub-env changes."""
+        placed = self._core.set_state(Q, Qdot, t, indices)
+        self._prev_done[placed] = False
 
     def observation(self) -> NDArray[np.float32]:
         """The observations of the current states."""
@@ -278,9 +387,10 @@ class SARVectorEnv(VectorEnv):
             raise gym.error.ResetNeeded(
                 f"sub-envs {np.flatnonzero(self._prev_done).tolist()} are done: reset them with "
                 "reset(options={'reset_mask': mask}) (autoreset_mode=DISABLED)")
-        reward, terminated, truncated = core.step(actions)
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        reward, terminated, truncated = core.step(actions, self._prev_done if next_step else None)
         done = terminated | truncated
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+        if next_step:
             restarted = self._prev_done
             for b in np.flatnonzero(restarted):  # the reset replaces the step
                 core.reset_one(int(b))
@@ -315,7 +425,7 @@ class SARVectorEnv(VectorEnv):
                                for _ in range(self.num_envs)]
         b = self._core.batch
         return tuple(r.render(b.Q[i], b.Rd[i], F=b.F[i], leader_force=b.leader_force[i],
-                              t=float(b.t[i]))
+                              t=float(b.t[i]), draw_forces=self.draw_forces)
                      for i, r in enumerate(self._renderers))
 
     def close_extras(self, **kwargs: Any) -> None:
