@@ -104,3 +104,20 @@ def test_thousand_link_envs_step(env_id):
         obs, reward, terminated, _, info = env.step(controller.predict(obs)[0])
         assert np.isfinite(reward) and not terminated
         assert info["constraint_residual"] < 1e-12
+
+
+def test_deep_chain_env_runs_from_the_paper_start_at_the_default_substeps():
+    """A 1000-rod chain whips: the default step (h <= 2.5 ms at this depth, so 8 substeps at
+    dt = 0.02 s) keeps it on its rods for 100 control steps, idle or under the paper's law."""
+    from sar_gym.baselines import DecentralizedController
+
+    env = gym.make("sar_gym/Chain-v0", n_links=1000, initial_state="paper")
+    assert env.unwrapped.config.substeps == 8
+    controller = DecentralizedController(env)
+    for policy in (lambda o: np.zeros(env.action_space.shape, np.float32),
+                   lambda o: controller.predict(o)[0]):
+        obs, _ = env.reset(seed=0)
+        for _ in range(100):
+            obs, _, terminated, _, info = env.step(policy(obs))
+            assert not terminated, info.get("termination_reason")
+        assert info["constraint_residual"] < 1e-9
