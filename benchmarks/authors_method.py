@@ -14,13 +14,13 @@ Equations used at every right-hand-side call (paper numbering):
 * node-weighted edge Laplacian (Def. 4): ``L_e = D^T M^-1 D``
 * ``J = L_e (Hadamard) Q_e Q_e^T``, inverted densely with ``np.linalg.inv``
 * Lagrange multipliers, eq. (Lambda):
-  ``lambda = J^-1 diag(D^T M^-1 F Q_e^T + Qdot_e Qdot_e^T)``
+  ``lambda = J^-1 diag(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T)``
 * follower control, eq. (proposed_future_control):
-  ``u_j = P_j (-k_c e_cj - k_v e_vj + rdd_ej,d)``, ``P_j = I - r_ej r_ej^T / l_j^2``
+  ``u_j = P_j (-k_c e_cj - k_v e_vj + r̈_ej,d)``, ``P_j = I - r_ej r_ej^T / l_j^2``
 * control force, eq. (proposed_controller):
   ``F = M (1 f_l^T / m_1 + G + H^T U)``
 * node dynamics, Theorem 1, eq. (consensus):
-  ``Qdd = -M^-1 D Lambda D^T Q + M^-1 F - G``
+  ``Qddot = -M^-1 D Lambda D^T Q + M^-1 F - G``
 
 The state is ``(Q, Qdot)`` flattened (row-major), exactly as a first-order
 system would be handed to a generic ODE solver.
@@ -61,7 +61,7 @@ class AuthorsModel:
         G: generalized gravity ``[0_n, g 1_n]`` (n, d), Section III-D.
         L_e: node-weighted edge Laplacian ``D^T M^-1 D`` (n-1, n-1).
         kc, kv: controller gains ``k_c``, ``k_v``.
-        desired: ``t -> (Q_e,d, Qdot_e,d, Qdd_e,d)``.
+        desired: ``t -> (Rd, Rd_dot, Rd_ddot)``, i.e. Q_e,d(t) and its derivatives.
         leader_force: ``t -> f_l(t)``.
     """
 
@@ -121,7 +121,7 @@ def authors_rhs(
         controlled: if False, ``F = 0`` (passive system under gravity).
 
     Returns:
-        ``(Qdot, Qdd)`` flattened, with ``Qdd`` from Theorem 1, eq. (consensus).
+        ``(Qdot, Qddot)`` flattened, with ``Qddot`` from Theorem 1, eq. (consensus).
     """
     n, d = model.n, model.d
     D, M, Minv, G = model.D, model.M, model.Minv, model.G
@@ -134,11 +134,11 @@ def authors_rhs(
 
     if controlled:
         # Decentralized follower control, eq. (proposed_future_control):
-        # u_j = P_j(-k_c e_cj - k_v e_vj + rdd_ej,d), P_j = I - r_ej r_ej^T / l_j^2.
-        Qe_d, Qe_d_dot, Qe_d_ddot = model.desired(t)
-        e_c = Qe - np.asarray(Qe_d)
-        e_v = Qe_dot - np.asarray(Qe_d_dot)
-        w = -model.kc * e_c - model.kv * e_v + np.asarray(Qe_d_ddot)
+        # u_j = P_j(-k_c e_cj - k_v e_vj + r̈_ej,d), P_j = I - r_ej r_ej^T / l_j^2.
+        Rd, Rd_dot, Rd_ddot = model.desired(t)
+        e_c = Qe - np.asarray(Rd)
+        e_v = Qe_dot - np.asarray(Rd_dot)
+        w = -model.kc * e_c - model.kv * e_v + np.asarray(Rd_ddot)
         P = (
             np.eye(d)[None, :, :]
             - Qe[:, :, None] * Qe[:, None, :] / (model.lengths**2)[:, None, None]
@@ -150,15 +150,15 @@ def authors_rhs(
     else:
         F = np.zeros((n, d))
 
-    # eq. (Lambda): lambda = J^-1 diag(D^T M^-1 F Q_e^T + Qdot_e Qdot_e^T),
+    # eq. (Lambda): lambda = J^-1 diag(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T),
     # J = L_e o Q_e Q_e^T, with the dense inverse of J, as written in the paper.
     J = model.L_e * (Qe @ Qe.T)
     rhs = np.diag(D.T @ Minv @ F @ Qe.T + Qe_dot @ Qe_dot.T)
     lam = np.linalg.inv(J) @ rhs
 
-    # Theorem 1, eq. (consensus): Qdd = -M^-1 D Lambda D^T Q + M^-1 F - G.
-    Qdd = -Minv @ D @ np.diag(lam) @ D.T @ Q + Minv @ F - G
-    return np.concatenate((Qdot.reshape(-1), Qdd.reshape(-1)))
+    # Theorem 1, eq. (consensus): Qddot = -M^-1 D Lambda D^T Q + M^-1 F - G.
+    Qddot = -Minv @ D @ np.diag(lam) @ D.T @ Q + Minv @ F - G
+    return np.concatenate((Qdot.reshape(-1), Qddot.reshape(-1)))
 
 
 def simulate_authors(
@@ -210,5 +210,5 @@ def edge_errors(sc: Any, t: FloatArray, Q: FloatArray) -> FloatArray:
     """Edge tracking errors ``|r_ej(t) - r_ej,d(t)|`` (T, n-1) of a trajectory."""
     D = np.asarray(sc.system.tree.incidence, dtype=np.float64)
     Qe = np.einsum("ij,tid->tjd", D, Q)
-    Qe_d = np.stack([np.asarray(sc.desired(float(tk))[0]) for tk in t])
-    return np.linalg.norm(Qe - Qe_d, axis=-1)
+    Rd = np.stack([np.asarray(sc.desired(float(tk))[0]) for tk in t])
+    return np.linalg.norm(Qe - Rd, axis=-1)

@@ -39,7 +39,7 @@ def _families() -> dict[str, Callable[[int], Any]]:
 def theorem1(system: Any, Q: np.ndarray, Qdot: np.ndarray, F: np.ndarray
              ) -> tuple[Callable[[], Any], str]:
     """A call of Theorem 1 on the batched state (1, n, d) with the least Python overhead on offer,
-    and its name: ``sar_gym.kernel.accelerations(system.model, Q, Qdot, F, Qdd, lam, status)``
+    and its name: ``sar_gym.kernel.accelerations(system.model, Q, Qdot, F, Qddot, lam, status)``
     where that works and agrees with the public API, else ``system.accelerations(Q, Qdot, F)``
     (which also validates its input, a fixed cost that flattens the growth at small n)."""
     public = (lambda: system.accelerations(Q, Qdot, F)), "SARSystem.accelerations"
@@ -49,14 +49,14 @@ def theorem1(system: Any, Q: np.ndarray, Qdot: np.ndarray, F: np.ndarray
     try:
         from sar_gym import kernel
 
-        Qdd, lam = np.empty_like(Q), np.empty((Q.shape[0], Q.shape[1] - 1))
+        Qddot, lam = np.empty_like(Q), np.empty((Q.shape[0], Q.shape[1] - 1))
         status = np.empty(Q.shape[0], dtype=np.int64)
 
         def fast() -> None:
-            kernel.accelerations(model, Q, Qdot, F, Qdd, lam, status)
+            kernel.accelerations(model, Q, Qdot, F, Qddot, lam, status)
 
         fast()
-        if np.allclose(Qdd, public[0]()[0], rtol=1e-9, atol=1e-9):
+        if np.allclose(Qddot, public[0]()[0], rtol=1e-9, atol=1e-9):
             return fast, "kernel.accelerations(model, ...)"
     except Exception:  # the low-level signature is not there (yet): use the public one
         pass
@@ -65,12 +65,12 @@ def theorem1(system: Any, Q: np.ndarray, Qdot: np.ndarray, F: np.ndarray
 
 def _dense(system: Any, Q: np.ndarray, Qdot: np.ndarray, F: np.ndarray) -> Callable[[], Any]:
     """eq. (Lambda) as the paper writes it: J = L_e ⊙ Q_e Q_e^T, solved densely."""
-    D, Le, inv_m = np.asarray(system.tree.incidence), np.asarray(system.L_e), 1.0 / system.masses
+    D, L_e, inv_m = np.asarray(system.tree.incidence), np.asarray(system.L_e), 1.0 / system.masses
 
     def solve() -> np.ndarray:
         Qe, Qe_dot = D.T @ Q, D.T @ Qdot
         b = np.sum((D.T @ (inv_m[:, None] * F)) * Qe, axis=1) + np.sum(Qe_dot**2, axis=1)
-        return np.linalg.solve(Le * (Qe @ Qe.T), b)
+        return np.linalg.solve(L_e * (Qe @ Qe.T), b)
 
     return solve
 
@@ -118,7 +118,7 @@ def _controller(budget: int) -> Row:
         s = sc.system
         Q, Qdot, _ = _state(sc)
         Qe, Qe_dot = s.edge_coordinates(Q), s.edge_coordinates(Qdot)
-        desired = [np.asarray(X)[None] for X in sc.desired(0.3)]
+        desired = [np.asarray(X)[None] for X in sc.desired(0.3)]  # Rd, Rd_dot, Rd_ddot
         f_l = np.asarray(sc.leader_force(0.3), dtype=float)[None]
 
         def law(s: Any = s, Qe: Any = Qe, Qe_dot: Any = Qe_dot, desired: Any = desired,

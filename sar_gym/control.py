@@ -48,9 +48,9 @@ def _per_edge(k: ArrayLike, B: int, ne: int, name: str) -> Array:
 def edge_control(
     Qe: ArrayLike,
     Qe_dot: ArrayLike,
-    Qe_d: ArrayLike,
-    Qe_d_dot: ArrayLike,
-    Qe_d_ddot: ArrayLike,
+    Rd: ArrayLike,
+    Rd_dot: ArrayLike,
+    Rd_ddot: ArrayLike,
     kc: ArrayLike,
     kv: ArrayLike,
 ) -> Array:
@@ -59,20 +59,27 @@ def edge_control(
     e_c,j = r_ej - r_ej,d and e_v,j = ṙ_ej - ṙ_ej,d. With a constant desired shape this is
     eq. (final_control_u). Arrays are (n-1, d) or batched (B, n-1, d); gains scalar or per edge.
     The kernel's LAW inputs compute it (:func:`sar_gym.kernel.edge_inputs_one`).
+
+    Args:
+        Qe, Qe_dot: the edge coordinates Q_e = D^T Q and their rates Q̇_e (rows r_ej, ṙ_ej).
+        Rd, Rd_dot, Rd_ddot: the desired edge trajectory Q_e,d and its derivatives Q̇_e,d, Q̈_e,d
+            at the same time (rows r_ej,d, ṙ_ej,d, r̈_ej,d).
+        kc, kv: the gains k_c, k_v.
     """
-    arrs = [np.asarray(X, dtype=float) for X in (Qe, Qe_dot, Qe_d, Qe_d_dot, Qe_d_ddot)]
+    arrs = [np.asarray(X, dtype=float) for X in (Qe, Qe_dot, Rd, Rd_dot, Rd_ddot)]
     single = arrs[0].ndim == 2
-    shape = np.broadcast_shapes(*(a.shape for a in arrs))
+    shape = np.broadcast_shapes(*(X.shape for X in arrs))
     arrs = [np.broadcast_to(X, shape) for X in arrs]
-    Qe_b, Qed_b, Rd, Rd_dot, Rd_ddot = (np.ascontiguousarray(X[None] if single else X)
-                                        for X in arrs)
+    # The _b suffix marks an array given a leading batch axis (B, n-1, d).
+    Qe_b, Qe_dot_b, Rd_b, Rd_dot_b, Rd_ddot_b = (np.ascontiguousarray(X[None] if single else X)
+                                                 for X in arrs)
     B, ne, d = Qe_b.shape
     inputs = edge_inputs(LAW, ne, d, kc=_per_edge(kc, B, ne, "kc"), kv=_per_edge(kv, B, ne, "kv"),
-                         Rd=Rd[:, None], Rd_dot=Rd_dot[:, None], Rd_ddot=Rd_ddot[:, None],
+                         Rd=Rd_b[:, None], Rd_dot=Rd_dot_b[:, None], Rd_ddot=Rd_ddot_b[:, None],
                          batch=(B,))
     U = np.empty((B, ne, d))
     lengths = np.sqrt(np.sum(Qe_b[0] ** 2, axis=-1))  # read only by tangential inputs
-    kernel.edge_inputs(inputs, Qe_b, Qed_b, lengths, U)
+    kernel.edge_inputs(inputs, Qe_b, Qe_dot_b, lengths, U)
     return U[0] if single else U
 
 
@@ -97,10 +104,10 @@ def force_recursive(system: SARSystem, U: ArrayLike, f_l: ArrayLike) -> Array:
     U = np.asarray(U, dtype=float)
     f_l = np.asarray(f_l, dtype=float)
     single = U.ndim == 2
-    Ub = np.ascontiguousarray(U[None] if single else U)
-    fb = np.ascontiguousarray(np.broadcast_to(f_l, (Ub.shape[0], Ub.shape[-1])))
-    F = np.empty((Ub.shape[0], system.n_nodes, Ub.shape[-1]))
-    kernel.recursive_forces(system.model, Ub, fb, F)
+    U_b = np.ascontiguousarray(U[None] if single else U)  # with a batch axis, (B, n-1, d)
+    f_l_b = np.ascontiguousarray(np.broadcast_to(f_l, (U_b.shape[0], U_b.shape[-1])))
+    F = np.empty((U_b.shape[0], system.n_nodes, U_b.shape[-1]))
+    kernel.recursive_forces(system.model, U_b, f_l_b, F)
     return F[0] if single else F
 
 
@@ -108,14 +115,19 @@ def decentralized_forces(
     system: SARSystem,
     Q: ArrayLike,
     Qdot: ArrayLike,
-    Qe_d: ArrayLike,
-    Qe_d_dot: ArrayLike,
-    Qe_d_ddot: ArrayLike,
+    Rd: ArrayLike,
+    Rd_dot: ArrayLike,
+    Rd_ddot: ArrayLike,
     f_l: ArrayLike,
     kc: ArrayLike,
     kv: ArrayLike,
 ) -> Array:
-    """The paper's feedback law end to end, eq. (feedback_control): state in, F out."""
-    U = edge_control(system.edge_coordinates(Q), system.edge_coordinates(Qdot), Qe_d, Qe_d_dot,
-                     Qe_d_ddot, kc, kv)
+    """The paper's feedback law end to end, eq. (feedback_control): state in, F out.
+
+    Q, Qdot are the node positions and velocities; Rd, Rd_dot, Rd_ddot the desired edge trajectory
+    Q_e,d and its derivatives; f_l the leader's force; kc, kv the gains. U is
+    :func:`edge_control` (eq. (proposed_future_control)) and F :func:`force_recursive`.
+    """
+    U = edge_control(system.edge_coordinates(Q), system.edge_coordinates(Qdot), Rd, Rd_dot,
+                     Rd_ddot, kc, kv)
     return force_recursive(system, U, f_l)

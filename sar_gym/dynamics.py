@@ -21,6 +21,20 @@ __all__ = ["SARSystem"]
 Array = NDArray[np.float64]
 
 
+def _overflow_error(what: str = "Q̇ or F") -> ValueError:
+    """The error of a result that overflowed float64 (the kernel's NONFINITE status)."""
+    return ValueError(
+        f"the dynamics overflowed: {kernel.STATUS_MESSAGES[kernel.NONFINITE]} ({what} is "
+        "too large for float64)")
+
+
+def _finite(X: Array, what: str = "Q̇ or F") -> Array:
+    """X itself, or the overflow ValueError of :meth:`SARSystem.accelerations` if X is inf/NaN."""
+    if not np.all(np.isfinite(X)):
+        raise _overflow_error(what)
+    return X
+
+
 class SARSystem:
     """Point masses on the nodes of an arborescence, joined by massless rods on its edges.
 
@@ -114,7 +128,11 @@ class SARSystem:
 
     # -- validation ---------------------------------------------------------------------------
     def _check(self, X: ArrayLike, name: str, rows: int | None = None) -> tuple[Array, bool]:
-        """As float array with a batch axis; second value says whether the input was unbatched."""
+        """As float array with a batch axis; second value says whether the input was unbatched.
+
+        Here and below the ``_b`` suffix marks such a batched array: ``Q_b``, ``Qdot_b``, ``F_b``
+        are Q, Q̇, F of shape (B, n, d).
+        """
         rows = self.n_nodes if rows is None else rows
         A = np.asarray(X, dtype=float)
         if A.shape[-2:] != (rows, self.dim) or A.ndim not in (2, 3):
@@ -128,24 +146,26 @@ class SARSystem:
         return np.ascontiguousarray(A[None] if single else A), single
 
     def _states(self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None):
-        Qb, single = self._check(Q, "Q")
-        Qdb, _ = self._check(Qdot, "Qdot")
-        Fb = np.zeros_like(Qb) if F is None else self._check(F, "F")[0]
-        B = max(len(Qb), len(Qdb), len(Fb))
+        """(Q_b, Qdot_b, F_b, single): Q, Q̇ and F (zero by default) broadcast to one batch."""
+        Q_b, single = self._check(Q, "Q")
+        Qdot_b, _ = self._check(Qdot, "Qdot")
+        F_b = np.zeros_like(Q_b) if F is None else self._check(F, "F")[0]
+        B = max(len(Q_b), len(Qdot_b), len(F_b))
         shape = (B, self.n_nodes, self.dim)
         try:
-            Qb, Qdb, Fb = (np.ascontiguousarray(np.broadcast_to(X, shape)) for X in (Qb, Qdb, Fb))
+            Q_b, Qdot_b, F_b = (np.ascontiguousarray(np.broadcast_to(X, shape))
+                                for X in (Q_b, Qdot_b, F_b))
         except ValueError:
             raise ValueError(
-                f"batch sizes of Q, Qdot and F differ: {len(Qb)}, {len(Qdb)}, {len(Fb)}"
+                f"batch sizes of Q, Qdot and F differ: {len(Q_b)}, {len(Qdot_b)}, {len(F_b)}"
             ) from None
-        return Qb, Qdb, Fb, single and B == 1
+        return Q_b, Qdot_b, F_b, single and B == 1
 
     # -- Section III ---------------------------------------------------------------------------
     def edge_coordinates(self, Q: ArrayLike) -> Array:
         """Q_e = D^T Q, eq. (Qe): row j is r_ej. Also maps Q̇ to Q̇_e."""
-        Qb, single = self._check(Q, "Q")
-        Qe = self.tree.edge_coordinates(Qb)
+        Q_b, single = self._check(Q, "Q")
+        Qe = self.tree.edge_coordinates(Q_b)
         return Qe[0] if single else Qe
 
     def accelerations(
@@ -160,26 +180,24 @@ class SARSystem:
         a rod more than ``rod_tolerance`` (relative) off its length, or of zero length, raises a
         ValueError rather than returning the dynamics of a different robot.
         """
-        Qb, Qdb, Fb, single = self._states(Q, Qdot, F)
-        off = np.abs(np.linalg.norm(self.edge_coordinates(Qb), axis=-1) / self.lengths - 1.0)
+        Q_b, Qdot_b, F_b, single = self._states(Q, Qdot, F)
+        off = np.abs(np.linalg.norm(self.edge_coordinates(Q_b), axis=-1) / self.lengths - 1.0)
         if np.any(off > self.rod_tolerance):
             raise ValueError(
                 f"Q is off the rod constraints: a rod is {100 * off.max():.3g}% off its length "
                 f"(tolerance {100 * self.rod_tolerance:g}%); every |r_ej| must equal l_j "
                 "(eq. (hol))"
             )
-        B = Qb.shape[0]
-        Qdd = np.empty_like(Qb)
+        B = Q_b.shape[0]
+        Qddot = np.empty_like(Q_b)
         lam = np.empty((B, self.n_edges))
         status = np.empty(B, dtype=np.int64)
-        kernel.accelerations(self.model, Qb, Qdb, Fb, Qdd, lam, status)
+        kernel.accelerations(self.model, Q_b, Qdot_b, F_b, Qddot, lam, status)
         if np.any(status != kernel.OK):
             raise ValueError(f"cannot solve for lambda: {kernel.STATUS_MESSAGES[kernel.SINGULAR]}")
-        if not (np.all(np.isfinite(Qdd)) and np.all(np.isfinite(lam))):
-            raise ValueError(
-                f"the dynamics overflowed: {kernel.STATUS_MESSAGES[kernel.NONFINITE]} (Q̇ or F is "
-                "too large for float64)")
-        return (Qdd[0], lam[0]) if single else (Qdd, lam)
+        if not (np.all(np.isfinite(Qddot)) and np.all(np.isfinite(lam))):
+            raise _overflow_error()
+        return (Qddot[0], lam[0]) if single else (Qddot, lam)
 
     def multipliers(self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None) -> Array:
         """lambda of eq. (Lambda), the rod tensions over their lengths (lambda_j l_j is a force)."""
@@ -189,36 +207,44 @@ class SARSystem:
         self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
     ) -> Array:
         """Corollary 1, eq. (edge): Q̈_e = -L_e Lambda Q_e + D^T M^-1 F."""
-        Qb, Qdb, Fb, single = self._states(Q, Qdot, F)
-        lam = np.atleast_2d(self.multipliers(Qb, Qdb, Fb))
-        Qe = self.edge_coordinates(Qb)
-        MinvF = Fb * self._inv_m[:, None]
+        Q_b, Qdot_b, F_b, single = self._states(Q, Qdot, F)
+        lam = np.atleast_2d(self.multipliers(Q_b, Qdot_b, F_b))
+        Qe = self.edge_coordinates(Q_b)
+        MinvF = F_b * self._inv_m[:, None]
         DtMinvF = self.tree.edge_coordinates(MinvF)
-        Qedd = -np.einsum("jk,bk,bkd->bjd", self.L_e, lam, Qe) + DtMinvF
-        return Qedd[0] if single else Qedd
+        with np.errstate(over="ignore", invalid="ignore"):  # checked by _finite
+            Qe_ddot = _finite(-np.einsum("jk,bk,bkd->bjd", self.L_e, lam, Qe) + DtMinvF)
+        return Qe_ddot[0] if single else Qe_ddot
 
     def constraint_forces(
         self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
     ) -> Array:
         """Gamma = L_w Q = D Lambda D^T Q, eq. (Gamma_thm): the rods' forces on the nodes."""
-        Qb, Qdb, Fb, single = self._states(Q, Qdot, F)
-        lam = np.atleast_2d(self.multipliers(Qb, Qdb, Fb))
+        Q_b, Qdot_b, F_b, single = self._states(Q, Qdot, F)
+        lam = np.atleast_2d(self.multipliers(Q_b, Qdot_b, F_b))
         D = self.tree.incidence
-        Gamma = np.einsum("ij,bj,bjd->bid", D, lam, self.edge_coordinates(Qb))
+        with np.errstate(over="ignore", invalid="ignore"):  # checked by _finite
+            Gamma = _finite(np.einsum("ij,bj,bjd->bid", D, lam, self.edge_coordinates(Q_b)))
         return Gamma[0] if single else Gamma
 
     def energy(self, Q: ArrayLike, Qdot: ArrayLike) -> Array | float:
-        """Total energy: kinetic 1/2 sum m_i |q̇_i|^2 plus gravity's sum m_i g y_i."""
-        Qb, Qdb, _, single = self._states(Q, Qdot)
-        E = 0.5 * np.einsum("i,bid->b", self.masses, Qdb**2) + self.gravity * (
-            Qb[..., -1] @ self.masses
-        )
+        """Total energy: kinetic 1/2 sum m_i |q̇_i|^2 plus gravity's sum m_i g y_i.
+
+        Raises:
+            ValueError: as :meth:`accelerations` does, if the energy overflows float64.
+        """
+        Q_b, Qdot_b, _, single = self._states(Q, Qdot)
+        with np.errstate(over="ignore", invalid="ignore"):  # checked by _finite
+            E = _finite(0.5 * np.einsum("i,bid->b", self.masses, Qdot_b**2) + self.gravity * (
+                Q_b[..., -1] @ self.masses
+            ), "Q̇ or Q")
         return float(E[0]) if single else E
 
     def constraint_residual(self, Q: ArrayLike) -> Array | float:
         """max_j | |r_ej| - l_j |, how far Q is from the constraints h_j = 0 of eq. (hol)."""
-        Qb, single = self._check(Q, "Q")
-        res = np.max(np.abs(np.linalg.norm(self.edge_coordinates(Qb), axis=-1) - self.lengths), -1)
+        Q_b, single = self._check(Q, "Q")
+        r = np.linalg.norm(self.edge_coordinates(Q_b), axis=-1)
+        res = np.max(np.abs(r - self.lengths), -1)
         return float(res[0]) if single else res
 
     def J(self, Q: ArrayLike) -> Array:

@@ -566,12 +566,12 @@ def project_one(model, Q, Qdot, sc):
         subtract_internal(model, Q, mu, Qe)
     edge_coordinates_one(Q, parents, Qe)
     edge_coordinates_one(Qdot, parents, Qe_dot)
-    for j in range(ne):
-        w = 0.0
+    for j in range(ne):  # mu now holds nu, the velocity multipliers
+        r_rdot = 0.0
         for a in range(d):
-            w += Qe[j, a] * Qe_dot[j, a]
-        mu[j] = w
-    # J nu = w, with J from the last Newton step: O(|h|) away from J(Q), itself O(h^5)
+            r_rdot += Qe[j, a] * Qe_dot[j, a]
+        mu[j] = r_rdot
+    # J nu = diagV(Q_e Q̇_e^T), J from the last Newton step (O(|h|) away from J(Q), itself O(h^5))
     solve_J(model, Qe, mu, J, S, Z)
     subtract_internal(model, Qdot, mu, Qe)
     return OK

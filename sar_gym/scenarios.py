@@ -29,7 +29,7 @@ class Scenario:
     Attributes:
         name: a short identifier.
         system: the :class:`~sar_gym.dynamics.SARSystem`.
-        desired: t -> (Q_e,d, Q̇_e,d, Q̈_e,d), each t.shape + (n-1, 2).
+        desired: t -> (Rd, Rd_dot, Rd_ddot) = (Q_e,d, Q̇_e,d, Q̈_e,d), each t.shape + (n-1, 2).
         leader_force: t -> f_l(t), t.shape + (2,).
         kc, kv: the gains k_c, k_v of eq. (final_control_u).
         Q0, Qdot0: the initial node positions and velocities, (n, 2), on the constraint manifold.
@@ -62,9 +62,9 @@ class Scenario:
                 f"Q0 is off the rod constraints by {sysm.constraint_residual(self.Q0):.3g} m; "
                 "every |r_ej| must equal l_j (build Q0 with nodes_from_edges)"
             )
-        Qe, Qed = sysm.edge_coordinates(self.Q0), sysm.edge_coordinates(self.Qdot0)
-        rate = np.abs(np.sum(Qe * Qed, axis=-1)) / ell
-        if np.any(rate > 1e-9 * max(1.0, float(np.abs(Qed).max()))):
+        Qe, Qe_dot = sysm.edge_coordinates(self.Q0), sysm.edge_coordinates(self.Qdot0)
+        rate = np.abs(np.sum(Qe * Qe_dot, axis=-1)) / ell
+        if np.any(rate > 1e-9 * max(1.0, float(np.abs(Qe_dot).max()))):
             raise ValueError(
                 "Qdot0 stretches a rod: every r_ej . rdot_ej must be 0 (eq. (vel_const))")
         for name in ("kc", "kv"):
@@ -75,8 +75,9 @@ class Scenario:
 
 
 def nodes_from_edges(tree: Tree, Qe: Array, root: Array | None = None) -> Array:
-    """Node coordinates Q from edge coordinates Q_e and the root's position (inverse of D^T);
-    the same as :meth:`Tree.nodes_from_edges`."""
+    """Node coordinates Q from edge coordinates Q_e and the root's position (inverse of D^T,
+    eq. (Qe)); also maps Q̇_e to Q̇. A thin alias kept for the tests and older callers: the one
+    implementation is :meth:`sar_gym.graph.Tree.nodes_from_edges`, which new code should call."""
     return tree.nodes_from_edges(Qe, root)
 
 
@@ -130,8 +131,8 @@ def chain(n_links: int = 5, *, length: float = 0.1, mass: float = 0.1, leader_ma
     phase = -2 * np.pi * np.arange(n_links) / n_links
     desired = EdgeAngleShape(ell, np.zeros(n_links), np.full(n_links, amplitude),
                              2 * np.pi * frequency, phase)
-    Qe0, Qe_dot0, _ = desired(0.0)
-    Q0, Qdot0 = tree.nodes_from_edges(Qe0), tree.nodes_from_edges(Qe_dot0)
+    Rd0, Rd_dot0, _ = desired(0.0)  # start on Q_e,d(0) with its rates Q̇_e,d(0)
+    Q0, Qdot0 = tree.nodes_from_edges(Rd0), tree.nodes_from_edges(Rd_dot0)
     return Scenario(f"chain{n_links}", system, desired, SinusoidalForce([0.0, 0.0]), 10.0, 10.0,
                     Q0, Qdot0)
 

@@ -29,7 +29,7 @@ class Trajectory:
         t: (T,) sample times.
         Q, Qdot: (T, n, d) node positions and velocities.
         Qe, Qe_dot: (T, n-1, d) edge coordinates D^T Q and their rates.
-        Qe_desired: (T, n-1, d) the desired edge coordinates Q_e,d(t).
+        Qe_desired: (T, n-1, d) the desired edge coordinates Q_e,d(t) (``Rd`` elsewhere).
         F: (T, n, d) the applied forces; lam: (T, n-1) the multipliers of eq. (Lambda).
         edge_error: (T, n-1) |r_ej - r_ej,d|.
         leader_force: (T, d) f_l(t).
@@ -65,7 +65,8 @@ class SimulationError(RuntimeError):
 def stage_inputs(scenario: Scenario, t0: float, h: float, n_steps: int):
     """The exogenous inputs at the RK4 stage times t0 + k h/2, k = 0..2 n_steps.
 
-    Returns (f_l, Q_e,d, Q̇_e,d, Q̈_e,d) with shapes (S, d) and (S, n-1, d), S = 2 n_steps + 1.
+    Returns (f_l, Rd, Rd_dot, Rd_ddot), i.e. f_l and (Q_e,d, Q̇_e,d, Q̈_e,d), with shapes (S, d) and
+    (S, n-1, d), S = 2 n_steps + 1.
     """
     ts = t0 + 0.5 * h * np.arange(2 * n_steps + 1)
     Rd, Rd_dot, Rd_ddot = scenario.desired(ts)
@@ -135,12 +136,14 @@ def simulate(
     return traj
 
 
-def _trajectory(scenario: Scenario, dt: float, Q: Array, Qd: Array, F: Array, lam: Array,
-                Qe_desired: Array, f_l: Array) -> Trajectory:
+def _trajectory(scenario: Scenario, dt: float, Q: Array, Qdot: Array, F: Array, lam: Array,
+                Rd: Array, f_l: Array) -> Trajectory:
+    """The :class:`Trajectory` of recorded samples: Q, Qdot, F (T, n, d), lam (T, n-1) and the
+    desired edge coordinates Rd = Q_e,d(t_k) (T, n-1, d), stored as ``Qe_desired``."""
     tree = scenario.system.tree
-    Qe, Qe_dot = tree.edge_coordinates(Q), tree.edge_coordinates(Qd)
+    Qe, Qe_dot = tree.edge_coordinates(Q), tree.edge_coordinates(Qdot)
     return Trajectory(
-        t=dt * np.arange(len(Q)), Q=Q, Qdot=Qd, Qe=Qe, Qe_dot=Qe_dot, Qe_desired=Qe_desired, F=F,
-        lam=lam, edge_error=np.linalg.norm(Qe - Qe_desired, axis=-1), leader_force=f_l,
+        t=dt * np.arange(len(Q)), Q=Q, Qdot=Qdot, Qe=Qe, Qe_dot=Qe_dot, Qe_desired=Rd, F=F,
+        lam=lam, edge_error=np.linalg.norm(Qe - Rd, axis=-1), leader_force=f_l,
         scenario=scenario,
     )

@@ -1,10 +1,10 @@
 """Desired edge trajectories Q_e,d(t) and leader forces f_l(t), with exact derivatives.
 
 Both are small picklable callables, vectorised over time: given t of any shape a shape returns
-(Q_e,d, Q̇_e,d, Q̈_e,d), each t.shape + (n-1, 2), and a force returns t.shape + (2,). The integrator
-samples them at its RK4 stage times, so the feed-forward r̈_ej,d of eq. (proposed_future_control)
-is exact rather than finite-differenced. The formulas live in the compiled ``*_at`` functions, which
-the environments call directly from their compiled step.
+(Rd, Rd_dot, Rd_ddot) = (Q_e,d, Q̇_e,d, Q̈_e,d), each t.shape + (n-1, 2), and a force returns f_l,
+t.shape + (2,). The integrator samples them at its RK4 stage times, so the feed-forward r̈_ej,d of
+eq. (proposed_future_control) is exact rather than finite-differenced. The formulas live in the
+compiled ``*_at`` functions, which the environments call directly from their compiled step.
 """
 
 from __future__ import annotations
@@ -21,23 +21,23 @@ Array = NDArray[np.float64]
 
 
 @njit(cache=True, error_model="numpy")
-def edge_angles_at(t, lengths, phi0, amp, omega, phase, r, r_dot, r_ddot):
-    """r_ej,d = l_j (cos phi_j, sin phi_j), phi_j = phi0_j + A_j cos(omega t + psi_j), and its
-    exact first and second time derivatives, written into (n-1, 2) arrays."""
+def edge_angles_at(t, lengths, phi0, amp, omega, phase, Rd, Rd_dot, Rd_ddot):
+    """r_ej,d = l_j (cos phi_j, sin phi_j), phi_j = phi0_j + A_j cos(omega t + psi_j), is row j of
+    Q_e,d(t): Rd, Rd_dot, Rd_ddot (n-1, 2) receive Q_e,d and its exact derivatives Q̇_e,d, Q̈_e,d."""
     for j in range(lengths.shape[0]):
         c_arg = np.cos(omega * t + phase[j])
         s_arg = np.sin(omega * t + phase[j])
         phi = phi0[j] + amp[j] * c_arg
-        w = -amp[j] * omega * s_arg
-        a = -amp[j] * omega * omega * c_arg
+        phi_dot = -amp[j] * omega * s_arg
+        phi_ddot = -amp[j] * omega * omega * c_arg
         c, s = np.cos(phi), np.sin(phi)  # radial (c, s); tangent (-s, c)
         ell = lengths[j]
-        r[j, 0] = ell * c
-        r[j, 1] = ell * s
-        r_dot[j, 0] = -ell * w * s
-        r_dot[j, 1] = ell * w * c
-        r_ddot[j, 0] = -ell * (a * s + w * w * c)
-        r_ddot[j, 1] = ell * (a * c - w * w * s)
+        Rd[j, 0] = ell * c
+        Rd[j, 1] = ell * s
+        Rd_dot[j, 0] = -ell * phi_dot * s
+        Rd_dot[j, 1] = ell * phi_dot * c
+        Rd_ddot[j, 0] = -ell * (phi_ddot * s + phi_dot * phi_dot * c)
+        Rd_ddot[j, 1] = ell * (phi_ddot * c - phi_dot * phi_dot * s)
 
 
 @njit(cache=True, error_model="numpy")
@@ -52,9 +52,9 @@ def sinusoids_at(t, amp, omega, phase, offset, out):
 
 
 @njit(cache=True)
-def _edge_angles_many(ts, lengths, phi0, amp, omega, phase, r, r_dot, r_ddot):
+def _edge_angles_many(ts, lengths, phi0, amp, omega, phase, Rd, Rd_dot, Rd_ddot):
     for i in range(ts.shape[0]):
-        edge_angles_at(ts[i], lengths, phi0, amp, omega, phase, r[i], r_dot[i], r_ddot[i])
+        edge_angles_at(ts[i], lengths, phi0, amp, omega, phase, Rd[i], Rd_dot[i], Rd_ddot[i])
 
 
 @njit(cache=True)
@@ -100,19 +100,20 @@ class EdgeAngleShape:
         return self.lengths.size
 
     def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
-        """(Q_e,d, Q̇_e,d, Q̈_e,d) at t, each of shape t.shape + (n-1, 2)."""
+        """(Rd, Rd_dot, Rd_ddot) = (Q_e,d, Q̇_e,d, Q̈_e,d) at t, each t.shape + (n-1, 2)."""
         t = np.asarray(t, dtype=float)
         ts = np.ascontiguousarray(t.reshape(-1))
-        out = [np.empty((ts.size, self.n_edges, 2)) for _ in range(3)]
+        Rd3 = [np.empty((ts.size, self.n_edges, 2)) for _ in range(3)]
         _edge_angles_many(ts, self.lengths, self.phi0, self.amplitude, self.omega, self.phase,
-                          *out)
-        return tuple(X.reshape((*t.shape, self.n_edges, 2)) for X in out)
+                          *Rd3)
+        return tuple(X.reshape((*t.shape, self.n_edges, 2)) for X in Rd3)
 
 
-def constant_shape(Qe_d: ArrayLike) -> EdgeAngleShape:
-    """A constant desired shape from desired edge vectors (their norms become the lengths)."""
-    Qe_d = np.asarray(Qe_d, dtype=float)
-    return EdgeAngleShape(np.linalg.norm(Qe_d, axis=-1), np.arctan2(Qe_d[:, 1], Qe_d[:, 0]))
+def constant_shape(Rd: ArrayLike) -> EdgeAngleShape:
+    """A constant desired shape Q_e,d from desired edge vectors Rd, (n-1, 2) (their norms become
+    the lengths, as Problem 1's ||r_ej,d|| = l_j asks)."""
+    Rd = np.asarray(Rd, dtype=float)
+    return EdgeAngleShape(np.linalg.norm(Rd, axis=-1), np.arctan2(Rd[:, 1], Rd[:, 0]))
 
 
 def flapping(lengths: ArrayLike) -> EdgeAngleShape:

@@ -98,7 +98,7 @@ def test_thousand_link_envs_step(env_id):
     obs, _ = env.reset(seed=0)
     assert obs.shape == (10_000,)
     if env_id == "sar_gym/Chain-v0":
-        assert env.unwrapped.config.substeps == 4
+        assert env.unwrapped.config.substeps == 8  # h <= 2.5 ms at depth 1000
     controller = sar_gym.baselines.DecentralizedController(env)
     for _ in range(5):
         obs, reward, terminated, _, info = env.step(controller.predict(obs)[0])

@@ -234,13 +234,13 @@ class SARRenderer:
         return np.zeros(2)
 
     def _to_screen(
-        self, P: NDArray[np.float64], center: NDArray[np.float64]
+        self, points: NDArray[np.float64], center: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """World points ``(..., 2)`` to pixel coordinates (x right, y down), clipped to 16 bits."""
         width, height = self.screen_size
-        xy = np.empty_like(P, dtype=np.float64)
-        xy[..., 0] = width / 2.0 + (P[..., 0] - center[0]) * self.scale
-        xy[..., 1] = height / 2.0 - (P[..., 1] - center[1]) * self.scale
+        xy = np.empty_like(points, dtype=np.float64)
+        xy[..., 0] = width / 2.0 + (points[..., 0] - center[0]) * self.scale
+        xy[..., 1] = height / 2.0 - (points[..., 1] - center[1]) * self.scale
         return np.clip(xy, -_PIXEL_LIMIT, _PIXEL_LIMIT)
 
     # ------------------------------------------------------------------ drawing primitives
@@ -256,14 +256,14 @@ class SARRenderer:
         caps: bool = True,
     ) -> None:
         """Anti-aliased line of ``width`` pixels from ``a`` to ``b`` (a filled quad, round caps)."""
-        d = b - a
-        length = float(np.hypot(d[0], d[1]))
+        seg = b - a
+        length = float(np.hypot(seg[0], seg[1]))
         half = width / 2.0
         if length < 1e-9:
             if caps:
                 SARRenderer._disc(gfx, surf, a, half, color)
             return
-        nrm = np.array([-d[1], d[0]]) * (half / length)
+        nrm = np.array([-seg[1], seg[0]]) * (half / length)
         quad = [tuple(a + nrm), tuple(b + nrm), tuple(b - nrm), tuple(a - nrm)]
         gfx.aapolygon(surf, quad, color)
         gfx.filled_polygon(surf, quad, color)
@@ -289,16 +289,16 @@ class SARRenderer:
         color: tuple[int, int, int],
     ) -> None:
         """Arrow from pixel ``a`` to pixel ``b``: a shaft and a filled triangular head."""
-        d = b - a
-        length = float(np.hypot(d[0], d[1]))
+        seg = b - a
+        length = float(np.hypot(seg[0], seg[1]))
         if length < 2.0:
             return
-        u = d / length
+        along = seg / length
         head_len = min(4.0 * self._arrow_w, 0.45 * length)
         head_half = 0.55 * head_len
-        base = b - u * head_len
-        self._thick_line(gfx, surf, a, base + u * 0.5, self._arrow_w, color, caps=False)
-        nrm = np.array([-u[1], u[0]])
+        base = b - along * head_len
+        self._thick_line(gfx, surf, a, base + along * 0.5, self._arrow_w, color, caps=False)
+        nrm = np.array([-along[1], along[0]])
         tri = [tuple(b), tuple(base + nrm * head_half), tuple(base - nrm * head_half)]
         gfx.aapolygon(surf, tri, color)
         gfx.filled_polygon(surf, tri, color)
@@ -316,13 +316,13 @@ class SARRenderer:
         ):
             k0, k1 = int(np.ceil(lo / step)), int(np.floor(hi / step))
             for k in range(k0, k1 + 1):
-                w = k * step
+                pos = k * step
                 color = AXES if k == 0 else GRID
                 if axis == 0:
-                    x = round(width / 2.0 + (w - center[0]) * self.scale)
+                    x = round(width / 2.0 + (pos - center[0]) * self.scale)
                     pygame.draw.line(surf, color, (x, 0), (x, height - 1))
                 else:
-                    y = round(height / 2.0 - (w - center[1]) * self.scale)
+                    y = round(height / 2.0 - (pos - center[1]) * self.scale)
                     pygame.draw.line(surf, color, (0, y), (width - 1, y))
 
     # ------------------------------------------------------------------ the frame
@@ -348,10 +348,10 @@ class SARRenderer:
 
         Args:
             Q: ``(n, 2)`` node positions in metres (node 0 the root, the leader).
-            Qe_desired: ``(n - 1, 2)`` desired edge vectors, drawn as a grey ghost hung from the
-                actual root; ``None`` draws no ghost.
+            Qe_desired: ``(n - 1, 2)`` desired edge vectors Q_e,d (``Rd`` inside), drawn as a
+                grey ghost hung from the actual root; ``None`` draws no ghost.
             F: ``(n, 2)`` forces at the nodes, drawn as orange arrows; ``None`` draws none.
-            leader_force: ``(2,)`` exogenous force on the leader, a red arrow at node 0.
+            leader_force: ``(2,)`` exogenous force f_l on the leader, a red arrow at node 0.
             t: simulation time for the label ``t = 1.23 s``; ``None`` draws no label.
             draw_forces: draw the force arrows (when given).
 
@@ -364,9 +364,9 @@ class SARRenderer:
         n = self.n_nodes
         Qa = self._check("Q", Q, (n, 2))
         assert Qa is not None
-        Qd = self._check("Qe_desired", Qe_desired, (n - 1, 2))
+        Rd = self._check("Qe_desired", Qe_desired, (n - 1, 2))
         Fa = self._check("F", F, (n, 2))
-        fl = self._check("leader_force", leader_force, (2,))
+        f_l = self._check("leader_force", leader_force, (2,))
 
         pygame = self._ensure_ready()
         gfx = pygame.gfxdraw
@@ -378,17 +378,17 @@ class SARRenderer:
         S = self._to_screen(np.nan_to_num(Qa), center)
 
         # The desired shape, ghosted, behind everything else.
-        if Qd is not None and finite[0]:
-            P = self.tree.nodes_from_edges(Qd, root=Qa[0])
-            ok = np.all(np.isfinite(P), axis=1)
-            G = self._to_screen(np.nan_to_num(P), center)
+        if Rd is not None and finite[0]:
+            Q_ghost = self.tree.nodes_from_edges(Rd, root=Qa[0])
+            ok = np.all(np.isfinite(Q_ghost), axis=1)
+            ghost_px = self._to_screen(np.nan_to_num(Q_ghost), center)
             for i in self.order[1:]:
                 k = self.parents[i]
                 if ok[i] and ok[k]:
-                    self._thick_line(gfx, surf, G[k], G[i], self._ghost_w, GHOST)
+                    self._thick_line(gfx, surf, ghost_px[k], ghost_px[i], self._ghost_w, GHOST)
             for i in self.order[1:]:
                 if ok[i]:
-                    x, y = round(G[i, 0]), round(G[i, 1])
+                    x, y = round(ghost_px[i, 0]), round(ghost_px[i, 1])
                     gfx.aacircle(surf, x, y, self._ghost_r, GHOST)
                     gfx.filled_circle(surf, x, y, self._ghost_r, GHOST)
 
@@ -399,16 +399,16 @@ class SARRenderer:
                 self._thick_line(gfx, surf, S[k], S[i], self._rod_w, ROD)
 
         # Force arrows, under the masses so that they leave the discs' rims.
-        if draw_forces and (Fa is not None or fl is not None):
+        if draw_forces and (Fa is not None or f_l is not None):
             mags = []
             if Fa is not None:
                 mags.append(np.hypot(Fa[:, 0], Fa[:, 1]))
-            if fl is not None:
-                mags.append(np.atleast_1d(np.hypot(fl[0], fl[1])))
-            m = np.concatenate(mags)
-            m = m[np.isfinite(m)]
-            if m.size:
-                self.max_force_seen = max(self.max_force_seen, float(m.max()))
+            if f_l is not None:
+                mags.append(np.atleast_1d(np.hypot(f_l[0], f_l[1])))
+            mag = np.concatenate(mags)  # |force| of every arrow
+            mag = mag[np.isfinite(mag)]
+            if mag.size:
+                self.max_force_seen = max(self.max_force_seen, float(mag.max()))
             scale = self.force_scale
             if scale is None:
                 scale = self.world_extent / (4.0 * max(1.0, self.max_force_seen))
@@ -417,8 +417,8 @@ class SARRenderer:
                     if finite[i] and np.all(np.isfinite(Fa[i])):
                         tip = self._to_screen(Qa[i] + scale * Fa[i], center)
                         self._arrow(gfx, surf, S[i], tip, FORCE)
-            if fl is not None and finite[0] and np.all(np.isfinite(fl)):
-                tip = self._to_screen(Qa[0] + scale * fl, center)
+            if f_l is not None and finite[0] and np.all(np.isfinite(f_l)):
+                tip = self._to_screen(Qa[0] + scale * f_l, center)
                 self._arrow(gfx, surf, S[0], tip, LEADER_FORCE)
 
         # Masses: followers, then the leader on top.

@@ -263,8 +263,8 @@ class VectorCore:
         if self.force is not None:
             samples = list(sample_force(self.force, np.array([s[2] for s in states]),
                                         self.batch.params, system.dim))
-        for b, (Qb, Qdb, tb), fb in zip(idx, states, samples, strict=True):
-            self.batch.place(b, Qb, Qdb, tb, fb)
+        for b, (Q_b, Qdot_b, t_b), f_l_b in zip(idx, states, samples, strict=True):
+            self.batch.place(b, Q_b, Qdot_b, t_b, f_l_b)
             self.steps[b] = 0
         self.reset_done = True
         return idx
