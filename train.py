@@ -84,8 +84,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     cfg = load_config(args.env, args.config)
-    total = args.total_timesteps or cfg.n_timesteps
-    n_envs = args.n_envs or cfg.n_envs
+    total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
+    n_envs = cfg.n_envs if args.n_envs is None else args.n_envs
+    for name, value in (("--total-timesteps", total), ("--n-envs", n_envs)):
+        if value < 1:
+            raise SystemExit(f"train.py: {name} must be a positive integer, got {value}")
     check_training_seed(args.seed, n_envs)
     out = args.out or Path("runs") / f"{args.env.split('/')[-1]}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)

@@ -63,6 +63,8 @@ def holds_training_report(out: Path) -> bool:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser, args = parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes must be a positive integer, got {args.episodes}")
     want = POLICY_NAMES if args.policy == "all" else (args.policy,)
     if "ppo" in want and args.model is None:
         parser.error("--model is needed to evaluate PPO (or use --policy baseline)")

@@ -49,6 +49,11 @@ class ResidualSettings:
             v = getattr(self, name)
             if v is not None:
                 object.__setattr__(self, name, float(v))
+        for name, low in (("scale", 0.0), ("kc", 0.0), ("kv", 0.0), ("gate", 0.0)):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and (v > low if name == "gate" else v >= low)):
+                bound = "> 0" if name == "gate" else ">= 0"
+                raise ValueError(f"residual {name} must be finite and {bound}, got {v!r}")
 
     @classmethod
     def from_kwargs(cls, kwargs: dict[str, Any] | None) -> ResidualSettings:

@@ -86,7 +86,6 @@ class SARSystem:
         self.lengths = ell
         self.gravity = float(gravity)
         self.dim = int(dim)
-        self._inv_m = 1.0 / m
 
     @cached_property
     def model(self) -> Model:
@@ -118,7 +117,7 @@ class SARSystem:
     @cached_property
     def L_e(self) -> Array:
         """L_e = D^T M^-1 D, the node-weighted edge Laplacian of Theorem 1 (positive definite)."""
-        L = self.tree.edge_laplacian(self._inv_m)
+        L = self.tree.edge_laplacian(self.model.inv_m)
         L.flags.writeable = False
         return L
 
@@ -210,7 +209,7 @@ class SARSystem:
         Q_b, Qdot_b, F_b, single = self._states(Q, Qdot, F)
         lam = np.atleast_2d(self.multipliers(Q_b, Qdot_b, F_b))
         Qe = self.edge_coordinates(Q_b)
-        MinvF = F_b * self._inv_m[:, None]
+        MinvF = F_b * self.model.inv_m[:, None]
         DtMinvF = self.tree.edge_coordinates(MinvF)
         with np.errstate(over="ignore", invalid="ignore"):  # checked by _finite
             Qe_ddot = _finite(-np.einsum("jk,bk,bkd->bjd", self.L_e, lam, Qe) + DtMinvF)

@@ -325,3 +325,21 @@ def test_agents_modules_have_no_import_cycle():
 
     for node in sorted(graph):
         visit(node, [])
+
+
+def test_review_bad_counts_and_residual_settings_are_refused(tmp_path):
+    """--episodes 0, --total-timesteps 0 / --n-envs 0 and a zero gate fail with a clear message
+    instead of running with a fallback or producing NaN actions."""
+    import train
+    from agents import evaluate
+    from agents.residual import ResidualSettings
+
+    with pytest.raises(SystemExit):
+        evaluate.main(["--env", "sar_gym/TwoLink-v0", "--policy", "baseline", "--episodes", "0",
+                       "--out", str(tmp_path / "e")])
+    for flag in ("--total-timesteps", "--n-envs"):
+        with pytest.raises(SystemExit, match=flag):
+            train.main([flag, "0", "--out", str(tmp_path / "t")])
+    for kwargs in ({"gate": 0.0}, {"scale": -1.0}, {"kc": float("nan")}):
+        with pytest.raises(ValueError, match="residual"):
+            ResidualSettings(1.0, **kwargs) if "scale" not in kwargs else ResidualSettings(**kwargs)
