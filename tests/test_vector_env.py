@@ -471,12 +471,12 @@ def test_review_sb3_attrs_reach_the_batch():
     assert env.get_attr("metadata")[0]["render_fps"] == single.metadata["render_fps"]
 
     env.set_attr("initial_state", "paper")
-    assert env._core.initial_state == "paper" and env.get_attr("initial_state") == ["paper"] * 2
+    assert env.get_attr("initial_state") == ["paper"] * 2
     env.reset()
     for s in env.get_attr("state"):
         np.testing.assert_array_equal(s.Q, scenarios.five_link().Q0)
     env.set_attr("leader_force_mode", "none")
-    assert env._core.leader_force_mode == "none"
+    assert env.get_attr("leader_force_mode") == ["none"] * 2
     env.reset()
     np.testing.assert_array_equal(np.stack([i["leader_force"] for i in env.reset_infos]), 0.0)
     _, _, _, infos = env.step(np.zeros((2, 5)))

@@ -177,7 +177,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         u_max: float | None = None,
         reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
         omega_max: float = 50.0,
-        episode_seconds: float = 10.0,
+        episode_seconds: float = tasks.EPISODE_SECONDS,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
