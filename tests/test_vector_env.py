@@ -8,6 +8,7 @@ episode ends, so most tests replay the same actions through single envs and comp
 from __future__ import annotations
 
 import os
+import signal
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
@@ -722,3 +723,21 @@ def test_review_next_step_ignores_restarting_actions(parallel):
     mixed[0] = np.nan
     _, rew, _, _, info = venv.step(mixed)
     assert rew[0] == 0.0 and info["t"][0] == 0.0 and info["t"][1] == pytest.approx(0.08)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_threaded_batch_steps_in_a_forked_child():
+    """The stepping threads belong to one process: a child forked after the parent stepped a
+    threaded batch (as SubprocVecEnv's fork start method does) gets its own, not a deadlock."""
+    venv = SARVectorEnv(4, parallel=True, task="two_link")
+    venv.reset(seed=0)
+    venv.step(np.zeros((4, 2)))
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 only if the threaded step completes (SIGALRM kills a hang)
+        signal.alarm(30)
+        try:
+            venv.step(np.zeros((4, 2)))
+        finally:
+            os._exit(0 if np.isfinite(venv.observation()).all() else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0

@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from functools import cache
 from typing import Any
 
 import numpy as np
@@ -28,10 +27,18 @@ Array = NDArray[np.float64]
 FORCE_COMPONENTS = 3  # sinusoids per leader force (the paper's use one; random ones three)
 
 
-@cache
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
 def _pool() -> ThreadPoolExecutor:
-    """The threads that step a parallel batch, one per core, shared by every batch."""
-    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="sar_gym")
+    """The threads that step a parallel batch, one per core, shared by every batch of this
+    process (keyed by pid: a forked child gets its own, since the parent's threads are not
+    there)."""
+    pool = _POOLS.get(os.getpid())
+    if pool is None:
+        pool = _POOLS[os.getpid()] = ThreadPoolExecutor(max_workers=os.cpu_count() or 1,
+                                                         thread_name_prefix="sar_gym")
+    return pool
 
 
 class SARBatch:
