@@ -90,8 +90,7 @@ class SARSystem:
     @cached_property
     def model(self) -> Model:
         """The kernel's immutable record of this system (:class:`sar_gym.model.Model`)."""
-        return make_model(self.tree.parents, self.tree.order, self.masses, self.lengths,
-                          self.gravity, self.dim)
+        return make_model(self.tree, self.masses, self.lengths, self.gravity, self.dim)
 
     # -- constant matrices --------------------------------------------------------------------
     @property
@@ -167,6 +166,29 @@ class SARSystem:
         Qe = self.tree.edge_coordinates(Q_b)
         return Qe[0] if single else Qe
 
+    def check_on_constraints(self, Q: Array, Qdot: Array | None = None) -> None:
+        """Raise ValueError unless every rod is within ``rod_tolerance`` (relative) of its
+        length, eq. (hol), and, given Qdot, no rod stretches: |r_ej · ṙ_ej| / ℓ_j² within
+        ``rod_tolerance`` × max(1, the fastest rod's rate), eq. (vel_const). Q, Qdot: (..., n, d).
+        """
+        Qe = self.edge_coordinates(Q)
+        off = np.abs(np.linalg.norm(Qe, axis=-1) / self.lengths - 1.0)
+        if np.any(off > self.rod_tolerance):
+            raise ValueError(
+                f"Q is off the rod constraints: a rod is {100 * off.max():.3g}% off its length "
+                f"(tolerance {100 * self.rod_tolerance:g}%); every |r_ej| must equal l_j "
+                "(eq. (hol))"
+            )
+        if Qdot is None:
+            return
+        Qe_dot = self.edge_coordinates(Qdot)
+        radial = np.abs(np.sum(Qe * Qe_dot, axis=-1)) / self.lengths**2
+        scale = max(1.0, float(np.max(np.linalg.norm(Qe_dot, axis=-1) / self.lengths)))
+        if np.any(radial > self.rod_tolerance * scale):
+            raise ValueError(
+                f"Qdot stretches a rod at {radial.max():.3g} rad/s; every r_ej . rdot_ej must "
+                "be 0 (eq. (vel_const))")
+
     def accelerations(
         self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
     ) -> tuple[Array, Array]:
@@ -180,13 +202,7 @@ class SARSystem:
         ValueError rather than returning the dynamics of a different robot.
         """
         Q_b, Qdot_b, F_b, single = self._states(Q, Qdot, F)
-        off = np.abs(np.linalg.norm(self.edge_coordinates(Q_b), axis=-1) / self.lengths - 1.0)
-        if np.any(off > self.rod_tolerance):
-            raise ValueError(
-                f"Q is off the rod constraints: a rod is {100 * off.max():.3g}% off its length "
-                f"(tolerance {100 * self.rod_tolerance:g}%); every |r_ej| must equal l_j "
-                "(eq. (hol))"
-            )
+        self.check_on_constraints(Q_b)
         B = Q_b.shape[0]
         Qddot = np.empty_like(Q_b)
         lam = np.empty((B, self.n_edges))

@@ -14,6 +14,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from sar_gym.graph import Tree
+
 __all__ = ["LAW", "PASSIVE", "PROJECTED", "TANGENTIAL", "EdgeInputs", "Model", "Trace",
            "edge_inputs"]
 
@@ -63,25 +65,14 @@ def _frozen(*fields: object) -> Model:
     return Model(*fields)  # type: ignore[arg-type]
 
 
-def make_model(parents: NDArray[np.int64], order: NDArray[np.int64], masses: Array,
-               lengths: Array, gravity: float, dim: int) -> Model:
+def make_model(tree: Tree, masses: Array, lengths: Array, gravity: float, dim: int) -> Model:
     """The record of a validated system (see :class:`sar_gym.SARSystem`, which calls this)."""
     m = np.array(masses, dtype=np.float64)
     inv_m = 1.0 / m
-    ne = m.size - 1
-    if ne <= DENSE_MAX_EDGES:
-        D = np.zeros((ne + 1, ne))
-        D[np.arange(1, ne + 1), np.arange(ne)] = 1.0
-        D[np.asarray(parents)[1:], np.arange(ne)] = -1.0
-        L_e = D.T @ (D * inv_m[:, None])
-    else:
-        L_e = np.zeros((0, 0))
-    arrays = [np.array(parents, dtype=np.int64), np.array(order, dtype=np.int64), m, inv_m,
-              np.array(lengths, dtype=np.float64), np.ascontiguousarray(L_e)]
-    for a in arrays:  # the record is immutable: its arrays too
-        a.flags.writeable = False
-    p, o, m, inv_m, ell, L_e = arrays
-    return Model(p, o, m, inv_m, ell, float(gravity), int(dim), L_e)
+    dense = tree.n_edges <= DENSE_MAX_EDGES
+    L_e = tree.edge_laplacian(inv_m) if dense else np.zeros((0, 0))  # Def. 5 with W_n = M^-1
+    return _frozen(tree.parents, tree.order, m, inv_m, np.array(lengths, dtype=np.float64),
+                   float(gravity), int(dim), np.ascontiguousarray(L_e))
 
 
 class EdgeInputs(NamedTuple):

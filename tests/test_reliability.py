@@ -538,3 +538,23 @@ def test_issue13_sb3_infos_carry_documented_keys():
                 assert set(info) == set(INFO_KEYS)
     assert ends >= 1
 
+
+
+def test_single_and_vector_info_agree_key_for_key():
+    """SAREnv's info (spec.info_one), SARVectorEnv's (spec.info_batch) and SB3VecEnv's
+    (spec.info_list) give the same documented keys and values for the same episode."""
+    single = gym.make(TWO)
+    vec = SARVectorEnv(1, task="two_link")
+    sb3 = SB3VecEnv(TWO, num_envs=1, seed=4)
+    single.reset(seed=4)
+    vec.reset(seed=4)
+    sb3.reset()
+    for a in any_actions((1, 2), 5, seed=1):
+        a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0).astype(np.float32)
+        info = single.step(a[0])[4]
+        vinfo = vec.step(a)[4]
+        sinfo = sb3.step(a)[3][0]
+        assert list(info)[:len(INFO_KEYS)] == list(INFO_KEYS)
+        for k in INFO_KEYS:
+            np.testing.assert_array_equal(np.asarray(info[k]), vinfo[k][0], err_msg=k)
+            np.testing.assert_array_equal(np.asarray(info[k]), np.asarray(sinfo[k]), err_msg=k)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +25,15 @@ from sar_gym.trajectories import SinusoidalForce
 Array = NDArray[np.float64]
 
 FORCE_COMPONENTS = 3  # sinusoids per leader force (the paper's use one; random ones three)
+
+
+class SARState(NamedTuple):
+    """A copy of an env's state: node positions Q (n, d) and velocities Qdot, and time t (s);
+    batched (B, ...) for a vector env."""
+
+    Q: NDArray[np.float64]
+    Qdot: NDArray[np.float64]
+    t: float | NDArray[np.float64]
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
@@ -117,38 +126,6 @@ class SARBatch:
 
     # -- views -------------------------------------------------------------------------------------
     @property
-    def Q(self) -> Array:
-        return self.state.Q
-
-    @property
-    def Qdot(self) -> Array:
-        return self.state.Qdot
-
-    @property
-    def t(self) -> Array:
-        return self.state.t
-
-    @property
-    def status(self) -> NDArray[np.int64]:
-        return self.state.status
-
-    @property
-    def obs(self) -> NDArray[np.float32]:
-        return self.out.obs
-
-    @property
-    def stat(self) -> Array:
-        return self.out.stat
-
-    @property
-    def edge_error(self) -> Array:
-        return self.out.edge_error
-
-    @property
-    def leader_force(self) -> Array:
-        return self.out.leader_force
-
-    @property
     def F(self) -> Array:
         """F at the end of the last period, (B, n, d)."""
         return self.buf.trace.F[:, 1]
@@ -162,6 +139,23 @@ class SARBatch:
     def Rd(self) -> Array:
         """Q_e,d(t) of every system, (B, n-1, d)."""
         return self.out.Rd3[:, 0]
+
+    def snapshot(self, index: int | slice) -> SARState:
+        """A copy of system ``index``'s (Q, Qdot, t), or of every system's for ``slice(None)``."""
+        st = self.state
+        t = st.t[index]
+        return SARState(st.Q[index].copy(), st.Qdot[index].copy(),
+                        t.copy() if isinstance(index, slice) else float(t))
+
+    def force_samples(self, force: Callable[[float], Any] | None, t: Any) -> Array | None:
+        """A user's f_l at the RK4 stage times of a step from time ``t``: (S, d) for a scalar t,
+        (B', S, d) for B' times; None when the systems' own sinusoids give f_l (``force``
+        None). For :meth:`place`."""
+        if force is None:
+            return None
+        ts = np.asarray(t, dtype=float)
+        samples = sample_force(force, np.atleast_1d(ts), self.params, self.plant.dim)
+        return samples[0] if ts.ndim == 0 else samples
 
     # -- state -------------------------------------------------------------------------------------
     def set_leader_force(self, b: int, force: SinusoidalForce) -> None:

@@ -4,26 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym.envs import tasks
-from sar_gym.envs.batch import SARBatch, sample_force
-from sar_gym.envs.spec import REWARD, TERMINATION_REASONS, SARSpec, info_one
+from sar_gym.envs.batch import SARBatch, SARState
+from sar_gym.envs.spec import REWARD, SARSpec, info_one
 
 __all__ = ["SAREnv", "SARState", "render_fps"]
-
-
-class SARState(NamedTuple):
-    """A copy of an env's state: node positions Q (n, d) and velocities Qdot, and time t (s);
-    batched (B, ...) for a vector env."""
-
-    Q: NDArray[np.float64]
-    Qdot: NDArray[np.float64]
-    t: float | NDArray[np.float64]
 
 
 class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -233,25 +224,20 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     @property
     def state(self) -> SARState:
         """A copy of the current (Q, Qdot, t)."""
-        b = self._batch
-        return SARState(b.Q[0].copy(), b.Qdot[0].copy(), b.t.item(0))
+        return self._batch.snapshot(0)
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: float = 0.0) -> None:
         """Place the system at (Q, Q̇) at time t, as at the start of an episode (the step count
         restarts). Raises ValueError on a wrong shape, a non-finite value, or a state off the rod
         constraints (eq. (hol)) by more than SARSystem.rod_tolerance."""
         Q, Qdot, t = check_state(self.system, Q, Qdot, t)
-        samples = None
-        if self._force is not None:
-            samples = sample_force(self._force, np.array([t]), self._batch.params,
-                                   self.system.dim)[0]
-        self._batch.place(0, Q, Qdot, t, samples)
+        self._batch.place(0, Q, Qdot, t, self._batch.force_samples(self._force, t))
         self._steps = 0
         self._reset_done = True
 
     def observation(self) -> NDArray[np.float32]:
         """The observation of the current state."""
-        return self._batch.obs[0].copy()
+        return self._batch.out.obs[0].copy()
 
     # -- Gymnasium API -----------------------------------------------------------------------
     def reset(
@@ -267,7 +253,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._reset_done = True
         if self.render_mode == "human":
             self.render()
-        return self._batch.obs[0].copy(), info_one(self._batch, 0)
+        return self._batch.out.obs[0].copy(), info_one(self._batch, 0)
 
     def step(
         self, action: NDArray
@@ -278,14 +264,12 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         batch.set_actions(action, self.action_space.shape)
         batch.step(self._force)
         self._steps += 1
-        status = batch.status.item(0)
-        info = info_one(batch, 0)
-        if status:
-            info["termination_reason"] = TERMINATION_REASONS[status]
+        status = batch.state.status.item(0)
+        info = info_one(batch, 0)  # with the termination reason, if any
         if self.render_mode == "human":
             self.render()
         truncated = self._steps >= self.sar_spec.max_episode_steps
-        return (batch.obs[0].copy(), batch.stat.item(0, REWARD), status != 0, truncated,
+        return (batch.out.obs[0].copy(), batch.out.stat.item(0, REWARD), status != 0, truncated,
                 info)
 
     def render(self) -> NDArray[np.uint8] | None:
@@ -302,8 +286,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._renderer = SARRenderer(self.system.tree, self.system.lengths, self.render_mode,
                                          self.metadata["render_fps"])
         b = self._batch
-        return self._renderer.render(b.Q[0], b.Rd[0], F=b.F[0], leader_force=b.leader_force[0],
-                                     t=b.t.item(0), draw_forces=self.draw_forces)
+        return self._renderer.render(b.state.Q[0], b.Rd[0], F=b.F[0],
+                                     leader_force=b.out.leader_force[0], t=b.state.t.item(0),
+                                     draw_forces=self.draw_forces)
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -338,17 +323,5 @@ def check_state(system: Any, Q: Any, Qdot: Any, t: Any) -> tuple[NDArray, NDArra
     real = isinstance(t, int | float | np.integer | np.floating) and not isinstance(t, bool)
     if not real or not np.isfinite(t):
         raise ValueError(f"t must be a finite real number, got {t!r}")
-    Qe, Qe_dot = system.edge_coordinates(out[0]), system.edge_coordinates(out[1])
-    off = np.abs(np.linalg.norm(Qe, axis=-1) / system.lengths - 1)
-    if np.any(off > system.rod_tolerance):
-        raise ValueError(
-            f"Q is off the rod constraints: a rod is {100 * off.max():.3g}% off its length "
-            f"(tolerance {100 * system.rod_tolerance:g}%); every |r_ej| must equal l_j (eq. (hol))")
-    # eq. (vel_const): r_ej . rdot_ej = 0; the radial rate |r.rdot| / l^2 must be ~0 (rad/s)
-    radial = np.abs(np.sum(Qe * Qe_dot, axis=-1)) / system.lengths**2
-    scale = max(1.0, float(np.max(np.linalg.norm(Qe_dot, axis=-1) / system.lengths)))
-    if np.any(radial > system.rod_tolerance * scale):
-        raise ValueError(
-            f"Qdot stretches a rod at {radial.max():.3g} rad/s; every r_ej . rdot_ej must be 0 "
-            "(eq. (vel_const))")
+    system.check_on_constraints(out[0], out[1])  # eqs. (hol) and (vel_const)
     return out[0], out[1], float(t)

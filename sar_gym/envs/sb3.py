@@ -16,8 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym.envs import tasks
-from sar_gym.envs.sar_env import SAREnv, SARState, render_fps
-from sar_gym.envs.spec import TERMINATION_REASONS, SARSpec, info_list
+from sar_gym.envs.batch import SARState
+from sar_gym.envs.sar_env import SAREnv, render_fps
+from sar_gym.envs.spec import SARSpec, info_list
 from sar_gym.envs.vector import VectorCore, check_env_kwargs, check_indices, face_params
 
 __all__ = ["SB3VecEnv", "SubEnv"]
@@ -106,8 +107,7 @@ class SubEnv:
     # -- sub-env i's own ---------------------------------------------------------------------
     @property
     def state(self) -> SARState:
-        b, i = self._venv._core.batch, self._index
-        return SARState(b.Q[i].copy(), b.Qdot[i].copy(), b.t.item(i))
+        return self._venv._core.batch.snapshot(self._index)
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: float = 0.0) -> None:
         """Place sub-env i at (Q, Q̇) at time t, as ``SAREnv.set_state``."""
@@ -118,7 +118,7 @@ class SubEnv:
         return self._venv._core.rngs[self._index]
 
     def observation(self) -> NDArray[np.float32]:
-        return self._venv._core.batch.obs[self._index].copy()
+        return self._venv._core.batch.out.obs[self._index].copy()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -130,7 +130,7 @@ class SubEnv:
             seeds[self._index] = seed
             core.seed_rngs(seeds)
         core.reset_one(self._index, mode)
-        return core.batch.obs[self._index].copy(), core.info_one(self._index)
+        return core.batch.out.obs[self._index].copy(), core.info_one(self._index)
 
     def __repr__(self) -> str:
         return f"SubEnv({self._venv.env_id or self.task!r}, index={self._index})"
@@ -227,7 +227,7 @@ class SB3VecEnv(_sb3_vec_env_base()):  # type: ignore[misc]
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [core.info_one(b) for b in range(self.num_envs)]
-        return core.batch.obs.copy()
+        return core.batch.out.obs.copy()
 
     def step_async(self, actions: NDArray) -> None:
         self._actions = actions
@@ -237,15 +237,13 @@ class SB3VecEnv(_sb3_vec_env_base()):  # type: ignore[misc]
         core = self._core
         reward, terminated, truncated = core.step(self._actions)  # checks the shape strictly
         dones = terminated | truncated
-        obs = core.batch.obs.copy()
+        obs = core.batch.out.obs.copy()
         infos = info_list(core.batch)
-        for b in np.flatnonzero(terminated):
-            infos[b]["termination_reason"] = TERMINATION_REASONS[int(core.batch.status[b])]
         for b in np.flatnonzero(dones):
             infos[b]["terminal_observation"] = obs[b].copy()
             infos[b]["TimeLimit.truncated"] = bool(truncated[b] and not terminated[b])
             core.reset_one(int(b))
-            obs[b] = core.batch.obs[b]
+            obs[b] = core.batch.out.obs[b]
         return obs, reward, dones, infos
 
     def close(self) -> None:

@@ -153,12 +153,38 @@ class SARSpec:
         return spaces.Box(-high, high, dtype=np.float32)
 
 
+def _columns(batch: Any, index: int | slice) -> dict[str, Any]:
+    """Views of the :data:`INFO_KEYS` of system ``index`` (an int) or of every system (a slice)
+    of a :class:`~sar_gym.envs.batch.SARBatch`: the one place that says where each key lives."""
+    out, state, trace = batch.out, batch.state, batch.buf.trace
+    st = out.stat[index]
+    return {
+        "t": state.t[index],
+        "edge_error": out.edge_error[index],
+        "mse": st[..., MSE],
+        "constraint_residual": st[..., RESIDUAL],
+        "forces": trace.F[index, 1],
+        "multipliers": trace.lam[index, 1],
+        "leader_force": out.leader_force[index],
+        "node_positions": state.Q[index],
+        "reward_tracking": st[..., TRACKING],
+        "reward_velocity": st[..., VELOCITY],
+        "reward_effort": st[..., EFFORT],
+        "saturation": st[..., SATURATION],
+    }
+
+
 def info_one(batch: Any, b: int) -> dict[str, Any]:
     """The documented ``info`` (:data:`INFO_KEYS`) of system b of a
-    :class:`~sar_gym.envs.batch.SARBatch`: Python floats and fresh arrays."""
+    :class:`~sar_gym.envs.batch.SARBatch`: Python floats and fresh arrays, and
+    ``termination_reason`` when the system has failed.
+
+    Written out rather than taken row by row from :func:`_columns` because it runs at every
+    step of a single env, where that is 3x slower; tests check that both give the same keys.
+    """
     out, state, trace = batch.out, batch.state, batch.buf.trace
     st = out.stat[b].tolist()  # one conversion to Python floats, not eight
-    return {
+    info = {
         "t": state.t.item(b),
         "edge_error": out.edge_error[b].copy(),
         "mse": st[MSE],
@@ -172,27 +198,16 @@ def info_one(batch: Any, b: int) -> dict[str, Any]:
         "reward_effort": st[EFFORT],
         "saturation": st[SATURATION],
     }
+    status = state.status.item(b)
+    if status:
+        info["termination_reason"] = TERMINATION_REASONS[status]
+    return info
 
 
 def info_batch(batch: Any) -> dict[str, NDArray]:
-    """:func:`info_one` of every system as arrays with a leading sub-env axis (Gymnasium's vector
-    info, without the ``_key`` masks)."""
-    out, state, trace = batch.out, batch.state, batch.buf.trace
-    st = out.stat
-    return {
-        "t": state.t.copy(),
-        "edge_error": out.edge_error.copy(),
-        "mse": st[:, MSE].copy(),
-        "constraint_residual": st[:, RESIDUAL].copy(),
-        "forces": trace.F[:, 1].copy(),
-        "multipliers": trace.lam[:, 1].copy(),
-        "leader_force": out.leader_force.copy(),
-        "node_positions": state.Q.copy(),
-        "reward_tracking": st[:, TRACKING].copy(),
-        "reward_velocity": st[:, VELOCITY].copy(),
-        "reward_effort": st[:, EFFORT].copy(),
-        "saturation": st[:, SATURATION].copy(),
-    }
+    """:data:`INFO_KEYS` of every system as fresh arrays with a leading sub-env axis
+    (Gymnasium's vector info, without the ``_key`` masks)."""
+    return {k: np.array(v) for k, v in _columns(batch, slice(None)).items()}
 
 
 def info_list(batch: Any) -> list[dict[str, Any]]:
@@ -200,9 +215,7 @@ def info_list(batch: Any) -> list[dict[str, Any]]:
     arrays: each dict's arrays are rows of that copy, its scalars Python floats."""
     arrays = info_batch(batch)
     columns = {k: (v.tolist() if v.ndim == 1 else v) for k, v in arrays.items()}
-    return [{k: columns[k][b] for k in INFO_KEYS} for b in range(len(arrays["t"]))]
-
-
-def termination_reasons(status: NDArray) -> list[str | None]:
-    """The stated reason of each non-zero status code, None where the system is fine."""
-    return [TERMINATION_REASONS[int(s)] if s else None for s in status.tolist()]
+    infos = [{k: columns[k][b] for k in INFO_KEYS} for b in range(len(arrays["t"]))]
+    for b in np.flatnonzero(batch.state.status):
+        infos[b]["termination_reason"] = TERMINATION_REASONS[int(batch.state.status[b])]
+    return infos

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import scenarios
-from sar_gym.envs.batch import FORCE_COMPONENTS, SARBatch, sample_force
+from sar_gym.envs.batch import FORCE_COMPONENTS, SARBatch
 from sar_gym.envs.spec import ObsLayout, SARSpec
 from sar_gym.envs.step import StepParams
 from sar_gym.scenarios import Scenario
@@ -230,7 +230,5 @@ def reset_episode(batch: SARBatch, b: int, config: EnvConfig, initial_state_mode
     """
     Q, Qdot = initial_state(config, initial_state_mode, rng)
     batch.set_leader_force(b, leader_force(config, leader_force_mode, rng))
-    samples = None
-    if callable(leader_force_mode):
-        samples = sample_force(leader_force_mode, np.zeros(1), batch.params, Q.shape[1])[0]
-    batch.place(b, Q, Qdot, 0.0, samples)
+    force = leader_force_mode if callable(leader_force_mode) else None
+    batch.place(b, Q, Qdot, 0.0, batch.force_samples(force, 0.0))

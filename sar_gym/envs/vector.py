@@ -28,8 +28,8 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from sar_gym.envs import tasks
-from sar_gym.envs.batch import SARBatch, sample_force
-from sar_gym.envs.sar_env import SARState, check_state, render_fps
+from sar_gym.envs.batch import SARBatch, SARState
+from sar_gym.envs.sar_env import check_state, render_fps
 from sar_gym.envs.spec import REWARD, TERMINATION_REASONS, SARSpec, info_batch, info_one
 
 __all__ = ["SARVectorEnv"]
@@ -193,7 +193,7 @@ class VectorCore:
         batch.set_actions(a, shape)  # says what is wrong with a bad shape or dtype
         batch.step(self.force, skip)
         self.steps += 1
-        return (batch.stat[:, REWARD].copy(), batch.status != 0,
+        return (batch.out.stat[:, REWARD].copy(), batch.state.status != 0,
                 self.steps >= self.spec.max_episode_steps)
 
     def info(self, mask: NDArray[np.bool_] | None = None) -> dict[str, Any]:
@@ -202,11 +202,11 @@ class VectorCore:
         everywhere)."""
         b = self.batch
         info: dict[str, Any] = info_batch(b)
-        failed = b.status != 0
+        failed = b.state.status != 0
         if np.any(failed):
             reasons = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(failed):
-                reasons[i] = TERMINATION_REASONS[int(b.status[i])]
+                reasons[i] = TERMINATION_REASONS[int(b.state.status[i])]
             info["termination_reason"] = reasons
             info["_termination_reason"] = failed.copy()
         everyone = np.ones(self.num_envs, dtype=bool) if mask is None else mask.copy()
@@ -215,15 +215,11 @@ class VectorCore:
         return info
 
     def info_one(self, b: int) -> dict[str, Any]:
-        info = info_one(self.batch, b)
-        if self.batch.status[b]:
-            info["termination_reason"] = TERMINATION_REASONS[int(self.batch.status[b])]
-        return info
+        return info_one(self.batch, b)
 
     # -- state -------------------------------------------------------------------------------------
     def state(self) -> SARState:
-        b = self.batch
-        return SARState(b.Q.copy(), b.Qdot.copy(), b.t.copy())
+        return self.batch.snapshot(slice(None))
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
                   indices: Any = None) -> list[int]:
@@ -259,12 +255,9 @@ class VectorCore:
         else:
             raise ValueError(f"t must be a number or {k} numbers (one per index), got {t!r}")
         states = [check_state(system, per_env[0][j], per_env[1][j], t_each[j]) for j in range(k)]
-        samples: list[Any] = [None] * k
-        if self.force is not None:
-            samples = list(sample_force(self.force, np.array([s[2] for s in states]),
-                                        self.batch.params, system.dim))
-        for b, (Q_b, Qdot_b, t_b), f_l_b in zip(idx, states, samples, strict=True):
-            self.batch.place(b, Q_b, Qdot_b, t_b, f_l_b)
+        samples = self.batch.force_samples(self.force, [s[2] for s in states])  # before placing
+        for j, (b, (Q_b, Qdot_b, t_b)) in enumerate(zip(idx, states, strict=True)):
+            self.batch.place(b, Q_b, Qdot_b, t_b, None if samples is None else samples[j])
             self.steps[b] = 0
         self.reset_done = True
         return idx
@@ -360,7 +353,7 @@ class SARVectorEnv(VectorEnv):
 
     def observation(self) -> NDArray[np.float32]:
         """The observations of the current states."""
-        return self._core.batch.obs.copy()
+        return self._core.batch.out.obs.copy()
 
     def reset(self, *, seed: int | list[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -378,7 +371,7 @@ class SARVectorEnv(VectorEnv):
             self._np_random, self._np_random_seed = seeding.np_random(int(seed))
         self._core.reset(options, mask)
         self._prev_done[slice(None) if mask is None else mask] = False
-        return self._core.batch.obs.copy(), self._core.info(mask)
+        return self._core.batch.out.obs.copy(), self._core.info(mask)
 
     def step(self, actions: NDArray) -> tuple[NDArray[np.float32], NDArray[np.float64],
                                              NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
@@ -402,7 +395,7 @@ class SARVectorEnv(VectorEnv):
         elif self.autoreset_mode == AutoresetMode.SAME_STEP:
             final: dict[str, Any] = {}
             for b in np.flatnonzero(done):
-                final = self._add_info(final, {"final_obs": core.batch.obs[b].copy(),
+                final = self._add_info(final, {"final_obs": core.batch.out.obs[b].copy(),
                                                "final_info": core.info_one(int(b))}, int(b))
                 core.reset_one(int(b))
             info = {**core.info(), **final}
@@ -410,7 +403,7 @@ class SARVectorEnv(VectorEnv):
         else:
             info = core.info()
         self._prev_done = done
-        return core.batch.obs.copy(), reward, terminated, truncated, info
+        return core.batch.out.obs.copy(), reward, terminated, truncated, info
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
         if self.render_mode is None:
@@ -424,8 +417,9 @@ class SARVectorEnv(VectorEnv):
                                            self.metadata["render_fps"])
                                for _ in range(self.num_envs)]
         b = self._core.batch
-        return tuple(r.render(b.Q[i], b.Rd[i], F=b.F[i], leader_force=b.leader_force[i],
-                              t=float(b.t[i]), draw_forces=self.draw_forces)
+        return tuple(r.render(b.state.Q[i], b.Rd[i], F=b.F[i],
+                              leader_force=b.out.leader_force[i], t=float(b.state.t[i]),
+                              draw_forces=self.draw_forces)
                      for i, r in enumerate(self._renderers))
 
     def close_extras(self, **kwargs: Any) -> None:
