@@ -43,6 +43,15 @@ def push(t: float) -> np.ndarray:
     return np.array([0.3 * np.cos(2.0 * t), 0.2 * np.sin(t)])
 
 
+def step_in_lockstep(envs: list, action, where: str = ""):
+    """Step the original (envs[0]) and its clones with ``action``; all give identical results,
+    which are returned (the original's)."""
+    outs = [e.step(action) for e in envs]
+    for other in outs[1:]:
+        assert_bitwise(outs[0], other, where)
+    return outs[0]
+
+
 def assert_bitwise(a, b, where: str = "") -> None:
     """a and b are identical: same keys, types, dtypes, shapes and bits."""
     if isinstance(a, dict):
@@ -100,10 +109,8 @@ def test_issue13_1_copied_and_pickled_single_env_continues_bitwise(env_id, kwarg
     clones = [copy.deepcopy(env), pickled(env)]
     ends = 0
     for k, a in enumerate(any_actions(shape, 60, seed=1)):
-        outs = [e.step(a) for e in (env, *clones)]
-        for other in outs[1:]:
-            assert_bitwise(outs[0], other, f"step {k}")
-        if outs[0][2] or outs[0][3]:
+        out = step_in_lockstep([env, *clones], a, f"step {k}")
+        if out[2] or out[3]:
             ends += 1
             resets = [e.reset() for e in (env, *clones)]
             for other in resets[1:]:
@@ -122,10 +129,8 @@ def test_issue13_1_copied_and_pickled_vector_env_continues_bitwise():
         clones = [copy.deepcopy(venv), pickled(venv)]
         ends = 0
         for k, a in enumerate(any_actions((3, 5), 50, seed=2)):
-            outs = [e.step(a) for e in (venv, *clones)]
-            for other in outs[1:]:
-                assert_bitwise(outs[0], other, f"{mode} step {k}")
-            ends += int(np.sum(outs[0][2] | outs[0][3]))
+            out = step_in_lockstep([venv, *clones], a, f"{mode} step {k}")
+            ends += int(np.sum(out[2] | out[3]))
         assert ends >= 1
         again = [e.reset() for e in (venv, *clones)]
         for other in again[1:]:
@@ -140,10 +145,8 @@ def test_issue13_1_copied_and_pickled_sb3_vec_env_continues_bitwise():
     clones = [copy.deepcopy(env), pickled(env)]
     ends = 0
     for k, a in enumerate(any_actions((3, 2), 40, seed=3)):
-        outs = [e.step(a) for e in (env, *clones)]
-        for other in outs[1:]:
-            assert_bitwise(outs[0], other, f"step {k}")
-        ends += sum("terminal_observation" in i for i in outs[0][3])
+        out = step_in_lockstep([env, *clones], a, f"step {k}")
+        ends += sum("terminal_observation" in i for i in out[3])
     assert ends >= 3  # every sub-env restarted at least once
     for other in clones:  # and the copies are sub-env for sub-env the original
         assert_bitwise(env.get_attr("state"), other.get_attr("state"))
@@ -163,9 +166,7 @@ def test_issue13_1_env_with_started_renderer_copies_pickles_and_renders_again():
         for c in clones:
             np.testing.assert_array_equal(c.render(), first)
         for a in any_actions((5,), 5, seed=4):
-            outs = [e.step(a) for e in (env, *clones)]
-            for other in outs[1:]:
-                assert_bitwise(outs[0], other)
+            step_in_lockstep([env, *clones], a)
         frames = [e.render() for e in (env, *clones)]
         for f in frames[1:]:
             np.testing.assert_array_equal(f, frames[0])
