@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numba import njit
 
-from sar_gym.model import DENSE_MAX_EDGES, LAW, PASSIVE, PROJECTED, EdgeInputs, Trace
+from sar_gym.model import DENSE_MAX_EDGES, LAW, PASSIVE, PROJECTED, EdgeInputs, Exogenous, Trace
 
 OK, NONFINITE, SINGULAR, DIVERGED = 0, 1, 2, 3
 STATUS_MESSAGES = {
@@ -497,35 +497,45 @@ def edge_inputs_one(inputs, idx, Qe, Qe_dot, lengths, U):
 
 
 @_jit_inline
-def recursive_forces_one(model, U, f_l, F):
+def recursive_forces_one(model, U, f_l, f_ff, F):
     """The decentralized follower law, Section IV-B: f_i = f̄_i + m_i g e_d with
     f̄_i = m_i (f̄_k / m_k + u_j) for edge e_j = (v_k, v_i), and f̄_1 = f_l at the leader.
 
     Walks the tree from the root; each node uses only its upstream node's force and its own edge's
     input. Equals the matrix form F = M(1 f_l^T / m_1 + G + H^T U), eq. (proposed_controller).
     ``model`` is the controller's: its masses and gravity are the ones compensated.
+    ``f_ff`` is the f̄_1 the followers are told (``f_l`` itself for the paper's law): the leader
+    applies f_l, the followers feed forward f_ff, F = M(1 f_ffᵀ/m_1 + G + HᵀU) + e_1 (f_l − f_ff)ᵀ.
     """
     n, d = F.shape
     parents, order, m, inv_m = model.parents, model.order, model.m, model.inv_m
     for a in range(d):
-        F[0, a] = f_l[a]
+        F[0, a] = f_ff[a]
     for p in range(1, n):
         i = order[p]
         k = parents[i]
         for a in range(d):
             F[i, a] = m[i] * (F[k, a] * inv_m[k] + U[i - 1, a])
+    for a in range(d):
+        F[0, a] = f_l[a]
     for i in range(n):
         F[i, d - 1] += m[i] * model.g
 
 
 @_jit_inline
-def forces_one(ctrl, inputs, idx, f_l, Qe, Qe_dot, U, F):
-    """F at stage sample ``idx``: the edge inputs, then the force structure; zero if PASSIVE."""
+def forces_one(ctrl, inputs, idx, exo, Qe, Qe_dot, U, F):
+    """F at stage sample ``idx``: the edge inputs, then the force structure (zero if PASSIVE),
+    plus the pushes ``exo.push``."""
     if inputs.mode == PASSIVE:
         F[:] = 0.0
-        return
-    edge_inputs_one(inputs, idx, Qe, Qe_dot, ctrl.lengths, U)
-    recursive_forces_one(ctrl, U, f_l[idx], F)
+    else:
+        edge_inputs_one(inputs, idx, Qe, Qe_dot, ctrl.lengths, U)
+        recursive_forces_one(ctrl, U, exo.f_l[idx], exo.f_ff[idx], F)
+    push = exo.push
+    for i in range(F.shape[0]):
+        for a in range(F.shape[1]):
+            if push[i, a] != 0.0:  # no push leaves F bitwise as it was (-0.0 included)
+                F[i, a] += push[i, a]
 
 
 # -- the integrator -------------------------------------------------------------------------------
@@ -578,23 +588,24 @@ def project_one(model, Q, Qdot, sc):
 
 
 @_jit_inline
-def _rhs(plant, ctrl, inputs, f_l, idx, Q, Qdot, sc, Qddot):
+def _rhs(plant, ctrl, inputs, exo, idx, Q, Qdot, sc, Qddot):
     """The right-hand side at stage sample ``idx``: the force law (the controller's model), then
     Theorem 1 (the plant's)."""
     edge_coordinates_one(Q, plant.parents, sc.Qe)
     edge_coordinates_one(Qdot, plant.parents, sc.Qe_dot)
-    forces_one(ctrl, inputs, idx, f_l, sc.Qe, sc.Qe_dot, sc.U, sc.F)
+    forces_one(ctrl, inputs, idx, exo, sc.Qe, sc.Qe_dot, sc.U, sc.F)
     return accelerations_from_edges(plant, sc.Qe, sc.Qe_dot, sc.F, sc.J, sc.S, sc.lam, Qddot)
 
 
 @_jit
-def integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, work):
+def integrate_one(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, record_every, trace, work):
     """Advance one system ``n_steps`` RK4 steps of size ``h``, projecting after each step.
 
     ``plant`` moves; ``ctrl`` is the model the force structure compensates (the same record
     unless the controller's model is wrong). Exogenous inputs are sampled at the RK4 stage times:
-    index 2k is t_k, 2k+1 is t_k + h/2, so ``f_l`` has shape (2 n_steps + 1, d) and, for the LAW,
-    ``inputs.Rd`` (2 n_steps + 1, n-1, d). The force law is evaluated at every stage, as the
+    index 2k is t_k, 2k+1 is t_k + h/2, so the :class:`~sar_gym.model.Exogenous` record ``exo``
+    holds f_l and f_ff of shape (2 n_steps + 1, d) and, for the LAW, ``inputs.Rd``
+    (2 n_steps + 1, n-1, d); its pushes act throughout. The force law is evaluated at every stage, as the
     paper's continuous-time law. Every ``record_every`` steps (and at the end) the state, F and λ
     are written to the next row of the :class:`~sar_gym.model.Trace`. On failure the state is left
     at the last good step and the status code is returned. ``work``: :func:`workspace_size` floats.
@@ -605,7 +616,7 @@ def integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, t
     r = 0
     for step in range(n_steps + 1):
         idx = 2 * step
-        if not _rhs(plant, ctrl, inputs, f_l, idx, Q, Qdot, sc, K_Qdot[0]):
+        if not _rhs(plant, ctrl, inputs, exo, idx, Q, Qdot, sc, K_Qdot[0]):
             return SINGULAR if all_finite(sc.F) else NONFINITE
         if step % record_every == 0 or step == n_steps:
             if not (all_finite(sc.F) and all_finite_1d(sc.lam)):
@@ -628,7 +639,7 @@ def integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, t
                     Qdots[i, a] = Qdot[i, a] + c * K_Qdot[stage - 1, i, a]
             copy_into(K_Q[stage], Qdots)
             sidx = idx + 1 if stage < 3 else idx + 2
-            if not _rhs(plant, ctrl, inputs, f_l, sidx, Qs, Qdots, sc, K_Qdot[stage]):
+            if not _rhs(plant, ctrl, inputs, exo, sidx, Qs, Qdots, sc, K_Qdot[stage]):
                 finite = all_finite(sc.F) and all_finite(Qs) and all_finite(Qdots)
                 return SINGULAR if finite else NONFINITE
         for i in range(n):
@@ -658,21 +669,27 @@ def row(inputs, b):
                       inputs.Rd_dot[b], inputs.Rd_ddot[b])
 
 
+@_jit_inline
+def exo_row(exo, b):
+    """System b's :class:`~sar_gym.model.Exogenous` from a batched record."""
+    return Exogenous(exo.f_l[b], exo.f_ff[b], exo.push[b])
+
+
 @_jit
-def _integrate_batch(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status,
+def _integrate_batch(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, record_every, trace, status,
                      work):
     for b in range(Q.shape[0]):
         tr = Trace(trace.Q[b], trace.Qdot[b], trace.F[b], trace.lam[b])
-        status[b] = integrate_one(plant, ctrl, row(inputs, b), f_l[b], Q[b], Qdot[b], h, n_steps,
-                                  record_every, tr, work)
+        status[b] = integrate_one(plant, ctrl, row(inputs, b), exo_row(exo, b), Q[b], Qdot[b], h,
+                                  n_steps, record_every, tr, work)
 
 
 @_jit_nrt
-def integrate(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status):
-    """Batched :func:`integrate_one`: Q, Qdot (B, n, d) updated in place; ``inputs`` and
-    ``trace`` batched records; f_l (B, S, d); status (B,)."""
+def integrate(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, record_every, trace, status):
+    """Batched :func:`integrate_one`: Q, Qdot (B, n, d) updated in place; ``inputs``, ``exo``
+    (f_l, f_ff (B, S, d), push (B, n, d)) and ``trace`` batched records; status (B,)."""
     work = np.empty(workspace_size(Q.shape[1], Q.shape[2]))
-    _integrate_batch(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, record_every, trace, status,
+    _integrate_batch(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, record_every, trace, status,
                      work)
 
 
@@ -701,6 +718,7 @@ def edge_inputs(inputs, Qe, Qe_dot, lengths, U):
 
 @_jit
 def recursive_forces(model, U, f_l, F):
-    """Batched :func:`recursive_forces_one`: U (B, n-1, d), f_l (B, d), F (B, n, d)."""
+    """Batched :func:`recursive_forces_one` with the exact feed-forward: U (B, n-1, d),
+    f_l (B, d), F (B, n, d)."""
     for b in range(U.shape[0]):
-        recursive_forces_one(model, U[b], f_l[b], F[b])
+        recursive_forces_one(model, U[b], f_l[b], f_l[b], F[b])

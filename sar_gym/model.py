@@ -16,8 +16,8 @@ from numpy.typing import NDArray
 
 from sar_gym.graph import Tree
 
-__all__ = ["LAW", "PASSIVE", "PROJECTED", "TANGENTIAL", "EdgeInputs", "Model", "Trace",
-           "edge_inputs"]
+__all__ = ["LAW", "PASSIVE", "PROJECTED", "TANGENTIAL", "EdgeInputs", "Exogenous", "Model",
+           "Trace", "edge_inputs", "exogenous"]
 
 Array = NDArray[np.float64]
 
@@ -135,3 +135,34 @@ class Trace(NamedTuple):
     Qdot: Array
     F: Array
     lam: Array
+
+
+class Exogenous(NamedTuple):
+    """What acts on a system from outside its followers' law, at the RK4 stage samples (see
+    kernel.integrate_one; S = 2 n_steps + 1):
+
+    Attributes:
+        f_l: (S, d) the leader's force f_l(t), applied at node 0.
+        f_ff: (S, d) the leader force the followers are *told*: the f̄_1 that the force structure
+            of eq. (proposed_controller) feeds forward as m_i f̄_1 / m_1. ``f_l`` itself when
+            the feed-forward is exact (the paper's assumption); zero or a delayed copy when not,
+            and then the rods feel the difference.
+        push: (n, d) external forces on the nodes, N, held over the call (zeros: none).
+
+    A batch uses the same record with a leading axis on every array.
+    """
+
+    f_l: Array
+    f_ff: Array
+    push: Array
+
+
+def exogenous(f_l: Array, n_nodes: int, f_ff: Array | None = None,
+              push: Array | None = None) -> Exogenous:
+    """An :class:`Exogenous` record for f_l (…, S, d): the feed-forward exact unless ``f_ff`` is
+    given, and no push unless ``push`` (…, n, d) is."""
+    f_l = np.ascontiguousarray(f_l, dtype=np.float64)
+    batch, d = f_l.shape[:-2], f_l.shape[-1]
+    return Exogenous(f_l, f_l if f_ff is None else np.ascontiguousarray(f_ff, np.float64),
+                     np.zeros((*batch, n_nodes, d)) if push is None
+                     else np.ascontiguousarray(push, np.float64))

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import kernel
-from sar_gym.model import LAW, PASSIVE, Trace, edge_inputs
+from sar_gym.model import LAW, PASSIVE, Trace, edge_inputs, exogenous
 from sar_gym.scenarios import Scenario
 
 __all__ = ["SimulationError", "Trajectory", "simulate", "stage_inputs"]
@@ -119,8 +119,8 @@ def simulate(
     inputs = edge_inputs(mode, ne, d, kc=scenario.kc, kv=scenario.kv, Rd=Rd[None],
                          Rd_dot=Rd_dot[None], Rd_ddot=Rd_ddot[None], batch=(1,))
     model = system.model  # the controller compensates the true model here
-    kernel.integrate(model, model, inputs, f_l[None], Q, Qdot, h, n_steps, substeps, trace,
-                     status)
+    kernel.integrate(model, model, inputs, exogenous(f_l[None], n), Q, Qdot, h, n_steps, substeps,
+                     trace, status)
     filled = int(np.sum(np.isfinite(trace.lam[0, :, 0])))
     every = 2 * substeps  # stage samples at the recorded times t_k = k dt
     if not controlled:

@@ -17,9 +17,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import kernel
+from sar_gym.conditions import FF_DELAYED
 from sar_gym.envs import step as S
+from sar_gym.envs.disturbances import Disturbances
 from sar_gym.envs.spec import N_STAT, SARSpec
-from sar_gym.model import PROJECTED, TANGENTIAL, Trace, edge_inputs
+from sar_gym.model import PROJECTED, TANGENTIAL, Model, Trace, edge_inputs
 from sar_gym.trajectories import SinusoidalForce
 
 Array = NDArray[np.float64]
@@ -71,8 +73,9 @@ class SARBatch:
         self.num = num
         self.parallel = parallel
         n, ne, d = system.n_nodes, system.n_edges, system.dim
-        self.plant = system.model
-        self.ctrl = system.model
+        self.tree = system.tree
+        self.ctrl = system.model  # the nominal model, which the force structure compensates
+        self.plant = _batched(system.model, num)  # the masses each system moves with
         self.params = config.step_params(sampled_force)
         desired = config.scenario.desired
         self.shape = S.Shape(desired.phi0, desired.amplitude, float(desired.omega), desired.phase)
@@ -80,7 +83,8 @@ class SARBatch:
         K = FORCE_COMPONENTS
         self.forces = S.LeaderForces(np.zeros((num, K, d)), np.zeros((num, K)),
                                      np.zeros((num, K)), np.zeros((num, d)),
-                                     np.zeros((num, S_, d)))
+                                     np.zeros((num, S_, d)), np.zeros((num, S_, d)),
+                                     np.zeros((num, n, d)))
         self.state = S.State(np.zeros((num, n, d)), np.zeros((num, n, d)), np.zeros(num),
                              np.zeros(num, dtype=np.int64))
         self.out = S.Outputs(np.zeros((num, spec.obs.size), dtype=np.float32),
@@ -93,6 +97,10 @@ class SARBatch:
             Trace(np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)),
                   np.zeros((num, 2, ne))),
             np.zeros((num, int(kernel.workspace_size(n, d)))))
+        conditions = config.conditions
+        self.disturbances = (Disturbances(conditions, spec, system.masses, num,
+                                          self.buf.actions.shape[1:])
+                             if conditions.drawn else None)
         self._bind()
 
     def _records(self) -> tuple[Any, ...]:
@@ -148,16 +156,45 @@ class SARBatch:
                         t.copy() if isinstance(index, slice) else float(t))
 
     def force_samples(self, force: Callable[[float], Any] | None, t: Any) -> Array | None:
-        """A user's f_l at the RK4 stage times of a step from time ``t``: (S, d) for a scalar t,
-        (B', S, d) for B' times; None when the systems' own sinusoids give f_l (``force``
-        None). For :meth:`place`."""
+        """A user's f_l, and the f̄_1 the followers are told, at the RK4 stage times of a step
+        from time ``t``: (2, S, d) for a scalar t, (B', 2, S, d) for B' times; None when the
+        systems' own sinusoids give f_l (``force`` None). For :meth:`place`."""
         if force is None:
             return None
-        ts = np.asarray(t, dtype=float)
-        samples = sample_force(force, np.atleast_1d(ts), self.params, self.plant.dim)
-        return samples[0] if ts.ndim == 0 else samples
+        ts = np.atleast_1d(np.asarray(t, dtype=float))
+        f_l = sample_force(force, ts, self.params, self.plant.dim)
+        ff = (sample_force(force, ts, self.params, self.plant.dim, delay=self.params.dt)
+              if self.params.feedforward == FF_DELAYED else f_l)
+        samples = np.stack([f_l, ff], axis=1)
+        return samples[0] if np.ndim(t) == 0 else samples
+
+    @property
+    def masses(self) -> Array:
+        """The masses every system moves with this episode, (B, n)."""
+        return self.plant.m
 
     # -- state -------------------------------------------------------------------------------------
+    def start_episode(self, b: int, rng: np.random.Generator) -> None:
+        """Draw system b's conditions for a new episode from ``rng`` (its env's generator): its
+        true masses and the generator of its per-step draws. Nothing is drawn, and ``rng`` is
+        not touched, when no condition draws anything."""
+        if self.disturbances is None:
+            return
+        self.set_masses(b, self.disturbances.start(b, rng))
+
+    def set_masses(self, b: int, masses: Array) -> None:
+        """Give system b's plant the masses ``masses`` (n,): m, 1/m and L_e = DᵀM⁻¹D."""
+        p = self.plant
+        m = np.asarray(masses, dtype=np.float64)
+        for X, value in ((p.m, m), (p.inv_m, 1.0 / m)):
+            X.flags.writeable = True
+            X[b] = value
+            X.flags.writeable = False
+        if p.L_e.shape[1]:
+            p.L_e.flags.writeable = True
+            p.L_e[b] = self.tree.edge_laplacian(1.0 / m)
+            p.L_e.flags.writeable = False
+
     def set_leader_force(self, b: int, force: SinusoidalForce) -> None:
         """Give system b the leader force ``force`` (at most FORCE_COMPONENTS sinusoids)."""
         k = force.amplitude.shape[0]
@@ -174,15 +211,18 @@ class SARBatch:
     def place(self, b: int, Q: Array, Qdot: Array, t: float = 0.0,
               force_samples: Array | None = None) -> None:
         """Put system b at (Q, Q̇) at time t and report it (F and λ of a zero action).
-        ``force_samples`` (S, d): f_l at the stage times from t, for a user callable."""
+        ``force_samples`` (2, S, d): :meth:`force_samples` at t, for a user callable."""
         st = self.state
         st.Q[b] = Q
         st.Qdot[b] = Qdot
         st.t[b] = t
         if force_samples is not None:
-            self.forces.samples[b] = force_samples
-            self.out.leader_force[b] = force_samples[0]
+            self.forces.samples[b] = force_samples[0]
+            self.forces.ff_samples[b] = force_samples[1]
+            self.out.leader_force[b] = force_samples[0, 0]
         self._place(*self._records(), b)
+        if self.disturbances is not None:
+            self.disturbances.noise(self.out.obs, (b,))
 
     # -- dynamics ----------------------------------------------------------------------------------
     def set_actions(self, actions: Any, shape: tuple[int, ...]) -> None:
@@ -214,16 +254,26 @@ class SARBatch:
         if skip is not None and skip.any():
             self.buf.actions[skip] = 0.0
         records = self._records()
-        if len(self._ranges) > 1 or force is not None:
+        dist = self.disturbances
+        if len(self._ranges) > 1 or force is not None or dist is not None:
             # check first, so that a NaN anywhere changes nothing anywhere (the compiled step
-            # checks its own range only, and a callable force is sampled before it runs)
+            # checks its own range only, a callable force is sampled before it runs, and a
+            # delayed action would be applied only later)
             if not np.isfinite(self.buf.actions).all():
                 self._refuse()
+        live = slice(None) if skip is None else ~skip
         if force is not None:
-            live = slice(None) if skip is None else ~skip
-            samples = np.zeros_like(self.forces.samples)
+            fo = self.forces
+            samples = np.zeros_like(fo.samples)
             samples[live] = sample_force(force, self.state.t[live], self.params, self.plant.dim)
-            np.copyto(self.forces.samples, samples)
+            np.copyto(fo.samples, samples)
+            if self.params.feedforward == FF_DELAYED:
+                samples[live] = sample_force(force, self.state.t[live], self.params,
+                                             self.plant.dim, delay=self.params.dt)
+                np.copyto(fo.ff_samples, samples)
+        if dist is not None:
+            dist.delay(self.buf.actions)
+            dist.pushes(self.forces.push, np.ones(self.num, bool) if skip is None else ~skip)
         if len(self._ranges) == 1:
             ok = self._step(*records, 0, self.num)
         else:
@@ -233,6 +283,8 @@ class SARBatch:
         if force is not None:  # f_l at the end of the step, where it advanced
             moved = self.state.status == 0
             self.out.leader_force[moved] = self.forces.samples[moved, -1]
+        if dist is not None:
+            dist.noise(self.out.obs, range(self.num) if skip is None else np.flatnonzero(~skip))
 
     def _refuse(self) -> None:
         bad = self.buf.actions.reshape(self.num, -1)
@@ -240,13 +292,16 @@ class SARBatch:
 
 
 def sample_force(force: Callable[[float], Any], t0: Array, params: S.StepParams,
-                 dim: int) -> Array:
-    """A user's f_l(t) at the RK4 stage times of the coming step, (B, 2 substeps + 1, d).
+                 dim: int, delay: float = 0.0) -> Array:
+    """A user's f_l(t) at the RK4 stage times of the coming step, (B, 2 substeps + 1, d); with
+    ``delay``, f_l(max(s − delay, 0)) at each stage time s.
 
     Raises:
         ValueError: if f_l(t) is not a finite real vector of shape (d,).
     """
     ts = np.asarray(t0, dtype=float)[:, None] + 0.5 * params.h * np.arange(2 * params.substeps + 1)
+    if delay:
+        ts = np.maximum(ts - delay, 0.0)
     out = np.empty((*ts.shape, dim))
     for idx, s in np.ndenumerate(ts):
         try:
@@ -270,3 +325,14 @@ def check_force_value(value: Any, dim: int, t: float) -> Array:
             f"leader_force(t) must return a finite real array of shape ({dim},); at t = {t:g} it "
             f"returned {value!r}")
     return v.astype(np.float64)
+
+
+def _batched(model: Model, num: int) -> Model:
+    """``model`` with a leading system axis on its masses (m, 1/m, L_e), read-only like the
+    record's own arrays (:meth:`SARBatch.set_masses` changes them)."""
+    fields = model._asdict()
+    for name in ("m", "inv_m", "L_e"):
+        X = np.array(np.broadcast_to(fields[name], (num, *fields[name].shape)))  # owns its data
+        X.flags.writeable = False
+        fields[name] = X
+    return Model(**fields)

@@ -134,6 +134,12 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `reward_weights` | (1.0, 0.05, 0.01) | (tracking, velocity, effort) |
     | `omega_max` | 50.0 | angular-speed limit, rad/s (at most 1e6) |
     | `episode_seconds` | 10.0 | episode length, s (`max_episode_steps` = its round(·/dt)) |
+    | `mass_range` | None | (lo, hi): true masses m_i = m̄_i · U(lo, hi) per episode |
+    | `leader_feedforward` | `"exact"` | the f̄_1 followers are told: `"exact"`, `"none"`, `"delayed"` |
+    | `obs_noise` | 0.0 | std of Gaussian noise on r_ej/ℓ_j and ṙ_ej/ℓ_j |
+    | `action_delay` | 0 | control periods between choosing an action and applying it |
+    | `push_force`, `push_prob` | 0.0, 0.0 | a push of `push_force` N on a random follower, per step with `push_prob` |
+    | `u_max_scale` | 1.0 | the actuators' limit: u_max × `u_max_scale` |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |
 
@@ -146,6 +152,23 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     m²), `constraint_residual` (max_j |‖r_ej‖ − ℓ_j|), `forces` (F, n×2, at the end of the step),
     `multipliers` (λ), `leader_force` (f_l(t)), `node_positions` (Q), the three reward terms,
     and `saturation` (the fraction of action entries that were clipped).
+
+    ## Conditions
+
+    The last seven kwargs break the paper controller's assumptions (presets in
+    `sar_gym.conditions.CONDITIONS`; all off by default, where the env is bitwise unchanged).
+    With the nominal masses M̄ (the controller's) and f̄_1 the leader force the followers are
+    told, the forces are
+
+        F = M̄(1 f̄_1ᵀ/m̄_1 + G + HᵀU) + e_1 (f_l − f̄_1)ᵀ + F_push,
+
+    and the plant moves with its true masses M (Theorem 1). `leader_feedforward="exact"`:
+    f̄_1 = f_l(t), the paper's law, under which the edge dynamics do not depend on f_l;
+    `"none"`: f̄_1 = 0, so every rod feels f_l/m_1 through its root; `"delayed"`:
+    f̄_1 = f_l(t − dt) (f_l(0) before t = dt). `env.unwrapped.masses` is this episode's M,
+    `env.unwrapped.nominal_masses` M̄. Every draw comes from a generator spawned from the env's
+    at reset, after the start and the leader force: a seed gives the same start under every
+    condition.
 
     ## Version History
 
@@ -169,13 +192,22 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
         omega_max: float = 50.0,
         episode_seconds: float = tasks.EPISODE_SECONDS,
+        mass_range: tuple[float, float] | None = None,
+        leader_feedforward: str = "exact",
+        obs_noise: float = 0.0,
+        action_delay: int = 0,
+        push_force: float = 0.0,
+        push_prob: float = 0.0,
+        u_max_scale: float = 1.0,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
         self.config = tasks.make_config(
             task, n_links=n_links, tree_seed=tree_seed, dt=dt, substeps=substeps, u_max=u_max,
             action_mode=action_mode, reward_weights=reward_weights, omega_max=omega_max,
-            episode_seconds=episode_seconds)
+            episode_seconds=episode_seconds, mass_range=mass_range,
+            leader_feedforward=leader_feedforward, obs_noise=obs_noise, action_delay=action_delay,
+            push_force=push_force, push_prob=push_prob, u_max_scale=u_max_scale)
         tasks.check_modes(initial_state, leader_force)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "
@@ -205,6 +237,17 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     @property
     def task(self) -> str:
         return self.config.scenario.name
+
+    @property
+    def masses(self) -> NDArray[np.float64]:
+        """This episode's true masses m_i, (n,): the nominal ones unless ``mass_range``."""
+        return self._batch.masses[0].copy()
+
+    @property
+    def nominal_masses(self) -> NDArray[np.float64]:
+        """The nominal masses m̄_i, (n,), which the force structure and the analytic controller
+        assume."""
+        return np.array(self.system.masses)
 
     # gym.make sets the registered spec, whose max_episode_steps is None: the env truncates
     # itself after round(10 s / dt) steps, and says so here.

@@ -109,6 +109,15 @@ class SubEnv:
     def state(self) -> SARState:
         return self._venv._core.batch.snapshot(self._index)
 
+    @property
+    def masses(self) -> NDArray[np.float64]:
+        """Sub-env i's true masses this episode, (n,) (see SAREnv.masses)."""
+        return self._venv._core.batch.masses[self._index].copy()
+
+    @property
+    def nominal_masses(self) -> NDArray[np.float64]:
+        return np.array(self._venv._core.config.scenario.system.masses)
+
     def set_state(self, Q: NDArray, Qdot: NDArray, t: float = 0.0) -> None:
         """Place sub-env i at (Q, Q̇) at time t, as ``SAREnv.set_state``."""
         self._venv._core.set_state(Q, Qdot, t, [self._index])

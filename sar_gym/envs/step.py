@@ -4,6 +4,7 @@ One control period of system b is
 
     action  → :func:`edge_inputs_from_action` (u_max · clip(a), held over the period)
     f_l(t)  → :func:`leader_force_samples` (the leader's sinusoids at the RK4 stage times)
+            → :func:`feedforward_samples` (the f̄_1 the followers are told: f_l, 0 or delayed)
     state   → :func:`transition` (kernel.integrate_one: the only physics)
             → :func:`desired` (Q_e,d(t) and its exact derivatives)
             → :func:`observation`, :func:`measurements`, :func:`reward`, :func:`terminal`
@@ -25,6 +26,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from sar_gym import kernel
+from sar_gym.conditions import FF_DELAYED, FF_EXACT, FF_NONE
 from sar_gym.envs.spec import (
     ANGULAR_SPEED,
     DESIRED_ACCELERATION,
@@ -42,7 +44,7 @@ from sar_gym.envs.spec import (
     TRACKING,
     VELOCITY,
 )
-from sar_gym.model import EdgeInputs, Trace
+from sar_gym.model import EdgeInputs, Exogenous, Model, Trace
 from sar_gym.trajectories import edge_angles_at, sinusoids_at
 
 Array = NDArray[np.float64]
@@ -61,6 +63,7 @@ class StepParams(NamedTuple):
     w_velocity: float
     w_effort: float
     sampled_force: bool  # f_l given as samples (a user callable) instead of sinusoids
+    feedforward: int = FF_EXACT  # the followers' f̄_1: FF_EXACT f_l, FF_NONE 0, FF_DELAYED f_l(t-dt)
 
 
 class Shape(NamedTuple):
@@ -75,7 +78,9 @@ class Shape(NamedTuple):
 class LeaderForces(NamedTuple):
     """f_l(t) of every system: offset + Σ_k amplitude_k cos(ω_k t + ψ_k), or given samples.
 
-    amplitude (B, K, d), omega and phase (B, K), offset (B, d); samples (B, 2 substeps + 1, d).
+    amplitude (B, K, d), omega and phase (B, K), offset (B, d); samples (B, 2 substeps + 1, d);
+    ff_samples (B, 2 substeps + 1, d): the f̄_1 the followers are told, when it is not f_l;
+    push (B, n, d): the pushes on the nodes over the coming period (zeros: none).
     """
 
     amplitude: Array
@@ -83,6 +88,8 @@ class LeaderForces(NamedTuple):
     phase: Array
     offset: Array
     samples: Array
+    ff_samples: Array
+    push: Array
 
 
 class State(NamedTuple):
@@ -153,10 +160,33 @@ def leader_force_samples(params, forces, b, t, f_l):
 
 
 @_jit_inline
-def transition(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, trace, work):
+def feedforward_samples(params, forces, b, t):
+    """The f̄_1 the followers feed forward at the stage times (see :mod:`sar_gym.conditions`):
+    f_l itself (FF_EXACT), zeros (FF_NONE), or f_l(max(s − dt, 0)) at each stage time s
+    (FF_DELAYED; the Python side fills it for a sampled force)."""
+    if params.feedforward == FF_EXACT:
+        return forces.samples[b]
+    ff = forces.ff_samples[b]
+    if params.feedforward == FF_NONE:
+        ff[:] = 0.0
+    elif params.feedforward == FF_DELAYED and not params.sampled_force:
+        for k in range(ff.shape[0]):
+            leader_force_at(forces, b, max(t + 0.5 * params.h * k - params.dt, 0.0), ff[k])
+    return ff
+
+
+@_jit_inline
+def model_row(plant, b):
+    """System b's plant :class:`~sar_gym.model.Model` from the batch's (masses per system)."""
+    return Model(plant.parents, plant.order, plant.m[b], plant.inv_m[b], plant.lengths, plant.g,
+                 plant.dim, plant.L_e[b])
+
+
+@_jit_inline
+def transition(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, trace, work):
     """One control period: ``n_steps`` projected RK4 steps of the kernel (0: only evaluate F and
     λ at the current state)."""
-    return kernel.integrate_one(plant, ctrl, inputs, f_l, Q, Qdot, h, n_steps, max(n_steps, 1),
+    return kernel.integrate_one(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, max(n_steps, 1),
                                 trace, work)
 
 
@@ -260,8 +290,10 @@ def report(plant, params, shape, forces, b, state, out):
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, nogil=True, _nrt=False)
 def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
     """Advance systems lo <= b < hi one control period under ``buf.actions`` (B, n-1, k);
-    returns False, changing nothing, if any of their actions is not finite. Releases the GIL, so
-    that threads can step disjoint ranges of one batch at once."""
+    returns False, changing nothing, if any of their actions is not finite. ``plant`` holds the
+    masses of every system ((B, n), L_e (B, ...)); ``ctrl`` the nominal model the force
+    structure compensates. Releases the GIL, so that threads can step disjoint ranges of one
+    batch at once."""
     actions = buf.actions
     for b in range(lo, hi):
         for j in range(actions.shape[1]):
@@ -274,14 +306,17 @@ def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
         effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w)
         if not params.sampled_force:
             leader_force_samples(params, forces, b, state.t[b], forces.samples[b])
+        exo = Exogenous(forces.samples[b], feedforward_samples(params, forces, b, state.t[b]),
+                        forces.push[b])
         trace = Trace(buf.trace.Q[b], buf.trace.Qdot[b], buf.trace.F[b], buf.trace.lam[b])
-        status = transition(plant, ctrl, inputs, forces.samples[b], state.Q[b], state.Qdot[b],
-                            params.h, params.substeps, trace, buf.work[b])
+        plant_b = model_row(plant, b)
+        status = transition(plant_b, ctrl, inputs, exo, state.Q[b], state.Qdot[b], params.h,
+                            params.substeps, trace, buf.work[b])
         if status == kernel.OK:
             state.t[b] += params.dt
         out.stat[b, EFFORT] = effort
         out.stat[b, SATURATION] = clipped / (ne * actions.shape[2])
-        report(plant, params, shape, forces, b, state, out)
+        report(plant_b, params, shape, forces, b, state, out)
         reward(params, ne, out.stat[b])
         state.status[b] = terminal(params, status, out.stat[b])
     return True
@@ -298,15 +333,19 @@ def place(plant, ctrl, params, shape, forces, state, out, buf, b):
     t = state.t[b]
     if not params.sampled_force:
         leader_force_samples(params, forces, b, t, forces.samples[b])
+    push = forces.push[b]
+    push[:] = 0.0  # a push acts only during a step
+    exo = Exogenous(forces.samples[b], feedforward_samples(params, forces, b, t), push)
     tr = buf.trace
     trace = Trace(tr.Q[b], tr.Qdot[b], tr.F[b], tr.lam[b])
     no_steps = 0 * params.substeps  # an int64, not the literal 0: one kernel compilation
-    status = transition(plant, ctrl, inputs, forces.samples[b], state.Q[b], state.Qdot[b],
-                        params.h, no_steps, trace, buf.work[b])
+    plant_b = model_row(plant, b)
+    status = transition(plant_b, ctrl, inputs, exo, state.Q[b], state.Qdot[b], params.h,
+                        no_steps, trace, buf.work[b])
     kernel.copy_into(tr.F[b, 1], tr.F[b, 0])  # reported as the end of a step
     for j in range(tr.lam.shape[2]):
         tr.lam[b, 1, j] = tr.lam[b, 0, j]
     for k in range(out.stat.shape[1]):
         out.stat[b, k] = 0.0
-    report(plant, params, shape, forces, b, state, out)
+    report(plant_b, params, shape, forces, b, state, out)
     state.status[b] = status

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import scenarios
+from sar_gym.conditions import Conditions, make_conditions
 from sar_gym.envs.batch import FORCE_COMPONENTS, SARBatch
 from sar_gym.envs.spec import ObsLayout, SARSpec
 from sar_gym.envs.step import StepParams
@@ -70,6 +71,7 @@ class EnvConfig:
     w_effort: float
     omega_max: float
     episode_seconds: float = EPISODE_SECONDS
+    conditions: Conditions = Conditions()
 
     @property
     def max_episode_steps(self) -> int:
@@ -80,7 +82,7 @@ class EnvConfig:
         """The compiled step's constants."""
         return StepParams(self.dt, self.dt / self.substeps, self.substeps, self.u_max,
                           self.omega_max, self.w_tracking, self.w_velocity, self.w_effort,
-                          bool(sampled_force))
+                          bool(sampled_force), self.conditions.feedforward_code)
 
     def spec(self) -> SARSpec:
         """The env spec of this task (:mod:`sar_gym.envs.spec`)."""
@@ -128,8 +130,16 @@ def make_config(
     reward_weights: tuple[float, float, float] = (1.0, 0.05, 0.01),
     omega_max: float = 50.0,
     episode_seconds: float = EPISODE_SECONDS,
+    mass_range: tuple[float, float] | None = None,
+    leader_feedforward: str = "exact",
+    obs_noise: float = 0.0,
+    action_delay: int = 0,
+    push_force: float = 0.0,
+    push_prob: float = 0.0,
+    u_max_scale: float = 1.0,
 ) -> EnvConfig:
-    """Validate the env kwargs and build the task's configuration (see SAREnv for each).
+    """Validate the env kwargs and build the task's configuration (see SAREnv for each, and
+    :mod:`sar_gym.conditions` for the last seven).
 
     Raises:
         ValueError: naming the parameter, what was expected and the bad value.
@@ -162,13 +172,19 @@ def make_config(
     if w.shape != (3,) or not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError("reward_weights must be 3 finite weights >= 0 (tracking, velocity, "
                          f"effort), got {reward_weights!r}")
+    conditions = make_conditions(
+        mass_range=mass_range, leader_feedforward=leader_feedforward, obs_noise=obs_noise,
+        action_delay=action_delay, push_force=push_force, push_prob=push_prob,
+        u_max_scale=u_max_scale)
     scenario = TASKS[task](**kwargs)
     if substeps is None:
         substeps = default_substeps(dt, int(scenario.system.tree.depth.max()))
     if u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
         u_max = 2.0 * scenario.kc * float(np.max(scenario.system.lengths))
+    if conditions.u_max_scale != 1.0:
+        u_max = u_max * conditions.u_max_scale
     return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
-                     float(w[2]), omega_max, episode_seconds)
+                     float(w[2]), omega_max, episode_seconds, conditions)
 
 
 def default_substeps(dt: float, depth: int) -> int:
@@ -230,5 +246,6 @@ def reset_episode(batch: SARBatch, b: int, config: EnvConfig, initial_state_mode
     """
     Q, Qdot = initial_state(config, initial_state_mode, rng)
     batch.set_leader_force(b, leader_force(config, leader_force_mode, rng))
+    batch.start_episode(b, rng)  # the conditions' draws (none by default), after the episode's
     force = leader_force_mode if callable(leader_force_mode) else None
     batch.place(b, Q, Qdot, 0.0, batch.force_samples(force, 0.0))

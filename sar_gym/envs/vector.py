@@ -343,6 +343,16 @@ class SARVectorEnv(VectorEnv):
         """A copy of every sub-env's (Q, Qdot, t), with a leading sub-env axis."""
         return self._core.state()
 
+    @property
+    def masses(self) -> NDArray[np.float64]:
+        """Every sub-env's true masses this episode, (num_envs, n) (see SAREnv.masses)."""
+        return self._core.batch.masses.copy()
+
+    @property
+    def nominal_masses(self) -> NDArray[np.float64]:
+        """The nominal masses m̄_i, (n,), which the force structure assumes."""
+        return np.array(self._core.config.scenario.system.masses)
+
     def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
                   indices: Sequence[int] | None = None) -> None:
         """Place sub-envs ``indices`` (all by default) at (Q, Q̇) at time t; see SAREnv. Every

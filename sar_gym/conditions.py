@@ -1,0 +1,139 @@
+"""Conditions under which the paper's controller's assumptions break, as env kwargs.
+
+Every face (``gym.make``, ``gym.make_vec``, :class:`~sar_gym.envs.SB3VecEnv`) takes them; all
+are off by default, and then the env is bitwise what it is without them.
+
+| kwarg | default | what changes |
+|---|---|---|
+| ``mass_range=(lo, hi)`` | None | the plant's masses m_i = m̄_i · U(lo, hi), drawn per episode; the force structure (and the analytic controller) keep the nominal m̄_i |
+| ``leader_feedforward`` | ``"exact"`` | the f̄_1 the followers feed forward: ``"exact"`` f_l(t), ``"none"`` 0, ``"delayed"`` f_l(t − dt) |
+| ``obs_noise=σ`` | 0 | N(0, σ²) on the measured observation fields (r_ej/ℓ_j, ṙ_ej/ℓ_j), then clipped to the bounds |
+| ``action_delay=k`` | 0 | the action chosen at step t is applied at step t + k (zeros before) |
+| ``push_force=P``, ``push_prob=p`` | 0, 0 | with probability p per step, one random follower is pushed with ‖f‖ = P N, in a random direction, for one control period |
+| ``u_max_scale=s`` | 1 | the actuators' limit: u_max × s (weak actuators) |
+
+In equations (eq. (proposed_controller) with the controller's nominal masses M̄):
+F = M̄(1 f̄_1ᵀ/m̄_1 + G + HᵀU) + e_1 (f_l − f̄_1)ᵀ + F_push, and the plant moves as
+M Q̈ = F − D Λ Q_e − M g e_d (Theorem 1 with the true M). With f̄_1 = f_l and M = M̄ this is
+the paper's law, under which Q̈_e = −L_eΛQ_e + U does not depend on f_l; with f̄_1 ≠ f_l each rod
+e_j = (v_k, v_i) below the leader feels (f_l − f̄_1)/m_1 through its root's acceleration.
+
+Draws come from a generator spawned from the env's own at each reset, after the episode's start
+and leader force are drawn, so a seed gives the same start under every condition (paired
+comparisons) and the same draws every time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+
+__all__ = ["CONDITIONS", "FEEDFORWARD", "SWEEPS", "SWEEP_UNITS", "Conditions",
+           "make_conditions"]
+
+FEEDFORWARD = ("exact", "none", "delayed")
+FF_EXACT, FF_NONE, FF_DELAYED = 0, 1, 2  # the compiled step's codes, in FEEDFORWARD's order
+
+# Named presets (kwargs dicts): each breaks one assumption, "all" breaks them together (the
+# robust agent's domain randomisation). Sizes: masses ±30%; σ = 0.05 is ~3° on a direction;
+# 2 periods = 40 ms at dt = 0.02 s; a 1 N push on a 0.1-0.2 kg follower is 5-10 m/s² for 20 ms,
+# about 5 per 10 s episode; half the actuator limit.
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "nominal": {},
+    "mass_30": {"mass_range": (0.7, 1.3)},
+    "no_feedforward": {"leader_feedforward": "none"},
+    "delayed_feedforward": {"leader_feedforward": "delayed"},
+    "noise": {"obs_noise": 0.05},
+    "delay": {"action_delay": 2},
+    "push": {"push_force": 1.0, "push_prob": 0.01},
+    "weak_actuators": {"u_max_scale": 0.5},
+    "all": {"mass_range": (0.7, 1.3), "leader_feedforward": "none", "obs_noise": 0.05,
+            "action_delay": 2, "push_force": 1.0, "push_prob": 0.01, "u_max_scale": 0.5},
+}
+
+# One-parameter sweeps for the robustness figure: (magnitude, kwargs), the nominal first.
+SWEEPS: dict[str, list[tuple[float, dict[str, Any]]]] = {
+    "mass": [(x, {"mass_range": (1.0 - x, 1.0 + x)} if x else {})
+             for x in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)],
+    "noise": [(s, {"obs_noise": s} if s else {}) for s in (0.0, 0.02, 0.05, 0.1, 0.2)],
+    "delay": [(float(k), {"action_delay": k} if k else {}) for k in (0, 1, 2, 3)],
+    "push": [(f, {"push_force": f, "push_prob": 0.01} if f else {})
+             for f in (0.0, 0.5, 1.0, 2.0, 4.0)],
+}
+SWEEP_UNITS = {"mass": "mass error ±x (fraction of nominal)",
+               "noise": "observation noise σ (normalised units)",
+               "delay": "action delay (control periods)",
+               "push": "push force (N), on 1% of steps"}
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """The validated condition kwargs of one env (see the module's table)."""
+
+    mass_range: tuple[float, float] | None = None
+    leader_feedforward: str = "exact"
+    obs_noise: float = 0.0
+    action_delay: int = 0
+    push_force: float = 0.0
+    push_prob: float = 0.0
+    u_max_scale: float = 1.0
+
+    @property
+    def feedforward_code(self) -> int:
+        return FEEDFORWARD.index(self.leader_feedforward)
+
+    @property
+    def drawn(self) -> bool:
+        """Whether anything is drawn per episode or step (the feed-forward and u_max are not)."""
+        return (self.mass_range is not None or self.obs_noise > 0 or self.action_delay > 0
+                or (self.push_force > 0 and self.push_prob > 0))
+
+
+def _number(name: str, value: Any, *, low: float = 0.0, high: float = np.inf,
+            open_low: bool = False) -> float:
+    ok = isinstance(value, Real) and not isinstance(value, bool)
+    x = float(value) if ok else np.nan
+    if not (np.isfinite(x) and (x > low if open_low else x >= low) and x <= high):
+        lo = f"> {low:g}" if open_low else f">= {low:g}"
+        hi = f" and <= {high:g}" if np.isfinite(high) else ""
+        raise ValueError(f"{name} must be a finite real number {lo}{hi}, got {value!r}")
+    return x
+
+
+def make_conditions(*, mass_range: Any = None, leader_feedforward: str = "exact",
+                    obs_noise: float = 0.0, action_delay: int = 0, push_force: float = 0.0,
+                    push_prob: float = 0.0, u_max_scale: float = 1.0) -> Conditions:
+    """Validate the condition kwargs.
+
+    Raises:
+        ValueError: naming the kwarg, what was expected and the bad value (lo > hi, a negative
+            or NaN value, a probability above 1, a non-integer delay, an unknown feed-forward).
+    """
+    rng = None
+    if mass_range is not None:
+        try:
+            pair = tuple(mass_range)
+        except TypeError:
+            pair = ()
+        if len(pair) != 2:
+            raise ValueError(f"mass_range must be a pair (lo, hi) of mass factors, got "
+                             f"{mass_range!r}")
+        lo = _number("mass_range's lo", pair[0], open_low=True)
+        hi = _number("mass_range's hi", pair[1], open_low=True)
+        if lo > hi:
+            raise ValueError(f"mass_range must have lo <= hi, got {mass_range!r}")
+        rng = (lo, hi)
+    if not isinstance(leader_feedforward, str) or leader_feedforward not in FEEDFORWARD:
+        raise ValueError(f"leader_feedforward must be one of {FEEDFORWARD}, got "
+                         f"{leader_feedforward!r}")
+    if (isinstance(action_delay, bool) or not isinstance(action_delay, Integral)
+            or action_delay < 0):
+        raise ValueError(f"action_delay must be an integer >= 0 (control periods), got "
+                         f"{action_delay!r}")
+    return Conditions(rng, leader_feedforward, _number("obs_noise", obs_noise), int(action_delay),
+                      _number("push_force (N)", push_force),
+                      _number("push_prob", push_prob, high=1.0),
+                      _number("u_max_scale", u_max_scale, open_low=True))
