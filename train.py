@@ -21,6 +21,7 @@ comparison use their own disjoint ranges (agents/seeds.py).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -43,6 +44,7 @@ from agents.policies import PPOPolicy, analytic_policies
 from agents.ppo import DEFAULT_CONFIG, load_config, make_model, make_vec_env
 from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
 from agents.tuning import tune_gains
+from agents.variants import LEARNED, variant_name, variant_setup
 
 
 @dataclass
@@ -58,6 +60,8 @@ class Args:
     eval_freq: int | None = None  # default: 10 evaluations per run
     progress_bar: bool = sys.stderr.isatty()
     gifs: bool = True
+    variant: str | None = None  # default: the config as it is (plain PPO, or its env_wrapper)
+    env_kwargs: dict | None = None  # task kwargs for training and the comparison
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -76,14 +80,30 @@ def parse_args(argv: list[str] | None = None) -> Args:
                    default=Args.progress_bar, help="show SB3's progress bar")
     p.add_argument("--gifs", action=argparse.BooleanOptionalAction, default=True,
                    help="render a GIF of each policy")
+    p.add_argument("--variant", choices=LEARNED, default=None,
+                   help="ppo: plain PPO; ppo_residual: the residual option; ppo_robust: plain PPO "
+                        "trained under the 'all' conditions (default: the config as it is)")
+    p.add_argument("--env-kwargs", default=None,
+                   help='env kwargs as JSON, e.g. \'{"n_links": 20}\' (training and comparison)')
     a = p.parse_args(argv)
+    env_kwargs = None
+    if a.env_kwargs is not None:
+        try:
+            env_kwargs = json.loads(a.env_kwargs)
+        except json.JSONDecodeError as e:
+            p.error(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}: {e}")
+        if not isinstance(env_kwargs, dict):
+            p.error(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}")
     return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
-                a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs)
+                a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs)
 
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
-    cfg = load_config(args.env, args.config)
+    cfg, train_kwargs = variant_setup(load_config(args.env, args.config), args.variant,
+                                      args.env_kwargs)
+    variant = args.variant or variant_name(cfg)
+    eval_kwargs = dict(args.env_kwargs or {})  # every variant is compared on the nominal task
     total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
     n_envs = cfg.n_envs if args.n_envs is None else args.n_envs
     for name, value in (("--total-timesteps", total), ("--n-envs", n_envs)):
@@ -93,21 +113,22 @@ def main(argv: list[str] | None = None) -> dict:
     out = args.out or Path("runs") / f"{args.env.split('/')[-1]}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # small MLPs: threads cost more than they give on 2 cores
-    print(f"== {args.env}: PPO for {total} steps on {n_envs} envs, seed {args.seed} -> {out}")
+    print(f"== {args.env}: {variant} for {total} steps on {n_envs} envs, seed {args.seed} -> {out}")
 
     # -- 1. the analytic controllers: the paper's gains, and gains tuned for this reward
     t0 = time.perf_counter()
-    tuned = tune_gains(args.env)
+    tuned = tune_gains(args.env, eval_kwargs)
     print(f"tuned gains: k_c = {tuned['kc']:g}, k_v = {tuned['kv']:g} "
           f"(mean return {tuned['mean_return']:.2f}; {time.perf_counter() - t0:.1f} s)")
 
     # -- 2. PPO on the native batched env
     set_random_seed(args.seed)
-    venv = make_vec_env(cfg, n_envs, args.seed)
+    venv = make_vec_env(cfg, n_envs, args.seed, train_kwargs)
     model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
     eval_freq = args.eval_freq or max(total // 10, n_envs)
     compare_cb = CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
-                                 eval_freq=eval_freq, residual=cfg.residual, verbose=1)
+                                 eval_freq=eval_freq, residual=cfg.residual, verbose=1,
+                                 env_kwargs=eval_kwargs)
     checkpoints = CheckpointCallback(save_freq=max(eval_freq // n_envs, 1),
                                      save_path=str(out / "checkpoints"), name_prefix="ppo",
                                      save_vecnormalize=True)
@@ -120,14 +141,16 @@ def main(argv: list[str] | None = None) -> dict:
     model.save(out / MODEL_FILE)
     if isinstance(venv, VecNormalize):
         venv.save(str(out / VECNORMALIZE_FILE))
-    write_meta(out, args.env, cfg.residual, tuned, cfg.raw, args.seed)
+    write_meta(out, args.env, cfg.residual, tuned, cfg.raw, args.seed, variant=variant,
+               env_kwargs=eval_kwargs, train_env_kwargs=train_kwargs)
 
     # -- 4. the fair comparison on held-out episodes of the raw env (agents/comparison.py)
-    policies = {"ppo": PPOPolicy.load(out, args.env, device=args.device),
-                **analytic_policies(make_eval_env(args.env, 1), tuned)}
+    policies = {"ppo": PPOPolicy.load(out, args.env, device=args.device, env_kwargs=eval_kwargs),
+                **analytic_policies(make_eval_env(args.env, 1, eval_kwargs), tuned)}
     meta = {
         "tuned_gains": tuned,
-        "training": {"total_timesteps": total, "n_envs": n_envs, "seed": args.seed,
+        "training": {"variant": variant, "env_kwargs": train_kwargs,
+                     "total_timesteps": total, "n_envs": n_envs, "seed": args.seed,
                      "wall_time_s": round(train_seconds, 1),
                      "residual_scale": cfg.residual.scale if cfg.residual else None,
                      "config": portable_path(args.config, out)},
@@ -136,7 +159,7 @@ def main(argv: list[str] | None = None) -> dict:
         "learning_curve": compare_cb.to_dict(),
     }
     summary = run_comparison(args.env, policies, out, episodes=args.eval_episodes,
-                             seed=EVAL_SEED, meta=meta, gifs=args.gifs)
+                             seed=EVAL_SEED, meta=meta, gifs=args.gifs, env_kwargs=eval_kwargs)
     report.learning_curve(compare_cb.points,
                           {k: v["rms_edge_error"] for k, v in compare_cb.baselines.items()},
                           out / "learning_curve.png")

@@ -85,12 +85,16 @@ def find_run(path: str | Path) -> SavedRun:
 
 
 def write_meta(folder: Path, env_id: str, residual: ResidualSettings | None,
-               tuned_gains: dict[str, Any] | None, config: dict[str, Any], seed: int) -> Path:
-    """``policy.json``: what evaluating the run's model needs besides the model itself."""
+               tuned_gains: dict[str, Any] | None, config: dict[str, Any], seed: int,
+               variant: str | None = None, env_kwargs: dict[str, Any] | None = None,
+               train_env_kwargs: dict[str, Any] | None = None) -> Path:
+    """``policy.json``: what evaluating the run's model needs besides the model itself, and
+    what it was trained as (``variant``, the task's ``env_kwargs``, the training env's)."""
     residual_keys = (residual.to_meta() if residual is not None else
                      {"residual_scale": None, "residual_gains": {}, "residual_gate": None})
     meta = {"env_id": env_id, **residual_keys, "tuned_gains": tuned_gains, "config": config,
-            "seed": seed}
+            "seed": seed, "variant": variant, "env_kwargs": env_kwargs or {},
+            "train_env_kwargs": train_env_kwargs or {}}
     path = Path(folder) / META_FILE
     path.write_text(json.dumps(meta, indent=2))
     return path

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -24,15 +25,18 @@ class CompareCallback(BaseCallback):
     Args:
         analytic: name -> gains (``{}`` for the paper's, ``{"kc": .., "kv": ..}`` otherwise).
         residual: the residual settings PPO trains with (None: plain PPO).
+        env_kwargs: the task's kwargs (the nominal task: no conditions of a robust run).
+
+    Each point has ``timesteps``, ``wall_time_s`` (since training started) and the metrics.
     """
 
     def __init__(self, env_id: str, analytic: dict[str, dict[str, Any]], eval_freq: int,
                  episodes: int = 10, residual: ResidualSettings | None = None,
-                 verbose: int = 0) -> None:
+                 verbose: int = 0, env_kwargs: dict[str, Any] | None = None) -> None:
         super().__init__(verbose)
         self.env_id = env_id
         self.eval_freq = int(eval_freq)
-        self.env = make_eval_env(env_id, episodes)
+        self.env = make_eval_env(env_id, episodes, env_kwargs)
         self.residual = Residual(self.env, residual) if residual is not None else None
         self.baselines: dict[str, dict[str, float]] = {}
         for name, gains in analytic.items():
@@ -41,6 +45,7 @@ class CompareCallback(BaseCallback):
             self.baselines[name] = {k: float(np.mean(v)) for k, v in m.items()}
         self.points: list[dict[str, float]] = []
         self._last = 0
+        self._t0 = time.perf_counter()
 
     def _policy(self) -> PPOPolicy:
         venv = self.model.get_env()
@@ -50,6 +55,7 @@ class CompareCallback(BaseCallback):
     def evaluate_now(self) -> dict[str, float]:
         m = run_episodes(self.env, self._policy(), VALIDATION_SEED).metrics
         point = {"timesteps": float(self.num_timesteps),
+                 "wall_time_s": round(time.perf_counter() - self._t0, 2),
                  **{k: float(np.mean(v)) for k, v in m.items()}}
         self.points.append(point)
         for key in ("return", "rms_edge_error", "success"):
@@ -63,6 +69,7 @@ class CompareCallback(BaseCallback):
         return point
 
     def _on_training_start(self) -> None:
+        self._t0 = time.perf_counter()  # wall time since training started, evaluations included
         self.evaluate_now()
 
     def _on_step(self) -> bool:

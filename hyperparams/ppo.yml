@@ -1,16 +1,14 @@
 # PPO hyperparameters for sar_gym, in rl-zoo3's format (one entry per registered id).
 #   python train.py --env sar_gym/TwoLink-v0
 #   python -m rl_zoo3.train --algo ppo --env sar_gym/TwoLink-v0 --gym-packages sar_gym -conf hyperparams/ppo.yml
-# env_wrapper: the residual option (action = the paper's controller, paper gains, + scale * a learned
-# correction); remove it to train plain PPO from scratch.
+# Plain PPO (the `ppo` variant). `train.py --variant ppo_residual` adds the residual option (action =
+# the paper's controller + a learned correction, agents/residual.py); `--variant ppo_robust` trains
+# under the `all` conditions (sar_gym/conditions.py).
 sar_gym/TwoLink-v0: &defaults
   n_envs: 16
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
   normalize: "{'norm_obs': True, 'norm_reward': True}"
-  env_wrapper:
-    - agents.residual.ResidualActionWrapper:
-        scale: 1.0
   n_steps: 128
   batch_size: 256
   gae_lambda: 0.95

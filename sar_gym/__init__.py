@@ -7,12 +7,16 @@ The core is pure and array-in/array-out: :class:`Tree` (Section II) -> :class:`S
 (:mod:`sar_gym.kernel`). :func:`simulate` runs a :mod:`sar_gym.scenarios` task.
 """
 
-from sar_gym import baselines, control, scenarios, trajectories
-from sar_gym.dynamics import SARSystem
-from sar_gym.envs import SAREnv, SARVectorEnv, register_envs
-from sar_gym.graph import Tree
-from sar_gym.scenarios import Scenario
-from sar_gym.simulate import SimulationError, Trajectory, simulate
+from sar_gym import _cache
+
+_cache.configure()  # before any jitted module is imported
+
+from sar_gym import baselines, control, scenarios, trajectories  # noqa: E402
+from sar_gym.dynamics import SARSystem  # noqa: E402
+from sar_gym.envs import SAREnv, SARVectorEnv, register_envs  # noqa: E402
+from sar_gym.graph import Tree  # noqa: E402
+from sar_gym.scenarios import Scenario  # noqa: E402
+from sar_gym.simulate import SimulationError, Trajectory, simulate  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -5,12 +5,16 @@ are off by default, and then the env is bitwise what it is without them.
 
 | kwarg | default | what changes |
 |---|---|---|
-| ``mass_range=(lo, hi)`` | None | the plant's masses m_i = m̄_i · U(lo, hi), drawn per episode; the force structure (and the analytic controller) keep the nominal m̄_i |
-| ``leader_feedforward`` | ``"exact"`` | the f̄_1 the followers feed forward: ``"exact"`` f_l(t), ``"none"`` 0, ``"delayed"`` f_l(t − dt) |
-| ``obs_noise=σ`` | 0 | N(0, σ²) on the measured observation fields (r_ej/ℓ_j, ṙ_ej/ℓ_j), then clipped to the bounds |
+| ``mass_range=(lo, hi)`` | None | plant masses m_i = m̄_i · U(lo, hi) per episode (1) |
+| ``leader_feedforward`` | ``"exact"`` | f̄_1 = f_l(t), 0 or f_l(t − dt): exact, none, delayed |
+| ``obs_noise=σ`` | 0 | N(0, σ²) on the measured observation fields (2) |
 | ``action_delay=k`` | 0 | the action chosen at step t is applied at step t + k (zeros before) |
-| ``push_force=P``, ``push_prob=p`` | 0, 0 | with probability p per step, one random follower is pushed with ‖f‖ = P N, in a random direction, for one control period |
+| ``push_force=P``, ``push_prob=p`` | 0, 0 | a push of P N on a random follower (3) |
 | ``u_max_scale=s`` | 1 | the actuators' limit: u_max × s (weak actuators) |
+
+(1) The force structure, and the analytic controller, keep the nominal masses m̄_i.
+(2) r_ej/ℓ_j and ṙ_ej/ℓ_j, then clipped to the bounds; the desired fields are exact.
+(3) With probability p per step, in a random direction, for one control period.
 
 In equations (eq. (proposed_controller) with the controller's nominal masses M̄):
 F = M̄(1 f̄_1ᵀ/m̄_1 + G + HᵀU) + e_1 (f_l − f̄_1)ᵀ + F_push, and the plant moves as
@@ -38,35 +42,36 @@ FEEDFORWARD = ("exact", "none", "delayed")
 FF_EXACT, FF_NONE, FF_DELAYED = 0, 1, 2  # the compiled step's codes, in FEEDFORWARD's order
 
 # Named presets (kwargs dicts): each breaks one assumption, "all" breaks them together (the
-# robust agent's domain randomisation). Sizes: masses ±30%; σ = 0.05 is ~3° on a direction;
-# 2 periods = 40 ms at dt = 0.02 s; a 1 N push on a 0.1-0.2 kg follower is 5-10 m/s² for 20 ms,
-# about 5 per 10 s episode; half the actuator limit.
+# robust agent's domain randomisation). Sizes, chosen so that the tuned analytic law loses
+# 5-30% of its RMS error under each on TwoLink or FiveLink: masses ±30%; σ = 0.1 (~6° on a
+# direction); 3 periods (60 ms at dt = 0.02 s); a 2 N push on a 0.1-0.2 kg follower, 10-20 m/s²
+# for 20 ms, on 5% of steps (~25 per 10 s episode); half the actuator limit.
 CONDITIONS: dict[str, dict[str, Any]] = {
     "nominal": {},
     "mass_30": {"mass_range": (0.7, 1.3)},
     "no_feedforward": {"leader_feedforward": "none"},
     "delayed_feedforward": {"leader_feedforward": "delayed"},
-    "noise": {"obs_noise": 0.05},
-    "delay": {"action_delay": 2},
-    "push": {"push_force": 1.0, "push_prob": 0.01},
+    "noise": {"obs_noise": 0.1},
+    "delay": {"action_delay": 3},
+    "push": {"push_force": 2.0, "push_prob": 0.05},
     "weak_actuators": {"u_max_scale": 0.5},
-    "all": {"mass_range": (0.7, 1.3), "leader_feedforward": "none", "obs_noise": 0.05,
-            "action_delay": 2, "push_force": 1.0, "push_prob": 0.01, "u_max_scale": 0.5},
+    "all": {"mass_range": (0.7, 1.3), "leader_feedforward": "none", "obs_noise": 0.1,
+            "action_delay": 3, "push_force": 2.0, "push_prob": 0.05, "u_max_scale": 0.5},
 }
 
 # One-parameter sweeps for the robustness figure: (magnitude, kwargs), the nominal first.
 SWEEPS: dict[str, list[tuple[float, dict[str, Any]]]] = {
     "mass": [(x, {"mass_range": (1.0 - x, 1.0 + x)} if x else {})
              for x in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)],
-    "noise": [(s, {"obs_noise": s} if s else {}) for s in (0.0, 0.02, 0.05, 0.1, 0.2)],
+    "noise": [(s, {"obs_noise": s} if s else {}) for s in (0.0, 0.05, 0.1, 0.2, 0.3)],
     "delay": [(float(k), {"action_delay": k} if k else {}) for k in (0, 1, 2, 3)],
-    "push": [(f, {"push_force": f, "push_prob": 0.01} if f else {})
-             for f in (0.0, 0.5, 1.0, 2.0, 4.0)],
+    "push": [(f, {"push_force": f, "push_prob": 0.05} if f else {})
+             for f in (0.0, 1.0, 2.0, 4.0, 8.0)],
 }
 SWEEP_UNITS = {"mass": "mass error ±x (fraction of nominal)",
                "noise": "observation noise σ (normalised units)",
                "delay": "action delay (control periods)",
-               "push": "push force (N), on 1% of steps"}
+               "push": "push force (N), on 5% of steps"}
 
 
 @dataclass(frozen=True)

@@ -505,7 +505,8 @@ def recursive_forces_one(model, U, f_l, f_ff, F):
     input. Equals the matrix form F = M(1 f_l^T / m_1 + G + H^T U), eq. (proposed_controller).
     ``model`` is the controller's: its masses and gravity are the ones compensated.
     ``f_ff`` is the f̄_1 the followers are told (``f_l`` itself for the paper's law): the leader
-    applies f_l, the followers feed forward f_ff, F = M(1 f_ffᵀ/m_1 + G + HᵀU) + e_1 (f_l − f_ff)ᵀ.
+    applies f_l, the followers feed forward f_ff:
+    F = M(1 f_ffᵀ/m_1 + G + HᵀU) + e_1 (f_l − f_ff)ᵀ.
     """
     n, d = F.shape
     parents, order, m, inv_m = model.parents, model.order, model.m, model.inv_m
@@ -605,8 +606,8 @@ def integrate_one(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, record_every, t
     unless the controller's model is wrong). Exogenous inputs are sampled at the RK4 stage times:
     index 2k is t_k, 2k+1 is t_k + h/2, so the :class:`~sar_gym.model.Exogenous` record ``exo``
     holds f_l and f_ff of shape (2 n_steps + 1, d) and, for the LAW, ``inputs.Rd``
-    (2 n_steps + 1, n-1, d); its pushes act throughout. The force law is evaluated at every stage, as the
-    paper's continuous-time law. Every ``record_every`` steps (and at the end) the state, F and λ
+    (2 n_steps + 1, n-1, d); its pushes act throughout. The force law is evaluated at every
+    stage, as the paper's continuous-time law. Every ``record_every`` steps (and at the end) the state, F and λ
     are written to the next row of the :class:`~sar_gym.model.Trace`. On failure the state is left
     at the last good step and the status code is returned. ``work``: :func:`workspace_size` floats.
     """

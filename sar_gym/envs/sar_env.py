@@ -135,10 +135,10 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `omega_max` | 50.0 | angular-speed limit, rad/s (at most 1e6) |
     | `episode_seconds` | 10.0 | episode length, s (`max_episode_steps` = its round(·/dt)) |
     | `mass_range` | None | (lo, hi): true masses m_i = m̄_i · U(lo, hi) per episode |
-    | `leader_feedforward` | `"exact"` | the f̄_1 followers are told: `"exact"`, `"none"`, `"delayed"` |
+    | `leader_feedforward` | `"exact"` | the f̄_1 followers use: `"exact"`, `"none"`, `"delayed"` |
     | `obs_noise` | 0.0 | std of Gaussian noise on r_ej/ℓ_j and ṙ_ej/ℓ_j |
     | `action_delay` | 0 | control periods between choosing an action and applying it |
-    | `push_force`, `push_prob` | 0.0, 0.0 | a push of `push_force` N on a random follower, per step with `push_prob` |
+    | `push_force`, `push_prob` | 0.0, 0.0 | push a random follower, N, with probability per step |
     | `u_max_scale` | 1.0 | the actuators' limit: u_max × `u_max_scale` |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |

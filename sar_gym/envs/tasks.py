@@ -8,7 +8,7 @@ vector env seeded s is the single env seeded s + i.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from numbers import Integral, Real
 from typing import Any
 
@@ -71,7 +71,7 @@ class EnvConfig:
     w_effort: float
     omega_max: float
     episode_seconds: float = EPISODE_SECONDS
-    conditions: Conditions = Conditions()
+    conditions: Conditions = field(default_factory=Conditions)
 
     @property
     def max_episode_steps(self) -> int:
