@@ -62,6 +62,7 @@ class Args:
     gifs: bool = True
     variant: str | None = None  # default: the config as it is (plain PPO, or its env_wrapper)
     env_kwargs: dict | None = None  # task kwargs for training and the comparison
+    tuned_gains: dict | None = None  # default: searched afresh (agents/tuning.py)
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -85,17 +86,33 @@ def parse_args(argv: list[str] | None = None) -> Args:
                         "trained under the 'all' conditions (default: the config as it is)")
     p.add_argument("--env-kwargs", default=None,
                    help='env kwargs as JSON, e.g. \'{"n_links": 20}\' (training and comparison)')
+    p.add_argument("--tuned-gains", default=None,
+                   help="baseline_tuned's gains as JSON, e.g. '{\"kc\": 160, \"kv\": 40}' (a "
+                        "study tunes once for all its trials); default: searched afresh")
     a = p.parse_args(argv)
-    env_kwargs = None
-    if a.env_kwargs is not None:
-        try:
-            env_kwargs = json.loads(a.env_kwargs)
-        except json.JSONDecodeError as e:
-            p.error(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}: {e}")
-        if not isinstance(env_kwargs, dict):
-            p.error(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}")
+    env_kwargs, tuned = (_json_object(p, flag, text) for flag, text in
+                         (("--env-kwargs", a.env_kwargs), ("--tuned-gains", a.tuned_gains)))
+    if tuned is not None:
+        for key in ("kc", "kv"):
+            value = tuned.get(key)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+                p.error(f"--tuned-gains needs positive numbers kc and kv, got {a.tuned_gains!r}")
     return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
-                a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs)
+                a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs,
+                tuned)
+
+
+def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -> dict | None:
+    """``text`` parsed as a JSON object, None for None; a parser error otherwise."""
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        parser.error(f"{flag} must be a JSON object, got {text!r}: {e}")
+    if not isinstance(value, dict):
+        parser.error(f"{flag} must be a JSON object, got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -117,9 +134,13 @@ def main(argv: list[str] | None = None) -> dict:
 
     # -- 1. the analytic controllers: the paper's gains, and gains tuned for this reward
     t0 = time.perf_counter()
-    tuned = tune_gains(args.env, eval_kwargs)
-    print(f"tuned gains: k_c = {tuned['kc']:g}, k_v = {tuned['kv']:g} "
-          f"(mean return {tuned['mean_return']:.2f}; {time.perf_counter() - t0:.1f} s)")
+    if args.tuned_gains is not None:
+        tuned = {"env_id": args.env, **args.tuned_gains}
+        print(f"tuned gains given: k_c = {tuned['kc']:g}, k_v = {tuned['kv']:g}")
+    else:
+        tuned = tune_gains(args.env, eval_kwargs)
+        print(f"tuned gains: k_c = {tuned['kc']:g}, k_v = {tuned['kv']:g} "
+              f"(mean return {tuned['mean_return']:.2f}; {time.perf_counter() - t0:.1f} s)")
 
     # -- 2. PPO on the native batched env
     set_random_seed(args.seed)

@@ -6,6 +6,7 @@
 | :mod:`agents.kwargs_parser` | rl-zoo3's ``policy_kwargs`` string, parsed without ``eval`` |
 | :mod:`agents.ppo` | hyperparameters (rl-zoo3 format), vectorised training envs, the PPO factory |
 | :mod:`agents.residual` | the residual option (:class:`ResidualSettings`): baseline + correction |
+| :mod:`agents.variants` | ppo, ppo_residual, ppo_robust: what train.py ``--variant`` trains |
 | :mod:`agents.artifacts` | a run's files (model.zip, vecnormalize.pkl, policy.json), checked |
 | :mod:`agents.policies` | one ``predict(raw_obs)`` for PPO, residual PPO and the baselines |
 | :mod:`agents.episodes` | episodes of one policy on the raw env and their metrics |
@@ -14,4 +15,6 @@
 | :mod:`agents.comparison` | the fair comparison on held-out seeds (train.py and evaluate) |
 | :mod:`agents.evaluate` | its CLI for a saved run (``python -m agents.evaluate``) |
 | :mod:`agents.report` | report.json / report.md, bootstrap CIs, plots and GIFs |
+| :mod:`agents.robustness` | error against each condition's magnitude (the robustness figure) |
+| :mod:`agents.study` | the multi-seed study (``python -m agents.study``), aggregated with rliable |
 """

@@ -1,15 +1,23 @@
-"""The fair comparison, shared by ``train.py`` and ``python -m agents.evaluate``.
+"""The fair comparison, shared by ``train.py``, ``python -m agents.evaluate`` and the study.
 
 Every policy runs the same held-out episodes of the raw env (seeded ``EVAL_SEED + i`` by default,
-:mod:`agents.seeds`); the per-episode metrics (:mod:`agents.episodes`) are summarised as a mean
-over episodes with a 95% bootstrap CI, plus ``worst_half_rms``: the mean RMS of the worst half of
-the episodes (safe-control-gym's CVaR-style figure). :func:`run_comparison` then writes
-``report.json`` (one key per policy, plus ``meta``), ``report.md``, ``tracking.png`` and a GIF
-per policy into one folder.
+:mod:`agents.seeds`); the per-episode metrics (:mod:`agents.episodes`: ``effort`` is the mean
+‖u_j‖ the policy chose, m/s²; ``success`` is every rod's RMS edge error over the last second
+below 5% of its length) are summarised as a mean over episodes with a 95% bootstrap CI, plus
+``worst_half_rms``: the mean RMS of the worst half of the episodes (safe-control-gym's CVaR-style
+figure). :func:`run_comparison` then writes ``report.json`` (one key per policy, plus ``meta``),
+``report.md``, ``tracking.png`` and a GIF per policy into one folder.
+
+**Under conditions** (:mod:`sar_gym.conditions`): :func:`compare_conditions` runs the same
+comparison once per preset, on the same episode seeds, with env kwargs = the user's kwargs
+updated by the preset's (a preset's own keys win), and :func:`run_conditions_report` writes one
+table per preset (:mod:`agents.robustness` adds the sweeps' figure).
 """
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -29,19 +37,112 @@ def compare(env_id: str, policies: dict[str, Any], episodes: int = 50, seed: int
 
 def run_comparison(env_id: str, policies: dict[str, Any], out: Path, *, episodes: int = 50,
                    seed: int = EVAL_SEED, meta: dict[str, Any] | None = None,
-                   plots: bool = True, gifs: bool = True) -> dict[str, Any]:
+                   plots: bool = True, gifs: bool = True,
+                   env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
     """:func:`compare`, then report.json / report.md (``meta`` added to the comparison's own),
     the tracking plot and the GIFs in ``out``; prints the table and returns the summary."""
-    summary, runs = compare(env_id, policies, episodes, seed)
+    summary, runs = compare(env_id, policies, episodes, seed, env_kwargs)
     meta = {"env_id": env_id, "episodes": episodes, "seed": seed,
             "success_fraction": SUCCESS_FRACTION, **(meta or {})}
+    if env_kwargs:
+        meta.setdefault("env_kwargs", env_kwargs)
     report.write(out, summary, meta)
     if plots:
-        lengths = make_eval_env(env_id, 1).sar_spec.lengths
+        lengths = make_eval_env(env_id, 1, env_kwargs).sar_spec.lengths
         report.tracking_plot(runs, lengths, out / "tracking.png")
     if gifs:
         for name, pol in policies.items():
-            report.gif(env_id, pol, out / f"{name}.gif", seed=seed)
+            report.gif(env_id, pol, out / f"{name}.gif", seed=seed, env_kwargs=env_kwargs)
     print(report.markdown_table(summary))
     print(f"\nreport written to {out}/report.json and {out}/report.md")
     return summary
+
+
+# -- conditions ----------------------------------------------------------------------------------
+
+
+def presets() -> dict[str, dict[str, Any]]:
+    """The named condition presets of :data:`sar_gym.conditions.CONDITIONS`."""
+    from sar_gym.conditions import CONDITIONS
+
+    return dict(CONDITIONS)
+
+
+def parse_conditions(text: str) -> dict[str, dict[str, Any]]:
+    """``"all"`` (every preset, the one named ``all`` included) or a comma list of preset names,
+    as {name: kwargs} in the order given. ValueError naming the unknown ones and listing all."""
+    known = presets()
+    names = [n.strip() for n in str(text).split(",") if n.strip()]
+    if names == ["all"]:
+        return known
+    unknown = [n for n in names if n not in known]
+    if not names or unknown:
+        what = f"unknown condition(s) {', '.join(map(repr, unknown))}" if unknown else \
+            "no condition given"
+        raise ValueError(f"{what}; expected 'all' or a comma list of {', '.join(known)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"a condition is named twice in {text!r}")
+    return {n: known[n] for n in names}
+
+
+def parse_env_kwargs(text: str | None) -> dict[str, Any]:
+    """A JSON object of env kwargs (``'{"n_links": 20}'``); ValueError on bad JSON or another
+    type. None or empty: ``{}``."""
+    if text is None or not str(text).strip():
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--env-kwargs is not valid JSON ({e.msg} at character {e.pos}): "
+                         f"{text!r}") from e
+    if not isinstance(value, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object like '{{\"n_links\": 20}}', got "
+                         f"{type(value).__name__} {text!r}")
+    return value
+
+
+def condition_kwargs(env_kwargs: Mapping[str, Any] | None,
+                     preset: Mapping[str, Any]) -> dict[str, Any]:
+    """The env kwargs of one preset: the user's, updated by the preset's own."""
+    return {**(env_kwargs or {}), **preset}
+
+
+def compare_conditions(env_id: str, policies: dict[str, Any],
+                       conditions: Mapping[str, Mapping[str, Any]], episodes: int = 50,
+                       seed: int = EVAL_SEED, env_kwargs: dict[str, Any] | None = None
+                       ) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Episodes]]]:
+    """:func:`compare` under each preset (name -> kwargs), on the same episode seeds
+    ``seed + i``; returns (summary[preset][policy], episodes[preset][policy])."""
+    summaries: dict[str, dict[str, Any]] = {}
+    runs: dict[str, dict[str, Episodes]] = {}
+    for name, kwargs in conditions.items():
+        summaries[name], runs[name] = compare(env_id, policies, episodes, seed,
+                                              condition_kwargs(env_kwargs, kwargs))
+    return summaries, runs
+
+
+def per_episode(runs: Mapping[str, Mapping[str, Episodes]]) -> dict[str, dict[str, Any]]:
+    """The per-episode metrics of :func:`compare_conditions` as lists (for JSON)."""
+    return {c: {p: {m: [float(x) for x in v] for m, v in run.metrics.items()}
+                for p, run in by_policy.items()} for c, by_policy in runs.items()}
+
+
+def run_conditions_report(env_id: str, policies: dict[str, Any],
+                          conditions: Mapping[str, Mapping[str, Any]], out: Path, *,
+                          episodes: int = 50, seed: int = EVAL_SEED,
+                          env_kwargs: dict[str, Any] | None = None,
+                          meta: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+    """:func:`compare_conditions`, then ``report.json`` (``conditions``: summary per preset and
+    policy; ``episodes``: the per-episode metrics; ``meta``) and ``report.md`` (a table per
+    preset); prints the tables and returns the summaries."""
+    out = Path(out)
+    summaries, runs = compare_conditions(env_id, policies, conditions, episodes, seed,
+                                         env_kwargs)
+    meta = {"env_id": env_id, "episodes": episodes, "seed": seed,
+            "success_fraction": SUCCESS_FRACTION, "env_kwargs": env_kwargs or {},
+            "conditions": {k: dict(v) for k, v in conditions.items()}, **(meta or {})}
+    report.write_conditions(out, summaries, per_episode(runs), meta)
+    for name, summary in summaries.items():
+        print(f"\n## {name}\n\n{report.markdown_table(summary)}")
+    print(f"\nreport written to {out}/report.json and {out}/report.md")
+    return summaries

@@ -7,9 +7,19 @@ One episode per sub-env of a batched vector env, sub-env i seeded ``seed + i``. 
 | ``return`` | sum of rewards |
 | ``rms_edge_error`` | sqrt(mean over samples, t = 0 .. T, and rods of ‖r_ej − r_ej,d‖²), m |
 | ``final_edge_error`` | sqrt(mean over rods of ‖r_ej − r_ej,d‖²) at the last step, m |
-| ``effort`` | mean over steps and followers of ‖f_i‖, N (gravity compensation included) |
+| ``effort`` | mean over steps and rods j of ‖u_j‖, the edge input the policy chose, m/s² |
 | ``peak_lambda`` | max over steps and rods of |λ_j|, N/m (the rod forces are λ_j ℓ_j) |
-| ``success`` | every rod within SUCCESS_FRACTION · ℓ_j of its target at the last step |
+| ``success`` | 1: full length, and every rod's last-second RMS error < SUCCESS_FRACTION·ℓ_j |
+
+``effort`` is read from the action, not from the applied forces (which include the leader's
+feed-forward and gravity compensation): with a = clip(action, −1, 1) and u_max the env's
+edge-input scale (``sar_spec.u_max``), ‖u_j‖ = u_max |a_j| for tangential actions and
+‖P_j u_max a_j‖ for projected ones, P_j = I − r̂_j r̂_jᵀ with r̂_j the rod's direction in the
+observation the policy acted on. An action delay does not change it (it is what was chosen).
+
+``success``'s "last second" is the last round(1 / dt) samples of the episode (50 at
+dt = 0.02 s): a rod that merely crosses its target at the final step does not count, and one that
+holds it within 5% of its length through the last second does.
 """
 
 from __future__ import annotations
@@ -23,8 +33,10 @@ from numpy.typing import NDArray
 
 import sar_gym  # noqa: F401  (registers the envs)
 from sar_gym.envs import SARVectorEnv
+from sar_gym.envs.spec import SARSpec
 
 SUCCESS_FRACTION = 0.05
+SUCCESS_SECONDS = 1.0
 METRICS = ("return", "rms_edge_error", "final_edge_error", "effort", "peak_lambda", "success")
 
 
@@ -45,6 +57,26 @@ def make_eval_env(env_id: str, episodes: int, env_kwargs: dict[str, Any] | None 
     return env.unwrapped
 
 
+def action_effort(spec: SARSpec, obs: NDArray, actions: NDArray) -> NDArray[np.float64]:
+    """Mean over rods of ‖u_j‖ (m/s²) for a batch of actions (B, action size) chosen on the
+    observations ``obs`` (B, obs size); see the module docstring."""
+    B = np.shape(obs)[0]
+    a = np.clip(np.asarray(actions, dtype=float).reshape(B, spec.n_edges, -1), -1.0, 1.0)
+    w = spec.u_max * a
+    if spec.action_mode == "tangential":
+        return np.abs(w[..., 0]).mean(axis=1)
+    r = np.asarray(spec.obs.field(np.asarray(obs, dtype=float), "direction"))  # (B, n-1, d)
+    norm = np.linalg.norm(r, axis=-1, keepdims=True)
+    r = np.divide(r, norm, out=np.zeros_like(r), where=norm > 0)
+    u = w - np.sum(w * r, axis=-1, keepdims=True) * r
+    return np.linalg.norm(u, axis=-1).mean(axis=1)
+
+
+def success_window(spec: SARSpec) -> int:
+    """The samples of the success window: round(SUCCESS_SECONDS / dt), at most the episode's."""
+    return max(1, min(round(SUCCESS_SECONDS / spec.dt), spec.max_episode_steps + 1))
+
+
 def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
     """Run one episode per sub-env of ``env`` (seeded seed + i) under ``policy``."""
     spec = env.unwrapped.sar_spec
@@ -58,7 +90,9 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
     effort, steps = np.zeros(B), np.zeros(B)
     peak = np.zeros(B)
     final = np.sqrt(sq.mean(axis=1))
-    success = np.all(info["edge_error"] < SUCCESS_FRACTION * ell, axis=1)
+    K = success_window(spec)
+    window = np.zeros((K, B, spec.n_edges))  # a ring of the last K per-rod squared errors
+    window[0] = sq
     trace: dict[str, list] = {"t": [], "Qe": [], "Qe_desired": []}
 
     def record(obs: NDArray, t: float) -> None:
@@ -67,25 +101,28 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
         trace["Qe_desired"].append(spec.obs.field(obs, "desired_direction") * ell[:, None])
 
     record(obs[0], info["t"][0])
-    for _ in range(spec.max_episode_steps):
+    for k in range(1, spec.max_episode_steps + 1):
         actions, _ = policy.predict(obs, deterministic=True)
+        chosen = action_effort(spec, obs, actions)
         obs, reward, terminated, truncated, info = env.step(actions)
         live = alive.copy()
         ret[live] += reward[live]
         err = info["edge_error"]
         sq_sum[live] += (err[live] ** 2).mean(axis=1)
         samples[live] += 1
-        effort[live] += np.linalg.norm(info["forces"][live, 1:], axis=-1).mean(axis=1)
+        effort[live] += chosen[live]
         steps[live] += 1
         peak[live] = np.maximum(peak[live], np.abs(info["multipliers"][live]).max(axis=1))
         final[live] = np.sqrt((err[live] ** 2).mean(axis=1))
-        success[live] = np.all(err[live] < SUCCESS_FRACTION * ell, axis=1)
+        window[k % K, live] = err[live] ** 2
         if alive[0]:
             record(obs[0], info["t"][0])
         alive &= ~(terminated | truncated)
         if not alive.any():
             break
-    success &= steps == spec.max_episode_steps  # a failed episode is no success
+    # A sub-env that ran the full length was live at every step, so the ring holds its last K.
+    held = np.all(np.sqrt(window.mean(axis=0)) < SUCCESS_FRACTION * ell, axis=1)
+    success = held & (steps == spec.max_episode_steps)  # a failed episode is no success
     metrics = {"return": ret, "rms_edge_error": np.sqrt(sq_sum / samples),
                "final_edge_error": final, "effort": effort / np.maximum(steps, 1),
                "peak_lambda": peak, "success": success.astype(float)}

@@ -6,10 +6,19 @@ paper's controller (``baseline``, the paper's gains) and with the controller tun
 reward (``baseline_tuned``, :mod:`agents.tuning`), on the same held-out episodes
 (:mod:`agents.comparison`); ``--policy baseline`` evaluates the analytic controller alone.
 
+``--conditions all`` (or a comma list of :data:`sar_gym.conditions.CONDITIONS`' presets, e.g.
+``nominal,noise,delay``) evaluates every policy under every preset on the same episodes, one
+table per preset, and (unless ``--no-sweeps``) the robustness figure of :mod:`agents.robustness`.
+``--env-kwargs '{"n_links": 20}'`` passes env kwargs (JSON) to every env, under every preset.
+Metrics (:mod:`agents.episodes`): ``effort`` is the mean ‖u_j‖ the policy chose (m/s²);
+``success`` is every rod's RMS edge error over the last second below 5% of its length.
+
 Everything is checked before anything runs: the model exists, was trained on ``--env`` (its
-``policy.json``'s ``env_id``, and its spaces), and the report would not replace train.py's.
-Without ``--out`` the report goes to ``DIR/evaluate-<env>-<seed>/`` beside the model (or to
-``out/evaluate-<env>-<seed>/`` without one).
+``policy.json``'s ``env_id``, and its spaces), the conditions and env kwargs parse, and the
+report would not replace train.py's. Without ``--out`` the report goes to
+``DIR/evaluate-<env>-<seed>/`` beside the model (``...-conditions/`` with ``--conditions``), or
+to ``out/...`` without one. ``baseline_tuned`` reuses the tuned gains of the model's run only
+when that run had the same env and env kwargs; otherwise it searches afresh.
 """
 
 from __future__ import annotations
@@ -20,11 +29,16 @@ from pathlib import Path
 from typing import Any
 
 from agents.artifacts import ModelEnvMismatch, SavedRun, find_run, portable_path
-from agents.comparison import run_comparison
+from agents.comparison import (
+    parse_conditions,
+    parse_env_kwargs,
+    run_comparison,
+    run_conditions_report,
+)
 from agents.episodes import make_eval_env
 from agents.policies import POLICY_NAMES, PPOPolicy, analytic_policies
 from agents.seeds import EVAL_SEED
-from agents.tuning import tuned_gains_for
+from agents.tuning import tune_gains, tuned_gains_for
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
@@ -36,6 +50,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
                    help="which policies to evaluate")
     p.add_argument("--episodes", type=int, default=50, help="held-out episodes per policy")
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed")
+    p.add_argument("--conditions", default=None,
+                   help="'all' or a comma list of sar_gym.conditions presets (default: the plain "
+                        "comparison on the env as given)")
+    p.add_argument("--env-kwargs", default=None,
+                   help='env kwargs as a JSON object, e.g. \'{"n_links": 20}\'')
+    p.add_argument("--sweeps", action=argparse.BooleanOptionalAction, default=True,
+                   help="with --conditions: the robustness sweeps and their figure (costs time)")
     p.add_argument("--out", type=Path, default=None,
                    help="report folder (default: DIR/evaluate-<env>-<seed>/)")
     p.add_argument("--force", action="store_true", help="overwrite a training run's report")
@@ -44,9 +65,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     return p, p.parse_args(argv)
 
 
-def default_out(env_id: str, seed: int, run: SavedRun | None) -> Path:
-    """``DIR/evaluate-<env>-<seed>`` beside the model, ``out/evaluate-<env>-<seed>`` without."""
-    name = f"evaluate-{env_id.split('/')[-1]}-{seed}"
+def default_out(env_id: str, seed: int, run: SavedRun | None, conditions: bool = False) -> Path:
+    """``DIR/evaluate-<env>-<seed>`` beside the model, ``out/evaluate-<env>-<seed>`` without
+    (``-conditions`` appended for an evaluation under conditions)."""
+    name = f"evaluate-{env_id.split('/')[-1]}-{seed}" + ("-conditions" if conditions else "")
     return (run.folder if run is not None else Path("out")) / name
 
 
@@ -61,14 +83,33 @@ def holds_training_report(out: Path) -> bool:
         return True  # not ours to replace either
 
 
+def tuned_gains(env_id: str, env_kwargs: dict[str, Any] | None,
+                saved: dict[str, Any] | None) -> dict[str, Any]:
+    """The tuned gains for ``env_id`` with ``env_kwargs``: a run's saved ones (``policy.json``)
+    when that run had the same env and env kwargs, else a fresh search on that env."""
+    saved = saved or {}
+    if (saved.get("env_kwargs") or {}) != (env_kwargs or {}):
+        return tune_gains(env_id, env_kwargs or None)
+    return tuned_gains_for(env_id, saved)
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser, args = parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be a positive integer, got {args.episodes}")
+    try:
+        env_kwargs = parse_env_kwargs(args.env_kwargs)
+        conditions = parse_conditions(args.conditions) if args.conditions is not None else None
+    except ValueError as e:
+        parser.error(str(e))
     want = POLICY_NAMES if args.policy == "all" else (args.policy,)
     if "ppo" in want and args.model is None:
         parser.error("--model is needed to evaluate PPO (or use --policy baseline)")
-    # -- every check first: the model's files, its env, the output folder
+    # -- every check first: the env kwargs, the model's files, its env, the output folder
+    try:
+        probe = make_eval_env(args.env, 1, env_kwargs)
+    except (ValueError, TypeError) as e:
+        parser.error(f"--env {args.env} with --env-kwargs {json.dumps(env_kwargs)}: {e}")
     policies: dict[str, Any] = {}
     run = None
     try:
@@ -76,23 +117,39 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             run = find_run(args.model)
             run.check_env(args.env)
         if "ppo" in want:
-            policies["ppo"] = PPOPolicy.load(run, args.env, device=args.device)
+            policies["ppo"] = PPOPolicy.load(run, args.env, device=args.device,
+                                             env_kwargs=env_kwargs or None)
     except (FileNotFoundError, ModelEnvMismatch) as e:
         parser.error(str(e))
-    out = args.out or default_out(args.env, args.seed, run)
+    out = args.out or default_out(args.env, args.seed, run, conditions is not None)
     if holds_training_report(out) and not args.force:
         parser.error(f"{out} holds a training run's report.json; pass another --out, or --force "
                      "to replace it")
     # -- the analytic controllers, tuned gains looked up for this env only
     tuned = None
     if "baseline_tuned" in want:
-        tuned = tuned_gains_for(args.env, run.meta if run is not None else None)
-    analytic = analytic_policies(make_eval_env(args.env, 1), tuned)
+        tuned = tuned_gains(args.env, env_kwargs, run.meta if run is not None else None)
+    analytic = analytic_policies(probe, tuned)
     policies.update({k: v for k, v in analytic.items() if k in want})
     meta = {"tuned_gains": tuned,
             "model": portable_path(run.model, out) if run is not None else None}
-    return run_comparison(args.env, policies, out, episodes=args.episodes, seed=args.seed,
-                          meta=meta, plots=not args.no_plots, gifs=not args.no_plots)
+    if conditions is None:
+        return run_comparison(args.env, policies, out, episodes=args.episodes, seed=args.seed,
+                              meta=meta, plots=not args.no_plots, gifs=not args.no_plots,
+                              env_kwargs=env_kwargs or None)
+    if args.sweeps:
+        from agents import robustness
+
+        curves = robustness.sweep(args.env, policies, episodes=args.episodes, seed=args.seed,
+                                  env_kwargs=env_kwargs or None)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "robustness.json").write_text(json.dumps(curves, indent=2, default=list))
+        if not args.no_plots:
+            robustness.plot(curves, out / "robustness.png")
+        meta["robustness"] = {"figure": None if args.no_plots else "robustness.png",
+                              "data": "robustness.json"}
+    return run_conditions_report(args.env, policies, conditions, out, episodes=args.episodes,
+                                 seed=args.seed, env_kwargs=env_kwargs, meta=meta)
 
 
 if __name__ == "__main__":

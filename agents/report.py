@@ -1,4 +1,10 @@
-"""Reports of a comparison: bootstrap CIs, report.json / report.md, figures and GIFs."""
+"""Reports of a comparison: bootstrap CIs, report.json / report.md, figures and GIFs.
+
+The metrics (defined in :mod:`agents.episodes`, restated in every report.md by
+:func:`metric_notes`): ``effort`` is the mean over steps and rods of ‖u_j‖, the edge input the
+policy chose (m/s²), and ``success`` is 1 for an episode that ran its full length with every
+rod's RMS edge error over the last second below 5% of its length.
+"""
 
 from __future__ import annotations
 
@@ -9,8 +15,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-POLICY_LABELS = {"ppo": "PPO", "baseline": "paper controller (paper gains)",
+POLICY_LABELS = {"ppo": "PPO", "ppo_residual": "PPO (residual)",
+                 "ppo_robust": "PPO (robust: trained under all conditions)",
+                 "baseline": "paper controller (paper gains)",
                  "baseline_tuned": "paper controller (tuned gains)"}
+POLICY_COLORS = {"ppo": "tab:blue", "ppo_residual": "tab:purple", "ppo_robust": "tab:red",
+                 "baseline": "tab:orange", "baseline_tuned": "tab:green"}
 COLUMNS = ("return", "rms_edge_error", "worst_half_rms", "final_edge_error", "effort",
            "peak_lambda", "success")
 
@@ -21,7 +31,7 @@ def bootstrap_ci(values: NDArray, stat=np.mean, n_boot: int = 2000, level: float
     v = np.asarray(values, dtype=float)
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, v.size, size=(n_boot, v.size))
-    boots = np.apply_along_axis(stat, 1, v[idx])
+    boots = v[idx].mean(axis=1) if stat is np.mean else np.apply_along_axis(stat, 1, v[idx])
     lo, hi = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
     return float(lo), float(hi)
 
@@ -72,19 +82,59 @@ def write(out: Path, summary: dict[str, Any], meta: dict[str, Any]) -> None:
              f"{int(meta.get('episodes', 0))} held-out episodes per policy (seeds "
              f"{meta.get('seed')} onwards); each cell is the mean over episodes "
              "[95% bootstrap CI].", "", markdown_table(summary), "",
-             "- return: sum of rewards; rms_edge_error: RMS of ‖r_ej − r_ej,d‖ over the episode "
-             "(m); worst_half_rms: mean RMS of the worst half of the episodes; final_edge_error: "
-             "RMS over rods at the last step (m); effort: mean ‖f_i‖ of the followers (N); "
-             "peak_lambda: max |λ_j| (N/m); success: every rod within "
-             f"{100 * meta.get('success_fraction', 0.05):.0f}% of its length of the target at "
-             "the end."]
+             metric_notes(meta.get("success_fraction", 0.05))]
+    lines += _meta_lines(meta)
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def metric_notes(success_fraction: float = 0.05) -> str:
+    """The footnote that defines every column of :data:`COLUMNS`."""
+    return ("- return: sum of rewards; rms_edge_error: RMS of ‖r_ej − r_ej,d‖ over the episode "
+            "(m); worst_half_rms: mean RMS of the worst half of the episodes; final_edge_error: "
+            "RMS over rods at the last step (m); effort: mean over steps and rods of ‖u_j‖, the "
+            "edge input the policy chose (u_max·|a_j| for tangential actions), m/s²; "
+            "peak_lambda: max |λ_j| (N/m); success: the episode ran its full length and every "
+            "rod's RMS edge error over the last second is below "
+            f"{100 * success_fraction:.0f}% of its length.")
+
+
+def _meta_lines(meta: dict[str, Any]) -> list[str]:
+    lines = []
     if meta.get("tuned_gains"):
         g = meta["tuned_gains"]
         lines.append(f"- baseline_tuned: k_c = {g['kc']:g}, k_v = {g['kv']:g} (grid search on "
                      "the env's reward, agents/tuning.py); baseline: the paper's k_c = k_v = 10.")
+    if meta.get("env_kwargs"):
+        lines.append(f"- env kwargs: {json.dumps(meta['env_kwargs'])}")
     for key in ("training", "machine"):
         if meta.get(key):
             lines.append(f"- {key}: " + ", ".join(f"{k} = {v}" for k, v in meta[key].items()))
+    return lines
+
+
+def write_conditions(out: Path, summaries: dict[str, dict[str, Any]],
+                     episodes: dict[str, dict[str, Any]], meta: dict[str, Any]) -> None:
+    """report.json (``conditions``: preset -> policy -> summary; ``episodes``: preset -> policy
+    -> metric -> per-episode values; ``meta``) and report.md, one table per preset."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(
+        {"conditions": summaries, "episodes": episodes, "meta": meta}, indent=2))
+    n = int(meta.get("episodes", 0))
+    lines = [f"# {meta.get('env_id', '')}: the policies under conditions", "",
+             f"{n} held-out episodes per policy and condition (seeds {meta.get('seed')} "
+             "onwards, the same episodes under every condition); each cell is the mean over "
+             "episodes [95% bootstrap CI]. The conditions are sar_gym.conditions' presets, "
+             "applied on top of the env kwargs.", ""]
+    kwargs = meta.get("conditions", {})
+    for name, summary in summaries.items():
+        lines += [f"## {name}", "", f"env kwargs: `{json.dumps(kwargs.get(name, {}))}`", "",
+                  markdown_table(summary), ""]
+    lines.append(metric_notes(meta.get("success_fraction", 0.05)))
+    if meta.get("robustness"):
+        lines.append(f"- robustness: mean RMS edge error against each sweep's magnitude in "
+                     f"{meta['robustness']['figure']} (data in {meta['robustness']['data']}).")
+    lines += _meta_lines(meta)
     (out / "report.md").write_text("\n".join(lines) + "\n")
 
 
@@ -126,7 +176,7 @@ def tracking_plot(runs: dict[str, Any], lengths: NDArray, path: Path) -> None:
     axes_names = "xyz"[:dim]
     fig, axes = plt.subplots(ne, dim, figsize=(4 * dim, 1.6 * ne + 0.9), sharex=True,
                              squeeze=False)
-    colors = {"ppo": "tab:blue", "baseline": "tab:orange", "baseline_tuned": "tab:green"}
+    colors = POLICY_COLORS
     desired_drawn = False
     for name, run in runs.items():
         tr = run.trace
@@ -151,12 +201,12 @@ def tracking_plot(runs: dict[str, Any], lengths: NDArray, path: Path) -> None:
 
 
 def gif(env_id: str, policy: Any, path: Path, seed: int, seconds: float = 4.0,
-        every: int = 2, size: int = 240) -> None:
+        every: int = 2, size: int = 240, env_kwargs: dict[str, Any] | None = None) -> None:
     """A short GIF of one episode of ``policy``, rendered with the env's ``rgb_array`` mode."""
     import gymnasium as gym
     from PIL import Image
 
-    env = gym.make(env_id, render_mode="rgb_array")
+    env = gym.make(env_id, render_mode="rgb_array", **(env_kwargs or {}))
     obs, _ = env.reset(seed=seed)
     frames = []
     dt = env.unwrapped.sar_spec.dt

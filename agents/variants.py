@@ -4,12 +4,12 @@
 |---|---|
 | ``ppo`` | plain PPO from scratch (``hyperparams/ppo.yml`` without ``env_wrapper``) |
 | ``ppo_residual`` | the paper's law + a learned correction (:mod:`agents.residual`) |
-| ``ppo_robust`` | plain PPO trained under the ``all`` preset (domain randomisation) |
+| ``ppo_robust`` | plain PPO trained under :data:`ROBUST_TRAINING` (domain randomisation) |
 | ``baseline`` | the paper's controller with the paper's gains |
 | ``baseline_tuned`` | the paper's controller, gains tuned for the reward (:mod:`agents.tuning`) |
 
 Every variant is evaluated on the same nominal (or preset) episodes; ``ppo_robust`` differs from
-``ppo`` only in its training env's kwargs (:data:`sar_gym.conditions.CONDITIONS`).
+``ppo`` only in its training env's kwargs.
 
 :func:`variant_setup` turns a variant name into what ``train.py`` trains: a PPO config and the
 training env's kwargs. A trial of a study is a pure function of (env, variant, seed, config).
@@ -27,6 +27,13 @@ from sar_gym.conditions import CONDITIONS
 LEARNED = ("ppo", "ppo_residual", "ppo_robust")
 ANALYTIC = ("baseline", "baseline_tuned")
 ROBUST_PRESET = "all"
+# ppo_robust trains under the disturbances of the `all` preset that are drawn per episode or
+# step (masses, the uncommunicated leader force, noise, pushes), not under its action delay and
+# actuator limit, which change the control channel itself. Trained under the whole `all` preset,
+# PPO learned nothing in 300k steps on TwoLink (5 seeds: IQM 0.128 m nominal, worse than the
+# paper gains' 0.039 m under every preset).
+ROBUST_TRAINING: dict[str, Any] = {k: v for k, v in CONDITIONS[ROBUST_PRESET].items()
+                                   if k not in ("action_delay", "actuator_limit")}
 # The residual option's settings when the config names none (those of the committed results).
 RESIDUAL = ResidualSettings(scale=1.0)
 
@@ -55,5 +62,5 @@ def variant_setup(cfg: PPOConfig, variant: str | None,
         return dataclasses.replace(cfg, residual=cfg.residual or RESIDUAL), env_kwargs
     cfg = dataclasses.replace(cfg, residual=None)
     if variant == "ppo_robust":
-        return cfg, {**CONDITIONS[ROBUST_PRESET], **env_kwargs}
+        return cfg, {**ROBUST_TRAINING, **env_kwargs}
     return cfg, env_kwargs

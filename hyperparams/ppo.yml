@@ -6,9 +6,10 @@
 # under the `all` conditions (sar_gym/conditions.py).
 sar_gym/TwoLink-v0: &defaults
   n_envs: 16
-  n_timesteps: !!float 1e5
+  n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
-  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  # norm_reward off: with it, plain PPO settles ~27% of a rod off target (measured, 300k steps)
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_steps: 128
   batch_size: 256
   gae_lambda: 0.95
@@ -22,7 +23,7 @@ sar_gym/TwoLink-v0: &defaults
 
 sar_gym/FiveLink-v0:
   <<: *defaults
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 5e5  # FiveLink's error drops only after ~200k steps
 
 sar_gym/Chain-v0:
   <<: *defaults

@@ -10,11 +10,13 @@ are off by default, and then the env is bitwise what it is without them.
 | ``obs_noise=σ`` | 0 | N(0, σ²) on the measured observation fields (2) |
 | ``action_delay=k`` | 0 | the action chosen at step t is applied at step t + k (zeros before) |
 | ``push_force=P``, ``push_prob=p`` | 0, 0 | a push of P N on a random follower (3) |
-| ``u_max_scale=s`` | 1 | the actuators' limit: u_max × s (weak actuators) |
+| ``actuator_limit=s`` | 1 | weak actuators: |a_j| clipped at s, so |u_j| <= s u_max (4) |
 
 (1) The force structure, and the analytic controller, keep the nominal masses m̄_i.
 (2) r_ej/ℓ_j and ṙ_ej/ℓ_j, then clipped to the bounds; the desired fields are exact.
 (3) With probability p per step, in a random direction, for one control period.
+(4) An action keeps its meaning (u_j = u_max a_j below the limit): a controller that knows u_max
+    commands what it did, and the actuator saturates sooner.
 
 In equations (eq. (proposed_controller) with the controller's nominal masses M̄):
 F = M̄(1 f̄_1ᵀ/m̄_1 + G + HᵀU) + e_1 (f_l − f̄_1)ᵀ + F_push, and the plant moves as
@@ -54,9 +56,9 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "noise": {"obs_noise": 0.1},
     "delay": {"action_delay": 3},
     "push": {"push_force": 2.0, "push_prob": 0.05},
-    "weak_actuators": {"u_max_scale": 0.5},
+    "weak_actuators": {"actuator_limit": 0.5},
     "all": {"mass_range": (0.7, 1.3), "leader_feedforward": "none", "obs_noise": 0.1,
-            "action_delay": 3, "push_force": 2.0, "push_prob": 0.05, "u_max_scale": 0.5},
+            "action_delay": 3, "push_force": 2.0, "push_prob": 0.05, "actuator_limit": 0.5},
 }
 
 # One-parameter sweeps for the robustness figure: (magnitude, kwargs), the nominal first.
@@ -84,7 +86,7 @@ class Conditions:
     action_delay: int = 0
     push_force: float = 0.0
     push_prob: float = 0.0
-    u_max_scale: float = 1.0
+    actuator_limit: float = 1.0
 
     @property
     def feedforward_code(self) -> int:
@@ -92,7 +94,8 @@ class Conditions:
 
     @property
     def drawn(self) -> bool:
-        """Whether anything is drawn per episode or step (the feed-forward and u_max are not)."""
+        """Whether anything is drawn per episode or step (the feed-forward and the actuator
+        limit are not)."""
         return (self.mass_range is not None or self.obs_noise > 0 or self.action_delay > 0
                 or (self.push_force > 0 and self.push_prob > 0))
 
@@ -110,7 +113,7 @@ def _number(name: str, value: Any, *, low: float = 0.0, high: float = np.inf,
 
 def make_conditions(*, mass_range: Any = None, leader_feedforward: str = "exact",
                     obs_noise: float = 0.0, action_delay: int = 0, push_force: float = 0.0,
-                    push_prob: float = 0.0, u_max_scale: float = 1.0) -> Conditions:
+                    push_prob: float = 0.0, actuator_limit: float = 1.0) -> Conditions:
     """Validate the condition kwargs.
 
     Raises:
@@ -141,4 +144,4 @@ def make_conditions(*, mass_range: Any = None, leader_feedforward: str = "exact"
     return Conditions(rng, leader_feedforward, _number("obs_noise", obs_noise), int(action_delay),
                       _number("push_force (N)", push_force),
                       _number("push_prob", push_prob, high=1.0),
-                      _number("u_max_scale", u_max_scale, open_low=True))
+                      _number("actuator_limit", actuator_limit, open_low=True, high=1.0))

@@ -607,9 +607,10 @@ def integrate_one(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, record_every, t
     index 2k is t_k, 2k+1 is t_k + h/2, so the :class:`~sar_gym.model.Exogenous` record ``exo``
     holds f_l and f_ff of shape (2 n_steps + 1, d) and, for the LAW, ``inputs.Rd``
     (2 n_steps + 1, n-1, d); its pushes act throughout. The force law is evaluated at every
-    stage, as the paper's continuous-time law. Every ``record_every`` steps (and at the end) the state, F and λ
-    are written to the next row of the :class:`~sar_gym.model.Trace`. On failure the state is left
-    at the last good step and the status code is returned. ``work``: :func:`workspace_size` floats.
+    stage, as the paper's continuous-time law. Every ``record_every`` steps (and at the end) the
+    state, F and λ are written to the next row of the :class:`~sar_gym.model.Trace`. On failure
+    the state is left at the last good step and the status code is returned. ``work``:
+    :func:`workspace_size` floats.
     """
     n, d = Q.shape
     sc = scratch(work, n, d)

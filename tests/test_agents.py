@@ -155,7 +155,8 @@ def test_policy_json_matches_config(smoke):
     assert {"residual_scale", "residual_gains", "residual_gate", "tuned_gains", "config",
             "seed"} <= set(meta)
     assert ResidualSettings.from_meta(meta) == cfg.residual
-    assert meta["residual_scale"] == cfg.residual.scale
+    assert cfg.residual is None and meta["residual_scale"] is None  # plain PPO by default
+    assert meta["variant"] == "ppo" and meta["train_env_kwargs"] == {}
 
 
 def test_report_json_has_no_absolute_paths(smoke, smoke_report):
@@ -500,7 +501,7 @@ def test_tune_gains_picks_the_grid_best_and_is_deterministic(smoke_report):
 
 
 def test_rl_zoo3_trains_from_hyperparams(tmp_path):
-    """rl-zoo3's own trainer reads hyperparams/ppo.yml (with the residual wrapper) and saves."""
+    """rl-zoo3's own trainer reads hyperparams/ppo.yml and saves."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", ENV,
            "--gym-packages", "sar_gym", "-conf", "hyperparams/ppo.yml", "-n", "2048",

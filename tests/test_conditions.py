@@ -65,7 +65,7 @@ def test_defaults_are_bitwise_the_env_before_conditions(case):
 
 
 OFF = {"mass_range": None, "leader_feedforward": "exact", "obs_noise": 0.0, "action_delay": 0,
-       "push_force": 0.0, "push_prob": 0.0, "u_max_scale": 1.0}
+       "push_force": 0.0, "push_prob": 0.0, "actuator_limit": 1.0}
 
 
 @pytest.mark.parametrize("kwargs", [OFF, {"mass_range": (1.0, 1.0)},
@@ -284,10 +284,22 @@ def test_pushes_happen_at_the_stated_rate():
     assert abs(hits / 500 - 0.2) < 4 * np.sqrt(0.2 * 0.8 / 500)
 
 
-def test_u_max_scale_scales_the_actuator_limit():
-    weak = gym.make(FIVE, u_max_scale=0.5).unwrapped
-    assert weak.sar_spec.u_max == pytest.approx(0.5 * gym.make(FIVE).unwrapped.sar_spec.u_max)
-    assert gym.make(FIVE, u_max=4.0, u_max_scale=0.25).unwrapped.sar_spec.u_max == 1.0
+def test_actuator_limit_clips_the_action_and_keeps_its_meaning():
+    """Below the limit an action does what it always did; beyond it, it saturates there."""
+    weak, full = gym.make(FIVE, actuator_limit=0.5), gym.make(FIVE)
+    assert weak.unwrapped.sar_spec.u_max == full.unwrapped.sar_spec.u_max
+    a = np.array([0.3, -0.4, 0.9, -1.0, 0.5], dtype=np.float32)
+    for env in (weak, full):
+        env.reset(seed=6)
+    o_weak, _, _, _, i_weak = weak.step(a)
+    o_full, _, _, _, i_full = full.step(np.clip(a, -0.5, 0.5))
+    np.testing.assert_array_equal(o_weak, o_full)
+    np.testing.assert_array_equal(i_weak["forces"], i_full["forces"])
+    assert i_weak["saturation"] == 2 / 5
+    weak.reset(seed=6)
+    full.reset(seed=6)
+    small = np.full(5, 0.2, dtype=np.float32)
+    np.testing.assert_array_equal(weak.step(small)[0], full.step(small)[0])
 
 
 # -- seeds ---------------------------------------------------------------------------------------
@@ -350,7 +362,8 @@ def test_copies_and_pickles_continue_exactly_under_conditions():
     ({"push_force": -1.0}, "push_force"),
     ({"push_prob": 1.5}, "push_prob"),
     ({"push_prob": np.nan}, "push_prob"),
-    ({"u_max_scale": 0.0}, "u_max_scale"),
+    ({"actuator_limit": 0.0}, "actuator_limit"),
+    ({"actuator_limit": 1.5}, "actuator_limit"),
 ])
 def test_bad_condition_values_raise_a_clear_error(kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -139,7 +139,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `obs_noise` | 0.0 | std of Gaussian noise on r_ej/ℓ_j and ṙ_ej/ℓ_j |
     | `action_delay` | 0 | control periods between choosing an action and applying it |
     | `push_force`, `push_prob` | 0.0, 0.0 | push a random follower, N, with probability per step |
-    | `u_max_scale` | 1.0 | the actuators' limit: u_max × `u_max_scale` |
+    | `actuator_limit` | 1.0 | weak actuators: a_j clipped to ±this (≤ 1), not ±1 |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |
 
@@ -198,7 +198,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         action_delay: int = 0,
         push_force: float = 0.0,
         push_prob: float = 0.0,
-        u_max_scale: float = 1.0,
+        actuator_limit: float = 1.0,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
@@ -207,7 +207,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             action_mode=action_mode, reward_weights=reward_weights, omega_max=omega_max,
             episode_seconds=episode_seconds, mass_range=mass_range,
             leader_feedforward=leader_feedforward, obs_noise=obs_noise, action_delay=action_delay,
-            push_force=push_force, push_prob=push_prob, u_max_scale=u_max_scale)
+            push_force=push_force, push_prob=push_prob, actuator_limit=actuator_limit)
         tasks.check_modes(initial_state, leader_force)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "

@@ -64,6 +64,7 @@ class StepParams(NamedTuple):
     w_effort: float
     sampled_force: bool  # f_l given as samples (a user callable) instead of sinusoids
     feedforward: int = FF_EXACT  # the followers' f̄_1: FF_EXACT f_l, FF_NONE 0, FF_DELAYED f_l(t-dt)
+    a_max: float = 1.0  # |a_j| is clipped here: the actuator limit, a fraction of u_max
 
 
 class Shape(NamedTuple):
@@ -131,16 +132,18 @@ _jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inlin
 # -- the stages -----------------------------------------------------------------------------------
 @_jit_inline
 def edge_inputs_from_action(params, action, w):
-    """w_j = u_max · clip(a_j, -1, 1) (the kernel applies it as u_j = w_j n̂_j or P_j w_j);
-    returns (Σ‖a_j‖² of the clipped action, the number of clipped entries)."""
+    """w_j = u_max · clip(a_j, -a_max, a_max) (the kernel applies it as u_j = w_j n̂_j or
+    P_j w_j; a_max = 1 unless the actuators are weak); returns (Σ‖a_j‖² of the clipped action,
+    the number of clipped entries)."""
     effort = 0.0
     clipped = 0
+    a_max = params.a_max
     for j in range(action.shape[0]):
         for c in range(action.shape[1]):
             a = action[j, c]
-            if a < -1.0 or a > 1.0:
+            if a < -a_max or a > a_max:
                 clipped += 1
-                a = min(max(a, -1.0), 1.0)
+                a = min(max(a, -a_max), a_max)
             effort += a * a
             w[j, c] = params.u_max * a
     return effort, clipped

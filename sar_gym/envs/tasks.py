@@ -82,7 +82,8 @@ class EnvConfig:
         """The compiled step's constants."""
         return StepParams(self.dt, self.dt / self.substeps, self.substeps, self.u_max,
                           self.omega_max, self.w_tracking, self.w_velocity, self.w_effort,
-                          bool(sampled_force), self.conditions.feedforward_code)
+                          bool(sampled_force), self.conditions.feedforward_code,
+                          self.conditions.actuator_limit)
 
     def spec(self) -> SARSpec:
         """The env spec of this task (:mod:`sar_gym.envs.spec`)."""
@@ -136,7 +137,7 @@ def make_config(
     action_delay: int = 0,
     push_force: float = 0.0,
     push_prob: float = 0.0,
-    u_max_scale: float = 1.0,
+    actuator_limit: float = 1.0,
 ) -> EnvConfig:
     """Validate the env kwargs and build the task's configuration (see SAREnv for each, and
     :mod:`sar_gym.conditions` for the last seven).
@@ -175,14 +176,12 @@ def make_config(
     conditions = make_conditions(
         mass_range=mass_range, leader_feedforward=leader_feedforward, obs_noise=obs_noise,
         action_delay=action_delay, push_force=push_force, push_prob=push_prob,
-        u_max_scale=u_max_scale)
+        actuator_limit=actuator_limit)
     scenario = TASKS[task](**kwargs)
     if substeps is None:
         substeps = default_substeps(dt, int(scenario.system.tree.depth.max()))
     if u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
         u_max = 2.0 * scenario.kc * float(np.max(scenario.system.lengths))
-    if conditions.u_max_scale != 1.0:
-        u_max = u_max * conditions.u_max_scale
     return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
                      float(w[2]), omega_max, episode_seconds, conditions)
 

@@ -1,0 +1,109 @@
+"""The robustness figure: each policy's error as one condition grows.
+
+For every sweep of :data:`sar_gym.conditions.SWEEPS` (``mass``: masses drawn in ±x of nominal,
+x = 0 .. 0.5; ``noise``: observation noise σ; ``delay``: action delay 0 .. 3 control periods;
+``push``: the push force on 5% of steps), each policy runs the same held-out episodes (seeds
+``seed + i``) at each magnitude, with env kwargs = the user's updated by the sweep point's. The
+figure plots the **mean RMS edge error** (m, :mod:`agents.episodes`) over those episodes (and
+over a study's seeds, whose episodes are pooled) against
+the magnitude, with its 95% bootstrap CI as a band, one line per policy, one panel per sweep
+(``robustness.png``, 2 × 2 for the four sweeps); ``robustness.json`` holds the numbers. Magnitude
+0 is the nominal env in every sweep and is evaluated once.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.comparison import compare, condition_kwargs
+from agents.report import POLICY_COLORS, POLICY_LABELS, bootstrap_ci
+from agents.seeds import EVAL_SEED
+
+METRIC = "rms_edge_error"
+
+
+def sweep(env_id: str, policies: Mapping[str, Any], episodes: int = 50, seed: int = EVAL_SEED,
+          env_kwargs: dict[str, Any] | None = None,
+          sweeps: Mapping[str, list[tuple[float, dict[str, Any]]]] | None = None
+          ) -> dict[str, Any]:
+    """Mean (and 95% bootstrap CI) of the RMS edge error of every policy at every sweep point.
+
+    ``policies``: name -> a policy, or a list of policies (a study's seeds) whose episodes are
+    pooled: the mean is then over seeds × episodes. Returns {sweep: {"label", "magnitudes",
+    "kwargs", "policies": {name: {"mean", "ci_low", "ci_high"}}}}, each list over the sweep's
+    magnitudes.
+    """
+    from sar_gym.conditions import SWEEP_UNITS, SWEEPS
+
+    sweeps = SWEEPS if sweeps is None else sweeps
+    groups = {name: list(p) if isinstance(p, list | tuple) else [p]
+              for name, p in policies.items()}
+    flat = {f"{name}#{k}": pol for name, pols in groups.items() for k, pol in enumerate(pols)}
+    cache: dict[str, dict[str, Any]] = {}  # one evaluation per distinct kwargs (nominal once)
+    out: dict[str, Any] = {}
+    for name, points in sweeps.items():
+        curve: dict[str, Any] = {"label": SWEEP_UNITS.get(name, name),
+                                 "magnitudes": [float(m) for m, _ in points],
+                                 "kwargs": [dict(kw) for _, kw in points],
+                                 "policies": {p: {"mean": [], "ci_low": [], "ci_high": []}
+                                              for p in groups}}
+        for _, kw in points:
+            kwargs = condition_kwargs(env_kwargs, kw)
+            key = json.dumps(kwargs, sort_keys=True, default=list)
+            if key not in cache:
+                _, runs = compare(env_id, flat, episodes, seed, kwargs)
+                cache[key] = {g: np.concatenate([runs[f"{g}#{k}"].metrics[METRIC]
+                                                 for k in range(len(pols))])
+                              for g, pols in groups.items()}
+            for p, values in cache[key].items():
+                lo, hi = bootstrap_ci(values)
+                v = curve["policies"][p]
+                v["mean"].append(float(np.mean(values)))
+                v["ci_low"].append(lo)
+                v["ci_high"].append(hi)
+        out[name] = curve
+    return out
+
+
+def plot(curves: Mapping[str, Any], path: Path) -> None:
+    """One panel per sweep (two columns): mean RMS edge error against magnitude, a line and a
+    CI band per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = max(len(curves), 1)
+    rows = (n + 1) // 2
+    fig, axes = plt.subplots(rows, 2, figsize=(10, 3.6 * rows), squeeze=False)
+    for ax, (name, c) in zip(axes.flat, curves.items(), strict=False):
+        x = np.asarray(c["magnitudes"])
+        for p, v in c["policies"].items():
+            color = POLICY_COLORS.get(p, None)
+            ax.plot(x, v["mean"], "o-", color=color, label=POLICY_LABELS.get(p, p), lw=1.4,
+                    ms=4)
+            ax.fill_between(x, v["ci_low"], v["ci_high"], color=color, alpha=0.15, lw=0)
+        ax.set_title(name)
+        ax.set_xlabel(c["label"])
+        ax.set_ylabel("RMS edge error [m]")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(curves):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=8)
+    fig.suptitle("Robustness: mean RMS edge error over the held-out episodes [95% CI]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write(curves: Mapping[str, Any], out: Path) -> None:
+    """``robustness.json`` and ``robustness.png`` in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "robustness.json").write_text(json.dumps(curves, indent=2, default=list))
+    plot(curves, out / "robustness.png")

@@ -1,0 +1,269 @@
+"""``python -m agents.study``: a multi-seed study of the learned variants under every condition.
+
+    python -m agents.study --env sar_gym/TwoLink-v0 --seeds 5 \
+        --variants ppo,ppo_residual,ppo_robust --total-timesteps 300000 --out runs/study \
+        [--episodes 50] [--jobs 2] [--conditions all] [--no-sweeps]
+
+``--seeds K`` is seeds 0 .. K−1; a comma list (``0,3,7``, or ``7,`` for seed 7 alone) names them.
+
+Every (variant, seed) is a trial (:mod:`agents.trials`): train.py in its own process, then an
+evaluation under every preset; a trial recorded with other settings is refused unless
+``--force``. The analytic policies (``baseline``: the paper's gains; ``baseline_tuned``) do not
+depend on the training seed: they are evaluated once per preset, on the same episodes. The
+statistics are :mod:`agents.aggregate`'s (rliable), the outputs :mod:`agents.study_report`'s;
+with ``--sweeps`` (default) the robustness sweeps run over every trial's model, each variant's
+seeds × episodes pooled (:mod:`agents.robustness`).
+
+``DIR`` receives ``study.json`` (``env_id``, ``seeds``, ``variants``: name -> ``conditions``:
+preset -> {``iqm``, ``ci``, ``per_seed``, ...}, the analytic policies included, plus
+``profiles``, ``robustness`` and ``meta``: command, machine, wall time, budgets; no absolute
+paths), ``study.md``, ``performance_profiles.png``, ``conditions_iqm.png``, ``robustness.json``
+and ``robustness.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.aggregate import REFERENCE, REPS, SCORE, aggregate, summarize_times, time_to_beat
+from agents.artifacts import portable_path
+from agents.comparison import (
+    compare_conditions,
+    parse_conditions,
+    parse_env_kwargs,
+)
+from agents.episodes import SUCCESS_FRACTION, make_eval_env
+from agents.seeds import EVAL_SEED, check_training_seed
+from agents.study_report import markdown, write
+from agents.trials import TRIAL_FILE, TrialConfig, run_trial, run_trials, trial_name, trial_spec
+
+__all__ = ["TrialConfig", "aggregate", "main", "markdown", "run_trial", "run_trials",
+           "summarize_times", "time_to_beat", "trial_name", "trial_spec", "write"]
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``K`` -> 0 .. K−1; ``a,b,c`` -> those seeds (distinct, >= 0). ValueError otherwise."""
+    text = str(text).strip()
+    try:
+        if "," not in text:
+            k = int(text)
+            if k < 1:
+                raise ValueError
+            return list(range(k))
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds must be a count K >= 1 (seeds 0..K-1) or a comma list of "
+                         f"seeds >= 0 like 0,3,7; got {text!r}") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds must list distinct seeds >= 0; got {text!r}")
+    return seeds
+
+
+def parse_variants(text: str) -> list[str]:
+    """A comma list of :data:`agents.variants.LEARNED`; ValueError naming the unknown ones."""
+    from agents.variants import LEARNED
+
+    names = [n.strip() for n in str(text).split(",") if n.strip()]
+    unknown = [n for n in names if n not in LEARNED]
+    if not names or unknown or len(set(names)) != len(names):
+        raise ValueError(f"--variants must be distinct names from {', '.join(LEARNED)}; got "
+                         f"{text!r}")
+    return names
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
+    p = argparse.ArgumentParser(description="A multi-seed study of PPO variants under conditions.")
+    p.add_argument("--env", default="sar_gym/TwoLink-v0", help="registered sar_gym id")
+    p.add_argument("--seeds", default="5", help="K (seeds 0..K-1) or a comma list (0,3,7)")
+    p.add_argument("--variants", default="ppo,ppo_residual,ppo_robust",
+                   help="comma list of learned variants")
+    p.add_argument("--total-timesteps", type=int, default=None,
+                   help="training steps per trial (default: the config's)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="study folder (default: runs/study-<env>)")
+    p.add_argument("--episodes", type=int, default=50, help="held-out episodes per preset")
+    p.add_argument("--jobs", type=int, default=1, help="trials run at once")
+    p.add_argument("--conditions", default="all", help="'all' or a comma list of presets")
+    p.add_argument("--env-kwargs", default=None, help="env kwargs as a JSON object")
+    p.add_argument("--n-envs", type=int, default=None, help="train.py --n-envs")
+    p.add_argument("--eval-freq", type=int, default=None, help="train.py --eval-freq")
+    p.add_argument("--config", type=Path, default=None, help="train.py --config (hyperparameters)")
+    p.add_argument("--reps", type=int, default=REPS, help="bootstrap resamples")
+    p.add_argument("--force", action="store_true", help="redo trials recorded with other settings")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--sweeps", action=argparse.BooleanOptionalAction, default=True,
+                   help="the robustness sweeps (agents/robustness.py) over every trial's model")
+    return p, p.parse_args(argv)
+
+
+def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Any]:
+    """Every input checked before anything runs; returns the parsed pieces."""
+    from agents.ppo import load_config
+
+    for name in ("episodes", "jobs", "reps"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be a positive integer, got {getattr(args, name)}")
+    try:
+        seeds = parse_seeds(args.seeds)
+        variants = parse_variants(args.variants)
+        conditions = parse_conditions(args.conditions)
+        env_kwargs = parse_env_kwargs(args.env_kwargs)
+    except ValueError as e:
+        parser.error(str(e))
+    try:
+        make_eval_env(args.env, 1, env_kwargs).close()
+        cfg = load_config(args.env, args.config)
+    except Exception as e:  # gymnasium's unknown id, a bad kwarg, a missing config entry
+        parser.error(f"--env {args.env} (env kwargs {json.dumps(env_kwargs)}): {e}")
+    total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
+    for flag, value in (("--total-timesteps", total), ("--n-envs", args.n_envs),
+                        ("--eval-freq", args.eval_freq)):
+        if value is not None and value < 1:
+            parser.error(f"{flag} must be a positive integer, got {value}")
+    try:
+        for s in seeds:
+            check_training_seed(s, args.n_envs or cfg.n_envs)
+    except ValueError as e:
+        parser.error(str(e))
+    return {"seeds": seeds, "variants": variants, "conditions": conditions,
+            "env_kwargs": env_kwargs, "total": total}
+
+
+def _stale_trials(out: Path, env_id: str, variants: Sequence[str], seeds: Sequence[int],
+                  config: TrialConfig) -> list[Path]:
+    """Trial folders that record another trial than the one this study would run there."""
+    stale = []
+    for v in variants:
+        for s in seeds:
+            path = out / "trials" / trial_name(v, s) / TRIAL_FILE
+            if path.is_file() and json.loads(path.read_text()).get("trial") != trial_spec(
+                    env_id, v, s, config):
+                stale.append(path.parent)
+    return stale
+
+
+def _tuned(env_id: str, env_kwargs: dict[str, Any], variants: Sequence[str],
+           seeds: Sequence[int], out: Path) -> dict[str, Any]:
+    """baseline_tuned's gains: the search a trial's train.py ran on the nominal task (its
+    ``policy.json``), when that task had these env kwargs; else a fresh search
+    (:func:`agents.evaluate.tuned_gains`). The search is seeded, so every trial's is the same."""
+    from agents.evaluate import tuned_gains
+
+    meta_path = out / "trials" / trial_name(variants[0], seeds[0]) / "policy.json"
+    saved = json.loads(meta_path.read_text()) if meta_path.is_file() else None
+    return tuned_gains(env_id, env_kwargs, saved)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser, args = parse_args(argv)
+    checked = _check(parser, args)
+    seeds, variants, conditions = checked["seeds"], checked["variants"], checked["conditions"]
+    env_kwargs = checked["env_kwargs"]
+    out = args.out or Path("runs") / f"study-{args.env.split('/')[-1]}"
+    config = TrialConfig(str(out.resolve()), checked["total"], args.episodes, tuple(conditions),
+                         env_kwargs, args.n_envs, args.eval_freq, EVAL_SEED,
+                         str(args.config.resolve()) if args.config else None)
+    tuned = _tuned(args.env, env_kwargs, variants, seeds, out)
+    config = dataclasses.replace(config, tuned_gains={k: float(tuned[k]) for k in ("kc", "kv")})
+    stale = _stale_trials(out, args.env, variants, seeds, config)
+    if stale and not args.force:
+        parser.error(f"{', '.join(map(str, stale))} hold trials run with other settings; pass "
+                     "another --out, or --force to redo them")
+    for folder in stale:
+        shutil.rmtree(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    print(f"== study on {args.env}: {len(variants)} variants x {len(seeds)} seeds, "
+          f"{checked['total']} steps each, {len(conditions)} conditions -> {out}")
+    trials = run_trials(args.env, variants, seeds, config, args.jobs)
+
+    # -- the analytic policies, once per preset, on the same episodes
+    from agents.policies import analytic_policies
+
+    analytic = analytic_policies(make_eval_env(args.env, 1, env_kwargs or None), tuned)
+    _, runs = compare_conditions(args.env, analytic, conditions, args.episodes, EVAL_SEED,
+                                 env_kwargs or None)
+    scores: dict[str, dict[str, NDArray]] = {
+        v: {c: np.array([trials[v, s]["conditions"][c][SCORE] for s in seeds])
+            for c in conditions} for v in variants}
+    for name in analytic:
+        scores[name] = {c: runs[c][name].metrics[SCORE][None, :] for c in conditions}
+    stats = aggregate(scores, REFERENCE, args.reps)
+    for v in variants:
+        entry = stats["variants"][v]
+        entry["kind"] = "learned"
+        entry["trials"] = [trials[v, s]["folder"] for s in seeds]
+        entry["time_to_beat_paper"] = summarize_times(
+            [{"seed": s, **trials[v, s]["time_to_beat_paper"]} for s in seeds])
+        for c in conditions:
+            entry["conditions"][c]["success"] = float(np.mean(
+                [trials[v, s]["conditions"][c]["success"] for s in seeds]))
+    for name in analytic:
+        entry = stats["variants"][name]
+        entry["kind"], entry["seed_independent"] = "analytic", True
+        for c in conditions:
+            entry["conditions"][c]["success"] = float(runs[c][name].metrics["success"].mean())
+    robustness_files = None
+    if args.sweeps:  # each variant's seeds pooled: the mean over seeds x episodes
+        from agents import robustness
+        from agents.policies import PPOPolicy
+
+        groups: dict[str, Any] = {
+            v: [PPOPolicy.load(out / trials[v, s]["folder"], args.env, device="cpu",
+                               env_kwargs=env_kwargs or None) for s in seeds] for v in variants}
+        curves = robustness.sweep(args.env, {**groups, **analytic}, args.episodes, EVAL_SEED,
+                                  env_kwargs or None)
+        (out / "robustness.json").write_text(json.dumps(curves, indent=2, default=list))
+        if not args.no_plots:
+            robustness.plot(curves, out / "robustness.png")
+        robustness_files = {"data": "robustness.json",
+                            "figure": None if args.no_plots else "robustness.png",
+                            "pooled": "each learned variant's seeds x episodes"}
+    study = {"env_id": args.env, "seeds": seeds, "variants": stats["variants"],
+             "profiles": stats["profiles"], "robustness": robustness_files,
+             "score": {"metric": SCORE, "unit": "m", "lower_is_better": True,
+                       "reference": REFERENCE, "confidence": stats["confidence"],
+                       "bootstrap": "stratified over seeds within episodes and over episodes "
+                                    f"(rliable), {args.reps} resamples, percentile"},
+             "meta": _meta(sys.argv[1:] if argv is None else list(argv), args, out, config,
+                           conditions, tuned, time.perf_counter() - t0)}
+    write(out, study, plots=not args.no_plots)
+    print((out / "study.md").read_text())
+    return study
+
+
+def _meta(argv: list[str], args: argparse.Namespace, out: Path, config: TrialConfig,
+          conditions: Mapping[str, Any], tuned: dict[str, Any], seconds: float) -> dict[str, Any]:
+    """The study's record: its command (paths made portable), budgets, conditions, machine."""
+    import torch
+
+    words = [portable_path(a, out) if os.path.isabs(a) else a for a in argv]
+    return {"command": " ".join(["python -m agents.study", *words]),
+            "wall_time_s": round(seconds, 1),
+            "budgets": {"total_timesteps": config.total_timesteps, "episodes": config.episodes,
+                        "n_envs": config.n_envs, "eval_freq": config.eval_freq,
+                        "jobs": args.jobs, "reps": args.reps},
+            "conditions": {k: dict(v) for k, v in conditions.items()},
+            "env_kwargs": config.env_kwargs, "eval_seed": config.eval_seed,
+            "success_fraction": SUCCESS_FRACTION,
+            "tuned_gains": {k: tuned[k] for k in ("kc", "kv") if k in tuned},
+            "machine": {"platform": platform.platform(), "cpus": os.cpu_count() or 0,
+                        "python": platform.python_version(), "torch": torch.__version__}}
+
+
+
+if __name__ == "__main__":
+    main()

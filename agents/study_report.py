@@ -1,0 +1,118 @@
+"""The study's outputs: ``study.md`` (the IQM table, the P(improvement) table, the times to
+beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def markdown(study: Mapping[str, Any]) -> str:
+    """study.md: the IQM table, the P(improvement) table and the times to beat the paper."""
+    variants, meta = study["variants"], study["meta"]
+    presets = list(next(iter(variants.values()))["conditions"])
+    head = "| policy | " + " | ".join(presets) + " |"
+    rule = "|" + "---|" * (len(presets) + 1)
+    b = meta["budgets"]
+    lines = [f"# {study['env_id']}: multi-seed study", "",
+             f"Seeds {', '.join(map(str, study['seeds']))}; {b['total_timesteps']} training "
+             f"steps per trial; {b['episodes']} held-out episodes per seed and condition (seeds "
+             f"{meta['eval_seed']} onwards, the same under every condition).", "",
+             "## IQM of the RMS edge error [m] (lower is better) [95% CI]", "",
+             "Over seeds × episodes; stratified-bootstrap CI (rliable). The analytic policies do "
+             "not depend on the training seed (their CI is over episodes).", "", head, rule]
+    for name, v in variants.items():
+        cells = [f"{e['iqm']:.4g} [{e['ci'][0]:.4g}, {e['ci'][1]:.4g}]"
+                 for e in v["conditions"].values()]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", f"## P(improvement over {study['score']['reference']})", "",
+              "P(the policy's RMS edge error < the tuned controller's on the same episode), "
+              "averaged over episodes (rliable's probability of improvement; 0.5 is a tie).", "",
+              head.replace("policy", "variant"), rule]
+    for name, v in variants.items():
+        if name != study["score"]["reference"]:
+            cells = [f"{e['p_improvement']:.2f}" if "p_improvement" in e else "–"
+                     for e in v["conditions"].values()]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "## Time to first beat the paper gains", "",
+              "The first training-time evaluation (validation episodes) below the paper-gain "
+              "controller's RMS; wall time of training, median over the seeds that beat it.", "",
+              "| variant | seeds that beat it | median wall time [s] | median steps |",
+              "|---|---|---|---|"]
+    for name, v in variants.items():
+        t = v.get("time_to_beat_paper")
+        if t is not None:
+            wall = "–" if t["median_wall_time_s"] is None else (
+                f"{t['median_wall_time_s']:.1f}" + (" (est.)" if t["estimated"] else ""))
+            steps = "–" if t["median_timesteps"] is None else f"{t['median_timesteps']:.0f}"
+            lines.append(f"| {name} | {t['beaten']} / {t['seeds']} | {wall} | {steps} |")
+    lines += ["", "- score: each episode's RMS edge error, sqrt(mean over time and rods of "
+              "‖r_ej − r_ej,d‖²) (agents/episodes.py); success (in study.json): every rod's RMS "
+              f"over the last second below {100 * meta['success_fraction']:.0f}% of its length.",
+              "- (est.): wall time estimated as training wall time × steps / total steps.",
+              "- figures: performance_profiles.png (fraction of runs with RMS ≤ τ), "
+              "conditions_iqm.png (IQM and CI per condition)"
+              + ("; robustness.png (mean RMS against each condition's magnitude, each "
+                 "variant's seeds × episodes pooled, 95% bootstrap CI)."
+                 if study.get("robustness") else "."),
+              f"- command: `{meta['command']}`; study wall time {meta['wall_time_s']} s; "
+              f"machine: {meta['machine']['platform']}, {meta['machine']['cpus']} CPUs."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(study: Mapping[str, Any], out: Path) -> None:
+    """performance_profiles.png (a panel per preset) and conditions_iqm.png (rliable's interval
+    plot, a panel per preset)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import plot_utils
+
+    from agents.report import POLICY_COLORS
+
+    variants, profiles = study["variants"], study["profiles"]
+    names = list(variants)
+    colors = {n: POLICY_COLORS.get(n, f"C{i}") for i, n in enumerate(names)}
+    presets = list(profiles)
+    cols = min(3, len(presets))
+    rows = -(-len(presets) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.6 * rows), squeeze=False)
+    for ax, c in zip(axes.flat, presets, strict=False):
+        prof = profiles[c]["policies"]
+        plot_utils.plot_performance_profiles(
+            {n: np.asarray(prof[n]["fraction"]) for n in prof}, np.asarray(profiles[c]["tau"]),
+            performance_profile_cis={n: (np.asarray(prof[n]["ci_low"]),
+                                         np.asarray(prof[n]["ci_high"])) for n in prof},
+            ax=ax, colors=colors, xlabel="RMS edge error τ [m]",
+            ylabel="fraction of runs ≤ τ", labelsize="medium", ticklabelsize="small")
+        ax.set_title(c)
+    for ax in list(axes.flat)[len(presets):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out / "performance_profiles.png", dpi=110)
+    plt.close(fig)
+
+    point = {n: np.array([variants[n]["conditions"][c]["iqm"] for c in presets]) for n in names}
+    ci = {n: np.array([variants[n]["conditions"][c]["ci"] for c in presets]).T for n in names}
+    fig, _ = plot_utils.plot_interval_estimates(point, ci, presets, algorithms=names,
+                                                colors=colors, xlabel="IQM RMS edge error [m]",
+                                                subfigure_width=3.0, row_height=0.5,
+                                                xlabel_y_coordinate=-0.25)
+    fig.savefig(out / "conditions_iqm.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def write(out: Path, study: Mapping[str, Any], plots: bool = True) -> None:
+    """study.json, study.md and (with ``plots``) the figures."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "study.json").write_text(json.dumps(study, indent=2))
+    (out / "study.md").write_text(markdown(study))
+    if plots:
+        plot(study, out)

@@ -1,0 +1,160 @@
+"""One trial of a study: :func:`run_trial` (env, variant, seed, config) -> dict, a pure function
+of its arguments (the next issues fan trials out on a cluster).
+
+It runs ``train.py --variant V --seed S`` in its own process into
+``DIR/trials/<variant>-s<seed>/``, then evaluates the saved model under every preset of the
+config's conditions on the same held-out episodes (seeds ``EVAL_SEED + i``) and writes
+``conditions.json`` there. A trial folder whose ``conditions.json`` records the same trial is
+reused (resume). :func:`run_trials` runs trials in a pool of processes.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from agents.aggregate import time_to_beat
+from agents.artifacts import REPO, portable_path
+from agents.comparison import (
+    compare_conditions,
+    per_episode,
+    presets,
+)
+from agents.seeds import EVAL_SEED
+
+TRIAL_FILE = "conditions.json"
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """What every trial of a study shares. ``out`` is the study folder (trials go to
+    ``out/trials/<variant>-s<seed>``); the rest defines the trial (see :meth:`key`)."""
+
+    out: str
+    total_timesteps: int
+    episodes: int = 50
+    conditions: tuple[str, ...] = ("nominal",)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    n_envs: int | None = None
+    eval_freq: int | None = None
+    eval_seed: int = EVAL_SEED
+    hyperparams: str | None = None  # train.py --config; None: hyperparams/ppo.yml
+    tuned_gains: dict[str, float] = field(default_factory=dict)  # {"kc", "kv"}: train.py skips
+    # its own (seeded, so identical) gain search when the study has run it once
+
+    def presets(self) -> dict[str, dict[str, Any]]:
+        """The conditions by name, with their kwargs (:data:`sar_gym.conditions.CONDITIONS`)."""
+        known = presets()
+        return {c: known[c] for c in self.conditions}
+
+    def key(self) -> dict[str, Any]:
+        """Everything but ``out``: what a reused trial must match (JSON-safe; the conditions
+        with their kwargs, so that a changed preset is not mistaken for the old one)."""
+        k = {f: v for f, v in asdict(self).items() if f != "out"}
+        k["conditions"] = self.presets()
+        if self.hyperparams is not None:
+            k["hyperparams"] = portable_path(self.hyperparams, self.out)
+        return json.loads(json.dumps(k, default=list))
+
+
+def trial_name(variant: str, seed: int) -> str:
+    return f"{variant}-s{seed}"
+
+
+def trial_spec(env_id: str, variant: str, seed: int, config: TrialConfig) -> dict[str, Any]:
+    """The identity of a trial, as recorded in its ``conditions.json``."""
+    return {"env_id": env_id, "variant": variant, "seed": int(seed), **config.key()}
+
+
+def train_command(env_id: str, variant: str, seed: int, config: TrialConfig,
+                  folder: Path) -> list[str]:
+    """The train.py command line of one trial."""
+    cmd = [sys.executable, str(REPO / "train.py"), "--env", env_id, "--variant", variant,
+           "--seed", str(seed), "--total-timesteps", str(config.total_timesteps),
+           "--out", str(folder), "--eval-episodes", str(config.episodes), "--no-gifs",
+           "--no-progress-bar"]
+    for flag, value in (("--n-envs", config.n_envs), ("--eval-freq", config.eval_freq),
+                        ("--config", config.hyperparams)):
+        if value is not None:
+            cmd += [flag, str(value)]
+    if config.env_kwargs:
+        cmd += ["--env-kwargs", json.dumps(config.env_kwargs)]
+    if config.tuned_gains:
+        cmd += ["--tuned-gains", json.dumps(config.tuned_gains)]
+    return cmd
+
+
+def _trained(folder: Path, spec: dict[str, Any]) -> bool:
+    marker = folder / "trial.json"
+    return ((folder / "model.zip").is_file() and (folder / "report.json").is_file()
+            and marker.is_file() and json.loads(marker.read_text()) == spec)
+
+
+def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig) -> dict[str, Any]:
+    """Train (train.py, its own process) and evaluate one (variant, seed) under every preset of
+    ``config.conditions``; returns what ``conditions.json`` holds (reused when it is there)."""
+    from agents.policies import PPOPolicy
+
+    spec = trial_spec(env_id, variant, seed, config)
+    folder = Path(config.out) / "trials" / trial_name(variant, seed)
+    done = folder / TRIAL_FILE
+    if done.is_file():
+        record = json.loads(done.read_text())
+        if record.get("trial") == spec:
+            return record
+    if not _trained(folder, spec):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "trial.json").unlink(missing_ok=True)
+        with open(folder / "train.log", "w") as log:
+            rc = subprocess.run(train_command(env_id, variant, seed, config, folder), cwd=REPO,
+                                stdout=log, stderr=subprocess.STDOUT).returncode
+        if rc != 0:
+            tail = (folder / "train.log").read_text()[-2000:]
+            raise RuntimeError(f"train.py failed for {trial_name(variant, seed)} (exit {rc}); "
+                               f"its log ends:\n{tail}")
+        (folder / "trial.json").write_text(json.dumps(spec, indent=2))
+    train_meta = json.loads((folder / "report.json").read_text()).get("meta", {})
+    policy = PPOPolicy.load(folder, env_id, device="cpu", env_kwargs=config.env_kwargs or None)
+    _, runs = compare_conditions(env_id, {variant: policy}, config.presets(), config.episodes,
+                                 config.eval_seed, config.env_kwargs or None)
+    training = train_meta.get("training", {})
+    curve = train_meta.get("learning_curve", {})
+    record = {"trial": spec, "folder": f"trials/{trial_name(variant, seed)}",
+              "conditions": {c: by[variant] for c, by in per_episode(runs).items()},
+              "training": training, "learning_curve": curve,
+              "time_to_beat_paper": time_to_beat(curve, training),
+              "tuned_gains": train_meta.get("tuned_gains")}
+    done.write_text(json.dumps(record, indent=2))
+    return record
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one core per trial
+
+
+def _run(job: tuple[str, str, int, TrialConfig]) -> dict[str, Any]:
+    return run_trial(*job)
+
+
+def run_trials(env_id: str, variants: Sequence[str], seeds: Sequence[int], config: TrialConfig,
+               jobs: int = 1) -> dict[tuple[str, int], dict[str, Any]]:
+    """Every (variant, seed) trial, ``jobs`` at a time (in this process when ``jobs`` is 1)."""
+    todo = [(env_id, v, s, config) for v in variants for s in seeds]
+    if jobs <= 1:
+        results = [_run(job) for job in todo]
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
+                                 initializer=_init_worker) as pool:
+            results = list(pool.map(_run, todo))
+    return {(job[1], job[2]): r for job, r in zip(todo, results, strict=True)}
+
+

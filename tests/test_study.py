@@ -1,0 +1,257 @@
+"""Issue 9, the study (``python -m agents.study``): the rliable aggregation on synthetic scores
+(hand-checked IQM, probability of improvement of dominated/dominating policies, the schema), the
+time to beat the paper gains, the CLI's input checks, and one end-to-end study on a tiny budget
+(one seed of plain PPO, 256 steps, 2 episodes, two presets): its files and schema, resume, and a
+trial that repeats exactly from its seed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sar_gym  # noqa: F401  (registers the envs)
+from agents import study
+from agents.artifacts import REPO
+from agents.comparison import compare
+from agents.episodes import make_eval_env
+from agents.policies import analytic_policies
+from sar_gym.conditions import CONDITIONS
+
+ENV = "sar_gym/TwoLink-v0"
+REPS = 200
+TINY = ["--env", ENV, "--seeds", "1", "--variants", "ppo", "--total-timesteps", "256",
+        "--episodes", "2", "--conditions", "nominal,noise", "--n-envs", "4",
+        "--eval-freq", "512", "--reps", str(REPS)]
+
+
+# -- aggregation on synthetic scores ---------------------------------------------------------------
+
+
+def test_iqm_and_per_seed_match_a_hand_computation():
+    """IQM = the mean of the middle half: of 0..7 that is mean(2, 3, 4, 5) = 3.5."""
+    x = np.arange(8.0).reshape(2, 4)  # (seeds, episodes)
+    agg = study.aggregate({"a": {"nominal": x}}, reps=REPS)
+    e = agg["variants"]["a"]["conditions"]["nominal"]
+    assert e["iqm"] == pytest.approx(3.5)
+    assert e["per_seed"] == [1.5, 5.5]
+    assert e["mean"] == pytest.approx(3.5)
+    lo, hi = e["ci"]
+    assert 0.0 <= lo <= 3.5 <= hi <= 7.0 and lo < hi
+    y = np.array([[0.0, 1.0, 2.0, 3.0, 100.0, -100.0, 4.0, 5.0]])  # outliers are trimmed
+    iqm = study.aggregate({"a": {"c": y}}, reps=REPS)["variants"]["a"]["conditions"]["c"]["iqm"]
+    assert iqm == pytest.approx(np.mean([1.0, 2.0, 3.0, 4.0]))
+
+
+def test_probability_of_improvement_dominated_dominating_and_tie():
+    """Lower RMS is better: a policy below baseline_tuned on every episode has P = 1, one above
+    on every episode P = 0, the same scores P = 0.5."""
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(0.02, 0.05, size=(1, 6))  # analytic: (1, episodes)
+    scores = {"baseline_tuned": {"c": ref},
+              "better": {"c": np.tile(ref, (3, 1)) - rng.uniform(1e-4, 1e-3, size=(3, 6))},
+              "worse": {"c": np.tile(ref, (3, 1)) + rng.uniform(1e-4, 1e-3, size=(3, 6))},
+              "same": {"c": np.tile(ref, (3, 1))}}
+    v = study.aggregate(scores, reps=REPS)["variants"]
+    assert v["better"]["conditions"]["c"]["p_improvement"] == 1.0
+    assert v["worse"]["conditions"]["c"]["p_improvement"] == 0.0
+    assert v["same"]["conditions"]["c"]["p_improvement"] == 0.5
+    assert "p_improvement" not in v["baseline_tuned"]["conditions"]["c"]
+
+
+def test_aggregate_schema_profiles_and_determinism():
+    rng = np.random.default_rng(1)
+    scores = {name: {c: rng.uniform(0.01, 0.1, size=shape) for c in ("nominal", "noise")}
+              for name, shape in (("ppo", (3, 5)), ("baseline", (1, 5)),
+                                  ("baseline_tuned", (1, 5)))}
+    a = study.aggregate(scores, reps=REPS)
+    assert a == study.aggregate(scores, reps=REPS)  # seeded bootstrap
+    assert set(a["variants"]) == set(scores)
+    for name, v in a["variants"].items():
+        for c, e in v["conditions"].items():
+            assert {"iqm", "ci", "per_seed", "mean"} <= set(e)
+            assert len(e["per_seed"]) == scores[name][c].shape[0]
+            assert e["ci"][0] <= e["iqm"] <= e["ci"][1]
+    for c, prof in a["profiles"].items():
+        tau = np.asarray(prof["tau"])
+        assert tau[0] == 0.0 and np.all(np.diff(tau) > 0)
+        for name, curve in prof["policies"].items():
+            f = np.asarray(curve["fraction"])
+            assert np.all(np.diff(f) >= 0) and f[0] == 0.0 and f[-1] == 1.0
+            x = scores[name][c]
+            np.testing.assert_allclose(f, [(x <= t).mean() for t in tau])
+            assert np.all(np.asarray(curve["ci_low"]) <= f + 1e-12)
+            assert np.all(f <= np.asarray(curve["ci_high"]) + 1e-12)
+    json.dumps(a)  # JSON-safe
+
+
+def test_ci_covers_seeds_and_episodes():
+    """The bootstrap resamples seeds too: a seed-to-seed offset widens the CI."""
+    rng = np.random.default_rng(2)
+    base = rng.normal(1.0, 0.01, size=(4, 20))
+    offset = base + np.array([[0.0], [0.5], [1.0], [1.5]])
+    w = [np.diff(study.aggregate({"a": {"c": x}}, reps=REPS)["variants"]["a"]["conditions"]["c"]
+                 ["ci"])[0] for x in (base, offset)]
+    assert w[1] > 10 * w[0]
+
+
+def test_time_to_beat_the_paper_gains():
+    curve = {"points": [{"timesteps": 0, "rms_edge_error": 0.05},
+                        {"timesteps": 1000, "rms_edge_error": 0.045},
+                        {"timesteps": 2000, "rms_edge_error": 0.03},
+                        {"timesteps": 4000, "rms_edge_error": 0.02}],
+             "baselines": {"baseline": {"rms_edge_error": 0.04}}}
+    t = study.time_to_beat(curve, {"total_timesteps": 4000, "wall_time_s": 10.0})
+    assert (t["timesteps"], t["wall_time_s"], t["estimated"]) == (2000, 5.0, True)
+    for p, w in zip(curve["points"], (0.5, 2.0, 4.5, 9.0), strict=True):
+        p["wall_time_s"] = w
+    t = study.time_to_beat(curve, {"total_timesteps": 4000, "wall_time_s": 10.0})
+    assert (t["timesteps"], t["wall_time_s"], t["estimated"]) == (2000, 4.5, False)
+    curve["baselines"]["baseline"]["rms_edge_error"] = 0.01
+    never = study.time_to_beat(curve, {"total_timesteps": 4000, "wall_time_s": 10.0})
+    assert never["timesteps"] is None and never["wall_time_s"] is None
+    s = study.summarize_times([t, never, {**t, "wall_time_s": 6.5}])
+    assert (s["beaten"], s["seeds"], s["median_wall_time_s"]) == (2, 3, 5.5)
+
+
+def test_parse_seeds():
+    assert study.parse_seeds("5") == [0, 1, 2, 3, 4]
+    assert study.parse_seeds("0,3,7") == [0, 3, 7]
+    assert study.parse_seeds("7,") == [7]
+    for bad in ("0", "-1,2", "1,1", "x", "1.5", ""):
+        with pytest.raises(ValueError):
+            study.parse_seeds(bad)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--variants", "ppo,sac"], "ppo_residual"),
+    (["--seeds", "0"], "--seeds"),
+    (["--conditions", "nominal,windy"], "'windy'"),
+    (["--env-kwargs", "{oops"], "JSON"),
+    (["--env-kwargs", '{"bogus": 1}'], "bogus"),
+    (["--episodes", "0"], "--episodes"),
+    (["--jobs", "0"], "--jobs"),
+    (["--total-timesteps", "0"], "--total-timesteps"),
+    (["--env", "sar_gym/Nope-v0"], "Nope"),
+])
+def test_study_bad_input_is_a_usage_error(argv, says, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        study.main([*TINY, "--out", str(tmp_path / "s"), *argv])
+    assert e.value.code == 2
+    assert says in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
+
+
+# -- one tiny study, end to end --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def twins(tmp_path_factory):
+    """The same tiny study twice at once, to save time on 2 cores: ``python -m agents.study``
+    in a child process and ``study.main`` here, into two folders. Returns (folder, study.main's
+    result, the child's folder)."""
+    out, other = tmp_path_factory.mktemp("study"), tmp_path_factory.mktemp("twin")
+    child = subprocess.Popen([sys.executable, "-m", "agents.study", *TINY, "--out", str(other),
+                              "--no-plots"], cwd=REPO, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        result = study.main([*TINY, "--out", str(out)])
+    finally:
+        _, err = child.communicate(timeout=600)
+    assert child.returncode == 0, err[-3000:]
+    return out, result, other
+
+
+@pytest.fixture(scope="module")
+def tiny(twins):
+    return twins[0], twins[1]
+
+
+def test_study_writes_its_files_and_schema(tiny):
+    out, result = tiny
+    for name in ("study.json", "study.md", "performance_profiles.png", "conditions_iqm.png",
+                 "trials/ppo-s0/conditions.json", "trials/ppo-s0/model.zip"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    data = json.loads((out / "study.json").read_text())
+    assert data == json.loads(json.dumps(result))
+    assert data["env_id"] == ENV and data["seeds"] == [0]
+    assert list(data["variants"]) == ["ppo", "baseline", "baseline_tuned"]
+    for name, v in data["variants"].items():
+        assert list(v["conditions"]) == ["nominal", "noise"]
+        for e in v["conditions"].values():
+            assert {"iqm", "ci", "per_seed"} <= set(e) and len(e["ci"]) == 2
+            assert len(e["per_seed"]) == 1
+            assert ("p_improvement" in e) == (name != "baseline_tuned")
+    assert data["variants"]["ppo"]["kind"] == "learned"
+    assert data["variants"]["baseline"]["seed_independent"] is True
+    t = data["variants"]["ppo"]["time_to_beat_paper"]
+    assert t["seeds"] == 1 and t["per_seed"][0]["seed"] == 0
+    meta = data["meta"]
+    assert meta["budgets"]["total_timesteps"] == 256 and meta["budgets"]["episodes"] == 2
+    assert meta["conditions"] == json.loads(json.dumps(
+        {"nominal": CONDITIONS["nominal"], "noise": CONDITIONS["noise"]}))
+    assert meta["command"].startswith("python -m agents.study --env")
+    text = (out / "study.json").read_text() + (out / "study.md").read_text() + (
+        out / "trials/ppo-s0/conditions.json").read_text()
+    for absolute in (str(out), str(REPO), str(Path.home())):
+        assert absolute not in text, absolute
+    md = (out / "study.md").read_text()
+    assert "| ppo |" in md and "P(improvement over baseline_tuned)" in md
+
+
+def test_study_scores_are_the_trial_and_analytic_episodes(tiny):
+    """The aggregated numbers are those of the episodes: the trial's conditions.json for PPO,
+    and a fresh comparison of the analytic policies on the same seeds (2 episodes: the IQM is
+    their mean)."""
+    out, data = tiny
+    trial = json.loads((out / "trials/ppo-s0/conditions.json").read_text())
+    for c in ("nominal", "noise"):
+        rms = trial["conditions"][c]["rms_edge_error"]
+        assert len(rms) == 2
+        assert data["variants"]["ppo"]["conditions"][c]["iqm"] == pytest.approx(np.mean(rms))
+    tuned = json.loads((out / "trials/ppo-s0/policy.json").read_text())["tuned_gains"]
+    pols = analytic_policies(make_eval_env(ENV, 1), tuned)
+    _, runs = compare(ENV, pols, 2, env_kwargs=CONDITIONS["noise"])
+    for name in ("baseline", "baseline_tuned"):
+        e = data["variants"][name]["conditions"]["noise"]
+        assert e["iqm"] == pytest.approx(runs[name].metrics["rms_edge_error"].mean())
+
+
+def test_study_resumes_without_retraining(tiny, capsys):
+    out, data = tiny
+    before = {p: (out / "trials/ppo-s0" / p).stat().st_mtime_ns
+              for p in ("model.zip", "conditions.json", "train.log")}
+    again = study.main([*TINY, "--out", str(out)])
+    after = {p: (out / "trials/ppo-s0" / p).stat().st_mtime_ns for p in before}
+    assert after == before
+    assert again["variants"] == data["variants"]
+
+
+def test_study_refuses_a_trial_of_other_settings(tiny, capsys):
+    out, _ = tiny
+    with pytest.raises(SystemExit) as e:
+        study.main([*TINY, "--out", str(out), "--total-timesteps", "512"])  # the last wins
+    assert e.value.code == 2
+    assert "--force" in capsys.readouterr().err
+
+
+def test_trial_is_deterministic_in_its_seed(twins):
+    """The same (env, variant, seed, config), trained and evaluated in another process into
+    another folder, gives the very same episodes and learning curve."""
+    out, _, other = twins
+    first, again = (json.loads((d / "trials/ppo-s0/conditions.json").read_text())
+                    for d in (out, other))
+    assert again["trial"] == first["trial"]
+    assert again["conditions"] == first["conditions"]
+    strip = [{k: v for k, v in p.items() if k != "wall_time_s"}
+             for p in first["learning_curve"]["points"]]
+    assert strip == [{k: v for k, v in p.items() if k != "wall_time_s"}
+                     for p in again["learning_curve"]["points"]]
+    config = study.TrialConfig(str(other), 256, 2, ("nominal", "noise"), {}, 4, 512,
+                               tuned_gains=again["trial"]["tuned_gains"])
+    assert study.run_trial(ENV, "ppo", 0, config) == again  # a pure function: reused as is
+    assert not (other / "study.md").read_text() == ""
