@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.aggregate import interval
 from agents.comparison import compare, condition_kwargs
 from agents.report import POLICY_COLORS, POLICY_LABELS, bootstrap_ci
 from agents.seeds import EVAL_SEED
@@ -34,9 +35,9 @@ def sweep(env_id: str, policies: Mapping[str, Any], episodes: int = 50, seed: in
     """Mean (and 95% bootstrap CI) of the RMS edge error of every policy at every sweep point.
 
     ``policies``: name -> a policy, or a list of policies (a study's seeds) whose episodes are
-    pooled: the mean is then over seeds × episodes. Returns {sweep: {"label", "magnitudes",
-    "kwargs", "policies": {name: {"mean", "ci_low", "ci_high"}}}}, each list over the sweep's
-    magnitudes.
+    pooled: the mean is then over seeds × episodes, its CI rliable's stratified bootstrap.
+    Returns {sweep: {"label", "magnitudes", "kwargs", "policies": {name: {"mean", "ci_low",
+    "ci_high"}}}}, each list over the sweep's magnitudes.
     """
     from sar_gym.conditions import SWEEP_UNITS, SWEEPS
 
@@ -57,13 +58,17 @@ def sweep(env_id: str, policies: Mapping[str, Any], episodes: int = 50, seed: in
             key = json.dumps(kwargs, sort_keys=True, default=list)
             if key not in cache:
                 _, runs = compare(env_id, flat, episodes, seed, kwargs)
-                cache[key] = {g: np.concatenate([runs[f"{g}#{k}"].metrics[METRIC]
-                                                 for k in range(len(pols))])
+                cache[key] = {g: np.stack([runs[f"{g}#{k}"].metrics[METRIC]
+                                           for k in range(len(pols))])
                               for g, pols in groups.items()}
-            for p, values in cache[key].items():
-                lo, hi = bootstrap_ci(values)
+            for p, scores in cache[key].items():  # (seeds, episodes)
+                if scores.shape[0] == 1:  # one policy: the bootstrap over episodes
+                    lo, hi = bootstrap_ci(scores[0])
+                else:  # seeds too: rliable's stratified bootstrap, as the study's CIs
+                    _, ci = interval(scores, lambda x: np.array([np.mean(x)]))
+                    lo, hi = float(ci[0, 0]), float(ci[1, 0])
                 v = curve["policies"][p]
-                v["mean"].append(float(np.mean(values)))
+                v["mean"].append(float(np.mean(scores)))
                 v["ci_low"].append(lo)
                 v["ci_high"].append(hi)
         out[name] = curve

@@ -22,18 +22,18 @@ from typing import Any
 
 from agents.ppo import PPOConfig
 from agents.residual import ResidualSettings
-from sar_gym.conditions import CONDITIONS
 
 LEARNED = ("ppo", "ppo_residual", "ppo_robust")
 ANALYTIC = ("baseline", "baseline_tuned")
-ROBUST_PRESET = "all"
-# ppo_robust trains under the disturbances of the `all` preset that are drawn per episode or
-# step (masses, the uncommunicated leader force, noise, pushes), not under its action delay and
-# actuator limit, which change the control channel itself. Trained under the whole `all` preset,
-# PPO learned nothing in 300k steps on TwoLink (5 seeds: IQM 0.128 m nominal, worse than the
-# paper gains' 0.039 m under every preset).
-ROBUST_TRAINING: dict[str, Any] = {k: v for k, v in CONDITIONS[ROBUST_PRESET].items()
-                                   if k not in ("action_delay", "actuator_limit")}
+# ppo_robust's training distribution: the disturbances that are drawn per episode or step
+# (masses, the uncommunicated leader force, noise, pushes) around the nominal task, milder than
+# the `all` preset. Measured on TwoLink at 300k steps (plain PPO's settings): under the whole
+# `all` preset PPO learned nothing (5 seeds: IQM 0.128 m nominal, worse than the paper gains'
+# 0.039 m under every preset); without its delay and actuator limit it still failed (0.122 m,
+# one seed), because a ±30% mass error mis-compensates gravity by more than TwoLink's u_max can
+# hold; with these sizes it learns (0.047 m under them at 300k steps, still falling).
+ROBUST_TRAINING: dict[str, Any] = {"mass_range": (0.9, 1.1), "leader_feedforward": "none",
+                                   "obs_noise": 0.05, "push_force": 1.0, "push_prob": 0.05}
 # The residual option's settings when the config names none (those of the committed results).
 RESIDUAL = ResidualSettings(scale=1.0)
 

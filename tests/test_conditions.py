@@ -339,13 +339,28 @@ def test_copies_and_pickles_continue_exactly_under_conditions():
     env.reset(seed=0)
     for _ in range(5):
         env.step(env.action_space.sample())
-    twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env)),
+             pickle.loads(pickle.dumps(env, protocol=5))]
     rng = np.random.default_rng(0)
     for _ in range(20):
         a = rng.uniform(-1, 1, 5)
         o = env.step(a)[0]
         for twin in twins:
             np.testing.assert_array_equal(twin.step(a)[0], o)
+    for twin in twins:  # and they start new episodes (new masses) like the original
+        np.testing.assert_array_equal(twin.reset(seed=3)[0], env.reset(seed=3)[0])
+        np.testing.assert_array_equal(twin.masses, env.masses)
+
+
+def test_set_state_clears_the_delay_line():
+    env, ref = gym.make(FIVE, action_delay=2), gym.make(FIVE)
+    env.reset(seed=0)
+    ref.reset(seed=0)
+    env.step(np.ones(5))
+    Q, Qdot, t = env.unwrapped.state
+    env.unwrapped.set_state(Q, Qdot, t)
+    ref.unwrapped.set_state(Q, Qdot, t)
+    np.testing.assert_array_equal(env.step(np.ones(5))[0], ref.step(np.zeros(5))[0])
 
 
 # -- validation ----------------------------------------------------------------------------------

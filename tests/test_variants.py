@@ -24,7 +24,7 @@ def test_variant_setup_builds_each_variant():
     assert residual.residual == RESIDUAL and kw == {} and variant_name(residual) == "ppo_residual"
     robust, kw = variant_setup(cfg, "ppo_robust", {"dt": 0.01})
     assert robust.residual is None and kw == {**ROBUST_TRAINING, "dt": 0.01}
-    assert ROBUST_TRAINING.items() <= CONDITIONS["all"].items()
+    assert set(ROBUST_TRAINING) <= set(CONDITIONS["all"])  # drawn disturbances only
     assert "action_delay" not in ROBUST_TRAINING and "mass_range" in ROBUST_TRAINING
     assert variant_setup(cfg, None) == (cfg, {})
     with pytest.raises(ValueError, match="unknown variant"):

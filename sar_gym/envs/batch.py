@@ -130,6 +130,8 @@ class SARBatch:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+        # pickle protocol 5 may rebuild arrays on read-only buffers; set_masses must own them
+        self.plant = _batched_copy(self.plant)
         self._bind()
 
     # -- views -------------------------------------------------------------------------------------
@@ -222,6 +224,7 @@ class SARBatch:
             self.out.leader_force[b] = force_samples[0, 0]
         self._place(*self._records(), b)
         if self.disturbances is not None:
+            self.disturbances.queue[:, b] = 0.0  # no action chosen before a placement acts
             self.disturbances.noise(self.out.obs, (b,))
 
     # -- dynamics ----------------------------------------------------------------------------------
@@ -325,6 +328,16 @@ def check_force_value(value: Any, dim: int, t: float) -> Array:
             f"leader_force(t) must return a finite real array of shape ({dim},); at t = {t:g} it "
             f"returned {value!r}")
     return v.astype(np.float64)
+
+
+def _batched_copy(model: Model) -> Model:
+    """``model`` with its batched masses (m, 1/m, L_e) copied into arrays of their own."""
+    fields = model._asdict()
+    for name in ("m", "inv_m", "L_e"):
+        X = np.array(fields[name])
+        X.flags.writeable = False
+        fields[name] = X
+    return Model(**fields)
 
 
 def _batched(model: Model, num: int) -> Model:

@@ -35,7 +35,9 @@ class Disturbances:
                  action_shape: tuple[int, ...]) -> None:
         self.conditions = conditions
         self.nominal_masses = np.asarray(nominal_masses, dtype=np.float64)
-        self.rngs = [np.random.default_rng(0) for _ in range(num)]  # replaced at every start
+        # replaced at every start; unseeded until then (draws after a set_state before any
+        # reset are as random as an unseeded env's np_random)
+        self.rngs = [np.random.default_rng() for _ in range(num)]
         self.queue = np.zeros((conditions.action_delay, num, *action_shape))
         self.head = 0
         layout = spec.obs
