@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 POLICY_LABELS = {"ppo": "PPO", "ppo_residual": "PPO (residual)",
-                 "ppo_robust": "PPO (robust: trained under all conditions)",
+                 "ppo_robust": "PPO (robust: domain-randomised)",
                  "baseline": "paper controller (paper gains)",
                  "baseline_tuned": "paper controller (tuned gains)"}
 POLICY_COLORS = {"ppo": "tab:blue", "ppo_residual": "tab:purple", "ppo_robust": "tab:red",

@@ -78,7 +78,7 @@ def train_command(env_id: str, variant: str, seed: int, config: TrialConfig,
     """The train.py command line of one trial."""
     cmd = [sys.executable, str(REPO / "train.py"), "--env", env_id, "--variant", variant,
            "--seed", str(seed), "--total-timesteps", str(config.total_timesteps),
-           "--out", str(folder), "--eval-episodes", str(config.episodes), "--no-gifs",
+           "--out", _shown(folder), "--eval-episodes", str(config.episodes), "--no-gifs",
            "--no-progress-bar"]
     for flag, value in (("--n-envs", config.n_envs), ("--eval-freq", config.eval_freq),
                         ("--config", config.hyperparams)):
@@ -89,6 +89,13 @@ def train_command(env_id: str, variant: str, seed: int, config: TrialConfig,
     if config.tuned_gains:
         cmd += ["--tuned-gains", json.dumps(config.tuned_gains)]
     return cmd
+
+
+def _shown(folder: Path) -> str:
+    """``folder`` relative to the repository (train.py runs there) when inside it, so that the
+    trial's log holds no absolute path of this machine."""
+    folder = Path(folder).resolve()
+    return folder.relative_to(REPO).as_posix() if folder.is_relative_to(REPO) else str(folder)
 
 
 def _trained(folder: Path, spec: dict[str, Any]) -> bool:
