@@ -21,7 +21,6 @@ comparison use their own disjoint ranges (agents/seeds.py).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -38,7 +37,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from agents import report
 from agents.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
 from agents.callbacks import CompareCallback
-from agents.comparison import run_comparison
+from agents.comparison import parse_json_object, run_comparison
 from agents.episodes import make_eval_env
 from agents.policies import PPOPolicy, analytic_policies
 from agents.ppo import DEFAULT_CONFIG, load_config, make_model, make_vec_env
@@ -103,16 +102,13 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 
 def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -> dict | None:
-    """``text`` parsed as a JSON object, None for None; a parser error otherwise."""
+    """``text`` as a JSON object (None for None), or a parser error naming ``flag``."""
     if text is None:
         return None
     try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        parser.error(f"{flag} must be a JSON object, got {text!r}: {e}")
-    if not isinstance(value, dict):
-        parser.error(f"{flag} must be a JSON object, got {text!r}")
-    return value
+        return parse_json_object(text, flag)
+    except ValueError as e:
+        parser.error(str(e))
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -85,20 +85,25 @@ def parse_conditions(text: str) -> dict[str, dict[str, Any]]:
     return {n: known[n] for n in names}
 
 
-def parse_env_kwargs(text: str | None) -> dict[str, Any]:
-    """A JSON object of env kwargs (``'{"n_links": 20}'``); ValueError on bad JSON or another
-    type. None or empty: ``{}``."""
+def parse_json_object(text: str | None, flag: str = "--env-kwargs") -> dict[str, Any]:
+    """A JSON object given on the command line as ``flag`` (``'{"n_links": 20}'``); ValueError
+    naming the flag on bad JSON or another type. None or empty: ``{}``."""
     if text is None or not str(text).strip():
         return {}
     try:
         value = json.loads(text)
     except json.JSONDecodeError as e:
-        raise ValueError(f"--env-kwargs is not valid JSON ({e.msg} at character {e.pos}): "
+        raise ValueError(f"{flag} is not valid JSON ({e.msg} at character {e.pos}): "
                          f"{text!r}") from e
     if not isinstance(value, dict):
-        raise ValueError(f"--env-kwargs must be a JSON object like '{{\"n_links\": 20}}', got "
+        raise ValueError(f"{flag} must be a JSON object like '{{\"n_links\": 20}}', got "
                          f"{type(value).__name__} {text!r}")
     return value
+
+
+def parse_env_kwargs(text: str | None) -> dict[str, Any]:
+    """``--env-kwargs``: :func:`parse_json_object`."""
+    return parse_json_object(text, "--env-kwargs")
 
 
 def condition_kwargs(env_kwargs: Mapping[str, Any] | None,

@@ -175,6 +175,12 @@ class SARBatch:
         """The masses every system moves with this episode, (B, n)."""
         return self.plant.m
 
+    @property
+    def nominal_masses(self) -> Array:
+        """The nominal masses m̄_i, (n,): the controller's model, which the force structure
+        compensates."""
+        return self.ctrl.m
+
     # -- state -------------------------------------------------------------------------------------
     def start_episode(self, b: int, rng: np.random.Generator) -> None:
         """Draw system b's conditions for a new episode from ``rng`` (its env's generator): its

@@ -247,7 +247,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def nominal_masses(self) -> NDArray[np.float64]:
         """The nominal masses m̄_i, (n,), which the force structure and the analytic controller
         assume."""
-        return np.array(self.system.masses)
+        return self._batch.nominal_masses.copy()
 
     # gym.make sets the registered spec, whose max_episode_steps is None: the env truncates
     # itself after round(10 s / dt) steps, and says so here.

@@ -116,7 +116,7 @@ class SubEnv:
 
     @property
     def nominal_masses(self) -> NDArray[np.float64]:
-        return np.array(self._venv._core.config.scenario.system.masses)
+        return self._venv._core.batch.nominal_masses.copy()
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: float = 0.0) -> None:
         """Place sub-env i at (Q, Q̇) at time t, as ``SAREnv.set_state``."""

@@ -351,7 +351,7 @@ class SARVectorEnv(VectorEnv):
     @property
     def nominal_masses(self) -> NDArray[np.float64]:
         """The nominal masses m̄_i, (n,), which the force structure assumes."""
-        return np.array(self._core.config.scenario.system.masses)
+        return self._core.batch.nominal_masses.copy()
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
                   indices: Sequence[int] | None = None) -> None:
