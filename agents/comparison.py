@@ -48,7 +48,9 @@ def run_comparison(env_id: str, policies: dict[str, Any], out: Path, *, episodes
         meta.setdefault("env_kwargs", env_kwargs)
     report.write(out, summary, meta)
     if plots:
-        lengths = make_eval_env(env_id, 1, env_kwargs).sar_spec.lengths
+        env = make_eval_env(env_id, 1, env_kwargs)
+        env.reset(seed=seed)  # the plotted episode's rods (its own tree when the tree varies)
+        lengths = env.unwrapped.lengths[0]
         report.tracking_plot(runs, lengths, out / "tracking.png")
     if gifs:
         for name, pol in policies.items():

@@ -80,9 +80,9 @@ def success_window(spec: SARSpec) -> int:
 def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
     """Run one episode per sub-env of ``env`` (seeded seed + i) under ``policy``."""
     spec = env.unwrapped.sar_spec
-    ell = np.asarray(spec.lengths)
     B = env.num_envs
     obs, info = env.reset(seed=seed)
+    ell = env.unwrapped.lengths  # (B, n-1): this episode's, which differ when the tree varies
     alive = np.ones(B, dtype=bool)
     ret = np.zeros(B)
     sq = info["edge_error"] ** 2
@@ -97,8 +97,8 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
 
     def record(obs: NDArray, t: float) -> None:
         trace["t"].append(t)
-        trace["Qe"].append(spec.obs.field(obs, "direction") * ell[:, None])
-        trace["Qe_desired"].append(spec.obs.field(obs, "desired_direction") * ell[:, None])
+        trace["Qe"].append(spec.obs.field(obs, "direction") * ell[0, :, None])
+        trace["Qe_desired"].append(spec.obs.field(obs, "desired_direction") * ell[0, :, None])
 
     record(obs[0], info["t"][0])
     for k in range(1, spec.max_episode_steps + 1):

@@ -7,6 +7,8 @@ The core is pure and array-in/array-out: :class:`Tree` (Section II) -> :class:`S
 (:mod:`sar_gym.kernel`). :func:`simulate` runs a :mod:`sar_gym.scenarios` task.
 """
 
+from typing import Any
+
 from sar_gym import _cache
 
 _cache.configure()  # before any jitted module is imported
@@ -22,6 +24,15 @@ __version__ = "0.1.0"
 
 register_envs()
 
+
+def parallel_env(env_id: str = "sar_gym/FiveLink-v0", **kwargs: Any) -> Any:
+    """The per-rod PettingZoo ``ParallelEnv`` of ``env_id`` (agents ``rod_1`` … ``rod_{n-1}``);
+    see :func:`sar_gym.envs.parallel.parallel_env`. Needs the ``multiagent`` extra."""
+    from sar_gym.envs.parallel import parallel_env as make
+
+    return make(env_id, **kwargs)
+
+
 __all__ = [
     "SAREnv",
     "SARSystem",
@@ -32,6 +43,7 @@ __all__ = [
     "Tree",
     "baselines",
     "control",
+    "parallel_env",
     "scenarios",
     "simulate",
     "trajectories",

@@ -27,6 +27,8 @@ class DecentralizedController:
     Args:
         env: a sar_gym env (single or vector, wrapped or not; or its ``SARSpec``), used only for
             its constants: the rod lengths, ``u_max``, the action mode and the scenario's gains.
+            When the observation carries the tree (``observe_tree``, as on per-episode trees),
+            each rod's ℓ_j is read from it instead (ℓ_j = action_scale · u_max).
         kc, kv: the gains k_c and k_v (scalars or one per rod); the scenario's (the paper's 10 and
             10 on TwoLink and FiveLink) by default.
 
@@ -63,8 +65,11 @@ class DecentralizedController:
         """U, (B, n-1, d), from a batch of observations (B, obs size)."""
         layout = self.spec.obs
         o = layout.rods(np.asarray(obs, dtype=float).reshape(-1, layout.size))
-        ell = self.lengths[:, None]
         B = o.shape[0]
+        # The law is linear in the lengths (P_j depends on r_ej's direction only): with the
+        # tree's fields, apply it per unit length and scale each rod's u_j by its own ℓ_j.
+        ell = self.lengths[:, None] if not layout.tree else 1.0
+        lengths = self.lengths if not layout.tree else np.ones(self.n_edges)
         Qe, Qe_dot, Rd, Rd_dot, Rd_ddot = (
             np.ascontiguousarray(o[..., layout.slice(name)] * ell)
             for name in ("direction", "rate", "desired_direction", "desired_rate",
@@ -75,7 +80,9 @@ class DecentralizedController:
                              Rd=Rd[:, None], Rd_dot=Rd_dot[:, None], Rd_ddot=Rd_ddot[:, None],
                              batch=(B,))
         U = np.empty((B, self.n_edges, layout.dim))
-        kernel.edge_inputs(inputs, Qe, Qe_dot, self.lengths, U)
+        kernel.edge_inputs(inputs, Qe, Qe_dot, lengths, U)
+        if layout.tree:
+            U *= o[..., layout.slice("action_scale")] * self.u_max  # ℓ_j of this episode
         return U
 
     def actions(self, obs: NDArray) -> NDArray[np.float32]:

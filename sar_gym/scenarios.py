@@ -17,7 +17,8 @@ from sar_gym.dynamics import SARSystem
 from sar_gym.graph import Tree
 from sar_gym.trajectories import EdgeAngleShape, SinusoidalForce, flapping
 
-__all__ = ["Scenario", "chain", "five_link", "nodes_from_edges", "random_tree", "star", "two_link"]
+__all__ = ["RANDOM_LENGTHS", "RANDOM_MASSES", "Scenario", "chain", "five_link", "nodes_from_edges",
+           "random_tree", "star", "two_link"]
 
 Array = NDArray[np.float64]
 
@@ -154,21 +155,28 @@ def star(n_links: int = 5, *, length: float = 0.2, mass: float = 0.1,
     return Scenario(f"star{n_links}", system, desired, force, 10.0, 10.0, Q0, Qdot0)
 
 
-def random_tree(n_links: int = 5, seed: int = 0) -> Scenario:
+RANDOM_MASSES = (0.1, 0.5)  # random_tree's masses and lengths are uniform in these ranges
+RANDOM_LENGTHS = (0.1, 0.3)
+
+
+def random_tree(n_links: int = 5, seed: int | np.random.Generator = 0) -> Scenario:
     """A random arborescence (each node's parent drawn uniformly from earlier nodes), masses in
-    [0.1, 0.5], lengths in [0.1, 0.3], a random constant desired shape, a random start at rest and
-    no leader force. The same ``(n_links, seed)`` always gives the same scenario."""
+    RANDOM_MASSES, lengths in RANDOM_LENGTHS, a random constant desired shape, a random start at
+    rest and no leader force. The same ``(n_links, seed)`` always gives the same scenario; a
+    Generator ``seed`` is drawn from (the per-episode trees of ``RandomTree`` with
+    ``tree_seed=None``)."""
     n_links = _links(n_links)
     rng = np.random.default_rng(seed)
     parents = [-1] + [int(rng.integers(0, i)) for i in range(1, n_links + 1)]
     tree = Tree(parents)
-    ell = rng.uniform(0.1, 0.3, n_links)
-    masses = rng.uniform(0.1, 0.5, n_links + 1)
+    ell = rng.uniform(*RANDOM_LENGTHS, n_links)
+    masses = rng.uniform(*RANDOM_MASSES, n_links + 1)
     system = SARSystem(tree, masses, ell)
     desired = EdgeAngleShape(ell, rng.uniform(-np.pi, np.pi, n_links))
     Q0, Qdot0 = _at_rest(tree, ell, rng.uniform(-np.pi, np.pi, n_links))
-    return Scenario(f"random_tree{n_links}_s{seed}", system, desired,
-                    SinusoidalForce([0.0, 0.0]), 10.0, 10.0, Q0, Qdot0)
+    name = (f"random_tree{n_links}" if isinstance(seed, np.random.Generator)
+            else f"random_tree{n_links}_s{seed}")
+    return Scenario(name, system, desired, SinusoidalForce([0.0, 0.0]), 10.0, 10.0, Q0, Qdot0)
 
 
 def _links(n_links: int) -> int:

@@ -5,7 +5,9 @@
 | ``sar_gym/TwoLink-v0`` | the paper's Section V-A, constant desired shape | |
 | ``sar_gym/FiveLink-v0`` | the paper's Section V-B flapping | |
 | ``sar_gym/Chain-v0`` | a travelling wave along a chain | ``n_links`` |
-| ``sar_gym/RandomTree-v0`` | a random tree holding a random shape | ``n_links``, ``tree_seed`` |
+| ``sar_gym/RandomTree-v0`` | a random tree holding a random shape (a new one per | ``n_links``, |
+| | episode with ``tree_seed=None``) | ``tree_seed`` |
+| ``sar_gym/Star-v0`` | a leader with ``n_links`` spokes spreading and swaying | ``n_links`` |
 
 Every id has 10 s episodes, truncated by the env itself after ``round(10 / dt)`` steps (500 at the
 default ``dt=0.02``; ``env.spec.max_episode_steps`` follows ``dt``), and a ``vector_entry_point``,
@@ -37,6 +39,7 @@ ENV_IDS = {
     "sar_gym/FiveLink-v0": {"task": "five_link"},
     "sar_gym/Chain-v0": {"task": "chain", "n_links": 5},
     "sar_gym/RandomTree-v0": {"task": "random_tree", "n_links": 5, "tree_seed": 0},
+    "sar_gym/Star-v0": {"task": "star", "n_links": 5},
 }
 
 

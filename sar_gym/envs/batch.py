@@ -69,16 +69,20 @@ class SARBatch:
 
     def __init__(self, config: Any, spec: SARSpec, num: int, parallel: bool = False,
                  sampled_force: bool = False) -> None:
-        system = config.scenario.system
+        scenario = config.scenario
+        system = scenario.system
         self.num = num
         self.parallel = parallel
         n, ne, d = system.n_nodes, system.n_edges, system.dim
-        self.tree = system.tree
-        self.ctrl = system.model  # the nominal model, which the force structure compensates
-        self.plant = _batched(system.model, num)  # the masses each system moves with
+        # Each system's scenario: the task's, or this episode's tree when the tree varies.
+        self.scenarios = [scenario] * num
+        self.ctrl = _batched(system.model, num)  # the nominal models the force structure assumes
+        self.plant = _batched(system.model, num)  # the tree and masses each system moves with
         self.params = config.step_params(sampled_force)
-        desired = config.scenario.desired
-        self.shape = S.Shape(desired.phi0, desired.amplitude, float(desired.omega), desired.phase)
+        desired = scenario.desired
+        self.shape = S.Shape(*(np.array(np.broadcast_to(x, (num, *np.shape(x))), dtype=float)
+                               for x in (desired.phi0, desired.amplitude, desired.omega,
+                                         desired.phase)))
         S_ = 2 * config.substeps + 1
         K = FORCE_COMPONENTS
         self.forces = S.LeaderForces(np.zeros((num, K, d)), np.zeros((num, K)),
@@ -89,7 +93,7 @@ class SARBatch:
                              np.zeros(num, dtype=np.int64))
         self.out = S.Outputs(np.zeros((num, spec.obs.size), dtype=np.float32),
                              np.zeros((num, N_STAT)), np.zeros((num, ne)), np.zeros((num, d)),
-                             np.zeros((num, 3, ne, d)))
+                             np.zeros((num, 3, ne, d)), np.zeros((num, ne, 3)))
         mode = PROJECTED if spec.action_mode == "projected" else TANGENTIAL
         k = d if mode == PROJECTED else 1
         self.buf = S.Buffers(
@@ -98,8 +102,7 @@ class SARBatch:
                   np.zeros((num, 2, ne))),
             np.zeros((num, int(kernel.workspace_size(n, d)))))
         conditions = config.conditions
-        self.disturbances = (Disturbances(conditions, spec, system.masses, num,
-                                          self.buf.actions.shape[1:])
+        self.disturbances = (Disturbances(conditions, spec, num, self.buf.actions.shape[1:])
                              if conditions.drawn else None)
         self._bind()
 
@@ -132,6 +135,7 @@ class SARBatch:
         self.__dict__.update(state)
         # pickle protocol 5 may rebuild arrays on read-only buffers; set_masses must own them
         self.plant = _batched_copy(self.plant)
+        self.ctrl = _batched_copy(self.ctrl)
         self._bind()
 
     # -- views -------------------------------------------------------------------------------------
@@ -177,9 +181,18 @@ class SARBatch:
 
     @property
     def nominal_masses(self) -> Array:
-        """The nominal masses m̄_i, (n,): the controller's model, which the force structure
+        """The nominal masses m̄_i, (B, n): the controller's model, which the force structure
         compensates."""
         return self.ctrl.m
+
+    @property
+    def lengths(self) -> Array:
+        """Every system's rod lengths ℓ_j this episode, (B, n-1)."""
+        return self.plant.lengths
+
+    def system(self, b: int) -> Any:
+        """System b's :class:`~sar_gym.SARSystem` (nominal masses) this episode."""
+        return self.scenarios[b].system
 
     # -- state -------------------------------------------------------------------------------------
     def start_episode(self, b: int, rng: np.random.Generator) -> None:
@@ -188,20 +201,31 @@ class SARBatch:
         not touched, when no condition draws anything."""
         if self.disturbances is None:
             return
-        self.set_masses(b, self.disturbances.start(b, rng))
+        self.set_masses(b, self.disturbances.start(b, rng, self.ctrl.m[b]))
 
     def set_masses(self, b: int, masses: Array) -> None:
         """Give system b's plant the masses ``masses`` (n,): m, 1/m and L_e = DᵀM⁻¹D."""
-        p = self.plant
         m = np.asarray(masses, dtype=np.float64)
-        for X, value in ((p.m, m), (p.inv_m, 1.0 / m)):
-            X.flags.writeable = True
+        _set_row(self.plant, b, m=m, inv_m=1.0 / m,
+                 L_e=self.system(b).tree.edge_laplacian(1.0 / m) if self.plant.L_e.shape[1]
+                 else None)
+
+    def set_scenario(self, b: int, scenario: Any) -> None:
+        """Give system b another tree of the same size (a per-episode tree): its
+        ``scenario``'s tree, masses (plant and controller), lengths and desired shape."""
+        system, desired = scenario.system, scenario.desired
+        if system.n_nodes != self.plant.m.shape[1] or system.dim != self.plant.dim:
+            raise ValueError(f"a system of the batch has {self.plant.m.shape[1]} nodes in "
+                             f"{self.plant.dim}D, got {system.n_nodes} in {system.dim}D")
+        self.scenarios[b] = scenario
+        model = system.model
+        fields = {k: getattr(model, k) for k in ("parents", "order", "m", "inv_m", "lengths")}
+        fields["L_e"] = model.L_e if self.plant.L_e.shape[1] else None
+        _set_row(self.plant, b, **fields)
+        _set_row(self.ctrl, b, **fields)
+        for X, value in zip(self.shape, (desired.phi0, desired.amplitude, desired.omega,
+                                         desired.phase), strict=True):
             X[b] = value
-            X.flags.writeable = False
-        if p.L_e.shape[1]:
-            p.L_e.flags.writeable = True
-            p.L_e[b] = self.tree.edge_laplacian(1.0 / m)
-            p.L_e.flags.writeable = False
 
     def set_leader_force(self, b: int, force: SinusoidalForce) -> None:
         """Give system b the leader force ``force`` (at most FORCE_COMPONENTS sinusoids)."""
@@ -336,10 +360,13 @@ def check_force_value(value: Any, dim: int, t: float) -> Array:
     return v.astype(np.float64)
 
 
+_PER_SYSTEM = ("parents", "order", "m", "inv_m", "lengths", "L_e")  # a Model's batched fields
+
+
 def _batched_copy(model: Model) -> Model:
-    """``model`` with its batched masses (m, 1/m, L_e) copied into arrays of their own."""
+    """``model`` with its batched fields copied into arrays of their own."""
     fields = model._asdict()
-    for name in ("m", "inv_m", "L_e"):
+    for name in _PER_SYSTEM:
         X = np.array(fields[name])
         X.flags.writeable = False
         fields[name] = X
@@ -347,11 +374,23 @@ def _batched_copy(model: Model) -> Model:
 
 
 def _batched(model: Model, num: int) -> Model:
-    """``model`` with a leading system axis on its masses (m, 1/m, L_e), read-only like the
-    record's own arrays (:meth:`SARBatch.set_masses` changes them)."""
+    """``model`` with a leading system axis on its tree, masses and lengths, read-only like the
+    record's own arrays (:meth:`SARBatch.set_masses` and :meth:`SARBatch.set_scenario` change
+    them)."""
     fields = model._asdict()
-    for name in ("m", "inv_m", "L_e"):
+    for name in _PER_SYSTEM:
         X = np.array(np.broadcast_to(fields[name], (num, *fields[name].shape)))  # owns its data
         X.flags.writeable = False
         fields[name] = X
     return Model(**fields)
+
+
+def _set_row(model: Model, b: int, **values: Any) -> None:
+    """Write row b of a batched model's read-only fields (a None value is skipped)."""
+    for name, value in values.items():
+        if value is None:
+            continue
+        X = getattr(model, name)
+        X.flags.writeable = True
+        X[b] = value
+        X.flags.writeable = False

@@ -26,15 +26,13 @@ class Disturbances:
     Args:
         conditions: the env's validated conditions.
         spec: its env spec (the observation's layout and bounds).
-        nominal_masses: (n,) the m̄_i the controller assumes.
         num: B.
         action_shape: (n-1, k), the step's action buffer per system.
     """
 
-    def __init__(self, conditions: Conditions, spec: SARSpec, nominal_masses: Array, num: int,
+    def __init__(self, conditions: Conditions, spec: SARSpec, num: int,
                  action_shape: tuple[int, ...]) -> None:
         self.conditions = conditions
-        self.nominal_masses = np.asarray(nominal_masses, dtype=np.float64)
         # replaced at every start; unseeded until then (draws after a set_state before any
         # reset are as random as an unseeded env's np_random)
         self.rngs = [np.random.default_rng() for _ in range(num)]
@@ -48,16 +46,17 @@ class Disturbances:
         space = spec.observation_space()
         self.low, self.high = space.low[self.noisy], space.high[self.noisy]
 
-    def start(self, b: int, rng: np.random.Generator) -> Array:
+    def start(self, b: int, rng: np.random.Generator, nominal_masses: Array) -> Array:
         """A new episode of system b: spawn its generator from ``rng`` (the env's), clear its
-        delay line, and return its true masses m̄_i · U(lo, hi) (the nominal ones without
-        ``mass_range``)."""
+        delay line, and return its true masses m̄_i · U(lo, hi) from its ``nominal_masses``
+        m̄_i (n,) (those themselves without ``mass_range``)."""
         self.rngs[b] = np.random.default_rng(rng.integers(0, 2**63))
         self.queue[:, b] = 0.0
+        m = np.asarray(nominal_masses, dtype=np.float64)
         if self.conditions.mass_range is None:
-            return self.nominal_masses
+            return m
         lo, hi = self.conditions.mass_range
-        return self.nominal_masses * self.rngs[b].uniform(lo, hi, self.nominal_masses.size)
+        return m * self.rngs[b].uniform(lo, hi, m.size)
 
     def delay(self, actions: Array) -> None:
         """Swap the chosen actions (B, n-1, k) for those chosen ``action_delay`` steps ago."""

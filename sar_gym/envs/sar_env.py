@@ -41,6 +41,11 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `sar_gym/FiveLink-v0` | Sec. V-B: flap, θ = 3π/16 cos πt + π/16; f_l = (0, sin 2πt) | 5 |
     | `sar_gym/Chain-v0` | a level chain swimming a travelling wave | `n_links` |
     | `sar_gym/RandomTree-v0` | a random tree holding a random shape | `n_links` |
+    | `sar_gym/Star-v0` | a leader with `n_links` spokes spreading and swaying | `n_links` |
+
+    `RandomTree-v0` with `tree_seed=None` draws a new tree of `n_links` rods at every reset
+    (parents, masses, lengths, desired shape and start), from the env's seeded generator; see
+    "Morphology randomisation".
 
     ## Action Space
 
@@ -66,6 +71,14 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | 4, 5 | r_ej,d / ℓ_j: the desired direction | -1 | 1 |
     | 6, 7 | ṙ_ej,d / ℓ_j | -omega_max | omega_max |
     | 8, 9 | r̈_ej,d / ℓ_j: the desired acceleration | -omega_max² | omega_max² |
+
+    `observe_tree=True` (forced on for per-episode trees) appends two numbers per rod, so that a
+    row has 12 numbers, at index 12j + k:
+
+    | k | observation | min | max |
+    |---|---|---|---|
+    | 10 | upstream rod: the rod whose head is rod j's tail (0: the leader) | 0 | n-1 |
+    | 11 | ℓ_j / u_max: the action per m/s² of acceleration per metre of rod | 0 | max ℓ/u_max |
 
     This is all that the paper's decentralized controller needs, so the baseline
     :class:`sar_gym.baselines.DecentralizedController` is a pure function of the observation.
@@ -123,8 +136,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     | kwarg | default | meaning |
     |---|---|---|
-    | `task` | set by the id | `"two_link"`, `"five_link"`, `"chain"`, `"random_tree"` |
-    | `n_links`, `tree_seed` | 5, 0 | size and tree of Chain and RandomTree |
+    | `task` | set by the id | `"two_link"`, `"five_link"`, `"chain"`, `"star"`, `"random_tree"` |
+    | `n_links` | 5 | rods of Chain, Star and RandomTree |
+    | `tree_seed` | 0 | RandomTree's tree; None: a new tree every episode |
     | `initial_state` | `"random"` | `"paper"` or `"random"` |
     | `leader_force` | `"paper"` | `"paper"`, `"none"`, `"random"` or a callable |
     | `action_mode` | `"tangential"` | `"tangential"` or `"projected"` |
@@ -140,6 +154,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `action_delay` | 0 | control periods between choosing an action and applying it |
     | `push_force`, `push_prob` | 0.0, 0.0 | push a random follower, N, with probability per step |
     | `actuator_limit` | 1.0 | weak actuators: a_j clipped to ±this (≤ 1), not ±1 |
+    | `observe_tree` | None | add the tree's fields to every rod's row (None: iff the tree varies) |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |
 
@@ -170,9 +185,24 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     at reset, after the start and the leader force: a seed gives the same start under every
     condition.
 
+    ## Morphology randomisation
+
+    With `tree_seed=None` (RandomTree only) each reset first draws a tree from the env's
+    generator, exactly as `sar_gym.scenarios.random_tree(n_links, rng)`: each node's parent
+    uniform among earlier nodes, masses in [0.1, 0.5] kg, lengths in [0.1, 0.3] m, a random
+    constant desired shape and start. Then the start, the leader force and the conditions are
+    drawn as on a fixed tree. `env.unwrapped.system` is this episode's system;
+    `sar_spec.lengths` holds the longest a rod can be (0.3 m), which sizes `u_max` = 6 m/s²,
+    and the substeps assume the deepest tree (a chain). In a vector env each sub-env draws its
+    own tree from its own generator and the batch steps them all in one compiled call (the
+    kernel reads each system's tree). The structure reaches a policy through the observation's
+    tree fields: each rod's upstream-rod number, which is the tree's parent pointer on edges,
+    and ℓ_j/u_max.
+
     ## Version History
 
-    * v0: Initial version.
+    * v0: Initial version. Later additions, all off by default: the conditions, `Star-v0`,
+      `observe_tree`, and per-episode trees (`tree_seed=None`; it was tree 0 before).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
@@ -199,6 +229,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         push_force: float = 0.0,
         push_prob: float = 0.0,
         actuator_limit: float = 1.0,
+        observe_tree: bool | None = None,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
@@ -207,7 +238,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             action_mode=action_mode, reward_weights=reward_weights, omega_max=omega_max,
             episode_seconds=episode_seconds, mass_range=mass_range,
             leader_feedforward=leader_feedforward, obs_noise=obs_noise, action_delay=action_delay,
-            push_force=push_force, push_prob=push_prob, actuator_limit=actuator_limit)
+            push_force=push_force, push_prob=push_prob, actuator_limit=actuator_limit,
+            observe_tree=observe_tree)
         tasks.check_modes(initial_state, leader_force)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "
@@ -219,7 +251,6 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"draw_forces must be a bool, got {draw_forces!r}")
         self.draw_forces = bool(draw_forces)
         self.metadata = {**self.metadata, "render_fps": render_fps(self.config.dt)}
-        self.system = self.config.scenario.system
         self.sar_spec: SARSpec = self.config.spec()
         self._force = leader_force if callable(leader_force) else None
         self._batch = SARBatch(self.config, self.sar_spec, 1, sampled_force=self._force is not None)
@@ -236,7 +267,13 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     @property
     def task(self) -> str:
-        return self.config.scenario.name
+        return self.sar_spec.task
+
+    @property
+    def system(self) -> Any:
+        """This episode's :class:`~sar_gym.SARSystem` (its nominal masses): the task's, or the
+        tree drawn at the last reset when the tree varies (``tree_seed=None``)."""
+        return self._batch.system(0)
 
     @property
     def masses(self) -> NDArray[np.float64]:
@@ -247,7 +284,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def nominal_masses(self) -> NDArray[np.float64]:
         """The nominal masses m̄_i, (n,), which the force structure and the analytic controller
         assume."""
-        return self._batch.nominal_masses.copy()
+        return self._batch.nominal_masses[0].copy()
 
     # gym.make sets the registered spec, whose max_episode_steps is None: the env truncates
     # itself after round(10 s / dt) steps, and says so here.
@@ -323,6 +360,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 'e.g. gym.make(id, render_mode="rgb_array")'
             )
             return None
+        if self._renderer is not None and self._renderer.tree is not self.system.tree:
+            self._renderer.close()  # a new tree this episode
+            self._renderer = None
         if self._renderer is None:
             from sar_gym.envs.rendering import SARRenderer
 

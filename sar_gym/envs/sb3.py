@@ -116,7 +116,8 @@ class SubEnv:
 
     @property
     def nominal_masses(self) -> NDArray[np.float64]:
-        return self._venv._core.batch.nominal_masses.copy()
+        """Sub-env i's nominal masses m̄_i, (n,)."""
+        return self._venv._core.batch.nominal_masses[self._index].copy()
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: float = 0.0) -> None:
         """Place sub-env i at (Q, Q̇) at time t, as ``SAREnv.set_state``."""

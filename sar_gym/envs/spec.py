@@ -7,7 +7,10 @@ diagnostics through :data:`STAT_COLUMNS`' named columns, and build ``info`` with
 
 Observation of rod j (paper's edge numbering, Section II): its direction r_ej/ℓ_j, rate ṙ_ej/ℓ_j,
 and the desired r_ej,d/ℓ_j, ṙ_ej,d/ℓ_j, r̈_ej,d/ℓ_j (the inputs of eq. (proposed_future_control)),
-each a d-vector, at index ``per_rod * j + field * d + a``.
+each a d-vector, at index ``per_rod * j + field * d + a``. With ``observe_tree`` (always on for
+per-episode trees) two scalars follow (:data:`TREE_FIELDS`): the number of rod j's upstream rod
+(0 at the leader) and its action scale ℓ_j/u_max, so that a per-rod policy reads the tree it acts
+on from the observation alone.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ __all__ = [
     "OBS_FIELDS",
     "STAT_COLUMNS",
     "TERMINATION_REASONS",
+    "TREE_FIELDS",
     "ObsLayout",
     "SARSpec",
     "info_batch",
@@ -37,6 +41,10 @@ __all__ = [
 # The observation's fields per rod, in order (each a d-vector in units of the rod's length).
 OBS_FIELDS = ("direction", "rate", "desired_direction", "desired_rate", "desired_acceleration")
 DIRECTION, RATE, DESIRED_DIRECTION, DESIRED_RATE, DESIRED_ACCELERATION = range(len(OBS_FIELDS))
+# The tree's scalars per rod j, after the fields (``observe_tree``): the paper's number of the rod
+# upstream of j (the rod whose head is rod j's tail, 1 .. n-1; 0 when rod j hangs from the leader)
+# and ℓ_j/u_max (s²), which turns an acceleration per rod length into the env's action units.
+TREE_FIELDS = ("upstream", "action_scale")
 
 
 # The named columns of the step's per-system diagnostics ``stat`` (B, N_STAT).
@@ -63,26 +71,31 @@ INFO_KEYS = ("t", "edge_error", "mse", "constraint_residual", "forces", "multipl
 @dataclass(frozen=True)
 class ObsLayout:
     """The observation of ``n_edges`` rods in ``dim`` dimensions: one row of ``per_rod`` numbers
-    per rod, its fields named by :data:`OBS_FIELDS`."""
+    per rod, its fields named by :data:`OBS_FIELDS` and, with ``tree``, :data:`TREE_FIELDS`."""
 
     n_edges: int
     dim: int = 2
+    tree: bool = False
 
     @property
     def per_rod(self) -> int:
-        """Numbers per rod: 10 in the plane, 15 in space."""
-        return len(OBS_FIELDS) * self.dim
+        """Numbers per rod: 10 in the plane, 15 in space; 2 more with the tree's fields."""
+        return len(OBS_FIELDS) * self.dim + (len(TREE_FIELDS) if self.tree else 0)
 
     @property
     def size(self) -> int:
         return self.per_rod * self.n_edges
 
     def slice(self, name: str) -> slice:
-        """The field's slice within one rod's row."""
-        k = OBS_FIELDS.index(name) if name in OBS_FIELDS else -1
-        if k < 0:
-            raise ValueError(f"unknown observation field {name!r}; expected one of {OBS_FIELDS}")
-        return slice(k * self.dim, (k + 1) * self.dim)
+        """The field's slice within one rod's row (a length-1 slice for a tree field)."""
+        if name in OBS_FIELDS:
+            k = OBS_FIELDS.index(name)
+            return slice(k * self.dim, (k + 1) * self.dim)
+        if self.tree and name in TREE_FIELDS:
+            k = len(OBS_FIELDS) * self.dim + TREE_FIELDS.index(name)
+            return slice(k, k + 1)
+        names = OBS_FIELDS + (TREE_FIELDS if self.tree else ())
+        raise ValueError(f"unknown observation field {name!r}; expected one of {names}")
 
     def rods(self, obs: NDArray) -> NDArray:
         """``obs`` (..., size) as (..., n_edges, per_rod), a view where possible."""
@@ -96,12 +109,18 @@ class ObsLayout:
         """One field of every rod, (..., n_edges, dim), in units of the rod's length."""
         return self.rods(obs)[..., self.slice(name)]
 
-    def high(self, omega_max: float) -> NDArray[np.float32]:
-        """The observation bounds (the env clips to them): 1 for directions, omega_max for
-        rates and omega_max² for the desired acceleration."""
+    def low_high(self, omega_max: float, scale_high: float = 1.0
+                 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """The observation bounds (the env clips to them): ±1 for directions, ±omega_max for
+        rates and ±omega_max² for the desired acceleration; with the tree's fields, [0, n-1]
+        for the upstream rod and [0, ``scale_high``] for ℓ_j/u_max."""
         w = float(omega_max)
-        per_field = np.array([1.0, w, 1.0, w, w * w], dtype=np.float32)
-        return np.tile(np.repeat(per_field, self.dim), self.n_edges)
+        high = np.repeat(np.array([1.0, w, 1.0, w, w * w], dtype=np.float32), self.dim)
+        low = -high
+        if self.tree:
+            high = np.r_[high, self.n_edges, scale_high].astype(np.float32)
+            low = np.r_[low, 0.0, 0.0].astype(np.float32)
+        return np.tile(low, self.n_edges), np.tile(high, self.n_edges)
 
 
 @dataclass(frozen=True)
@@ -118,6 +137,9 @@ class SARSpec:
         dt: the control period, s.
         max_episode_steps: the truncation length, ``round(episode_seconds / dt)``.
         omega_max: the angular-speed limit, rad/s.
+        tree_varies: every episode draws a new tree (``RandomTree`` with ``tree_seed=None``);
+            then ``lengths`` are the longest a rod can be, and each episode's ℓ_j are in the
+            observation (``action_scale`` · u_max).
     """
 
     task: str
@@ -130,6 +152,7 @@ class SARSpec:
     dt: float
     max_episode_steps: int
     omega_max: float
+    tree_varies: bool = False
 
     @property
     def n_edges(self) -> int:
@@ -149,8 +172,10 @@ class SARSpec:
         return spaces.Box(-1.0, 1.0, self.action_shape, dtype=np.float32)
 
     def observation_space(self) -> spaces.Box:
-        high = self.obs.high(self.omega_max)
-        return spaces.Box(-high, high, dtype=np.float32)
+        scale_high = float(np.max(self.lengths)) / self.u_max
+        low, high = self.obs.low_high(self.omega_max, np.nextafter(np.float32(scale_high),
+                                                                    np.float32(np.inf)))
+        return spaces.Box(low, high, dtype=np.float32)
 
 
 def _columns(batch: Any, index: int | slice) -> dict[str, Any]:

@@ -68,11 +68,12 @@ class StepParams(NamedTuple):
 
 
 class Shape(NamedTuple):
-    """The desired edge trajectory φ_j(t) = φ0_j + A_j cos(ω t + ψ_j) of an EdgeAngleShape."""
+    """The desired edge trajectories φ_j(t) = φ0_j + A_j cos(ω t + ψ_j) of every system's
+    EdgeAngleShape: phi0, amplitude, phase (B, n-1), omega (B,)."""
 
     phi0: Array
     amplitude: Array
-    omega: float
+    omega: Array
     phase: Array
 
 
@@ -104,13 +105,16 @@ class State(NamedTuple):
 
 class Outputs(NamedTuple):
     """What a step reports: obs (B, per_rod (n-1)) float32, stat (B, N_STAT), edge_error (B, n-1),
-    leader_force (B, d) f_l(t) at the end of the step, Rd3 (B, 3, n-1, d) Q_e,d and derivatives."""
+    leader_force (B, d) f_l(t) at the end of the step, Rd3 (B, 3, n-1, d) Q_e,d and derivatives,
+    rod_terms (B, n-1, 3) each rod's share of the reward's tracking, velocity and effort terms
+    (‖e_c,j‖²/ℓ_j², ‖e_v,j‖²/ℓ_j², ‖a_j‖²), which sum to stat's."""
 
     obs: NDArray[np.float32]
     stat: Array
     edge_error: Array
     leader_force: Array
     Rd3: Array
+    rod_terms: Array
 
 
 class Buffers(NamedTuple):
@@ -131,10 +135,10 @@ _jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inlin
 
 # -- the stages -----------------------------------------------------------------------------------
 @_jit_inline
-def edge_inputs_from_action(params, action, w):
+def edge_inputs_from_action(params, action, w, rod_terms):
     """w_j = u_max · clip(a_j, -a_max, a_max) (the kernel applies it as u_j = w_j n̂_j or
-    P_j w_j; a_max = 1 unless the actuators are weak); returns (Σ‖a_j‖² of the clipped action,
-    the number of clipped entries)."""
+    P_j w_j; a_max = 1 unless the actuators are weak); ‖a_j‖² into rod_terms[j, 2]; returns
+    (Σ‖a_j‖² of the clipped action, the number of clipped entries)."""
     effort = 0.0
     clipped = 0
     a_max = params.a_max
@@ -146,6 +150,12 @@ def edge_inputs_from_action(params, action, w):
                 a = min(max(a, -a_max), a_max)
             effort += a * a
             w[j, c] = params.u_max * a
+    for j in range(action.shape[0]):  # a loop of its own, so that effort's sum stays as it was
+        rod = 0.0
+        for c in range(action.shape[1]):
+            a = min(max(action[j, c], -a_max), a_max)
+            rod += a * a
+        rod_terms[j, 2] = rod
     return effort, clipped
 
 
@@ -179,10 +189,11 @@ def feedforward_samples(params, forces, b, t):
 
 
 @_jit_inline
-def model_row(plant, b):
-    """System b's plant :class:`~sar_gym.model.Model` from the batch's (masses per system)."""
-    return Model(plant.parents, plant.order, plant.m[b], plant.inv_m[b], plant.lengths, plant.g,
-                 plant.dim, plant.L_e[b])
+def model_row(model, b):
+    """System b's :class:`~sar_gym.model.Model` from a batched one (a tree and masses per
+    system: the plant's true masses, or the controller's nominal ones)."""
+    return Model(model.parents[b], model.order[b], model.m[b], model.inv_m[b], model.lengths[b],
+                 model.g, model.dim, model.L_e[b])
 
 
 @_jit_inline
@@ -194,19 +205,23 @@ def transition(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, trace, work):
 
 
 @_jit_inline
-def desired(shape, lengths, t, Rd3):
-    """Q_e,d(t), Q̇_e,d(t), Q̈_e,d(t) into Rd3 (3, n-1, 2), with exact derivatives."""
-    edge_angles_at(t, lengths, shape.phi0, shape.amplitude, shape.omega, shape.phase, Rd3[0],
-                   Rd3[1], Rd3[2])
+def desired(shape, b, lengths, t, Rd3):
+    """System b's Q_e,d(t), Q̇_e,d(t), Q̈_e,d(t) into Rd3 (3, n-1, 2), with exact derivatives."""
+    edge_angles_at(t, lengths, shape.phi0[b], shape.amplitude[b], shape.omega[b], shape.phase[b],
+                   Rd3[0], Rd3[1], Rd3[2])
 
 
 @_jit_inline
-def observation(model, omega_max, Q, Qdot, Rd3, obs):
+def observation(model, params, Q, Qdot, Rd3, obs):
     """Per rod j: r_ej/ℓ_j, ṙ_ej/ℓ_j, r_ej,d/ℓ_j, ṙ_ej,d/ℓ_j, r̈_ej,d/ℓ_j (the inputs of
-    eq. (proposed_future_control)), clipped to the observation bounds."""
+    eq. (proposed_future_control)), clipped to the observation bounds; then, when the row has
+    room for the tree's fields (spec.TREE_FIELDS), the upstream rod's number (edge j = (k, j+1)
+    hangs from rod k, the leader when k = 0) and ℓ_j/u_max."""
     parents, lengths = model.parents, model.lengths
     d = Q.shape[1]
-    per_rod = _N_FIELDS * d
+    per_rod = obs.shape[0] // lengths.shape[0]
+    tree = per_rod > _N_FIELDS * d
+    omega_max = params.omega_max
     w2 = omega_max * omega_max
     for j in range(lengths.shape[0]):
         i = j + 1
@@ -220,13 +235,16 @@ def observation(model, omega_max, Q, Qdot, Rd3, obs):
             obs[o + DESIRED_DIRECTION * d + a] = min(max(Rd3[0, j, a] * inv, -1.0), 1.0)
             obs[o + DESIRED_RATE * d + a] = min(max(Rd3[1, j, a] * inv, -omega_max), omega_max)
             obs[o + DESIRED_ACCELERATION * d + a] = min(max(Rd3[2, j, a] * inv, -w2), w2)
+        if tree:
+            obs[o + _N_FIELDS * d] = k
+            obs[o + _N_FIELDS * d + 1] = lengths[j] / params.u_max
 
 
 @_jit_inline
-def measurements(model, Q, Qdot, Rd3, stat, edge_error):
+def measurements(model, Q, Qdot, Rd3, stat, edge_error, rod_terms):
     """The reward's error terms Σ‖e_c,j‖²/ℓ_j² and Σ‖e_v,j‖²/ℓ_j², the mean squared edge error,
     the rod-length residual max_j |‖r_ej‖ − ℓ_j| and the fastest link's rate, into ``stat``;
-    ‖r_ej − r_ej,d‖ into ``edge_error``."""
+    ‖r_ej − r_ej,d‖ into ``edge_error``; each rod's two error terms into rod_terms[j, :2]."""
     parents, lengths = model.parents, model.lengths
     d = Q.shape[1]
     ne = lengths.shape[0]
@@ -256,6 +274,19 @@ def measurements(model, Q, Qdot, Rd3, stat, edge_error):
         fastest = max(fastest, np.sqrt(vv) * inv)
     stat[TRACKING] = track
     stat[VELOCITY] = vel
+    # Each rod's share in a loop of its own: sharing the one above would change how the
+    # compiler fuses the sums, and so the reward's last bits.
+    for j in range(ne):
+        i = j + 1
+        k = parents[i]
+        inv = 1.0 / lengths[j]
+        tj = 0.0
+        vj = 0.0
+        for a in range(d):
+            tj += ((Q[i, a] - Q[k, a]) * inv - Rd3[0, j, a] * inv) ** 2
+            vj += ((Qdot[i, a] - Qdot[k, a]) * inv - Rd3[1, j, a] * inv) ** 2
+        rod_terms[j, 0] = tj
+        rod_terms[j, 1] = vj
     stat[MSE] = sq_err / ne
     stat[RESIDUAL] = worst
     stat[PEAK_OMEGA] = fastest
@@ -282,9 +313,10 @@ def terminal(params, status, stat):
 def report(plant, params, shape, forces, b, state, out):
     """Desired shape, observation, measurements and f_l at system b's current time."""
     t = state.t[b]
-    desired(shape, plant.lengths, t, out.Rd3[b])
-    observation(plant, params.omega_max, state.Q[b], state.Qdot[b], out.Rd3[b], out.obs[b])
-    measurements(plant, state.Q[b], state.Qdot[b], out.Rd3[b], out.stat[b], out.edge_error[b])
+    desired(shape, b, plant.lengths, t, out.Rd3[b])
+    observation(plant, params, state.Q[b], state.Qdot[b], out.Rd3[b], out.obs[b])
+    measurements(plant, state.Q[b], state.Qdot[b], out.Rd3[b], out.stat[b], out.edge_error[b],
+                 out.rod_terms[b])
     if not params.sampled_force:
         leader_force_at(forces, b, t, out.leader_force[b])
 
@@ -294,8 +326,9 @@ def report(plant, params, shape, forces, b, state, out):
 def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
     """Advance systems lo <= b < hi one control period under ``buf.actions`` (B, n-1, k);
     returns False, changing nothing, if any of their actions is not finite. ``plant`` holds the
-    masses of every system ((B, n), L_e (B, ...)); ``ctrl`` the nominal model the force
-    structure compensates. Releases the GIL, so that threads can step disjoint ranges of one
+    tree and masses of every system (each field with a leading B axis); ``ctrl`` the nominal
+    models the force structure compensates, batched the same way. Releases the GIL, so that
+    threads can step disjoint ranges of one
     batch at once."""
     actions = buf.actions
     for b in range(lo, hi):
@@ -306,15 +339,15 @@ def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
     ne = actions.shape[1]
     for b in range(lo, hi):
         inputs = kernel.row(buf.inputs, b)
-        effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w)
+        effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w, out.rod_terms[b])
         if not params.sampled_force:
             leader_force_samples(params, forces, b, state.t[b], forces.samples[b])
         exo = Exogenous(forces.samples[b], feedforward_samples(params, forces, b, state.t[b]),
                         forces.push[b])
         trace = Trace(buf.trace.Q[b], buf.trace.Qdot[b], buf.trace.F[b], buf.trace.lam[b])
         plant_b = model_row(plant, b)
-        status = transition(plant_b, ctrl, inputs, exo, state.Q[b], state.Qdot[b], params.h,
-                            params.substeps, trace, buf.work[b])
+        status = transition(plant_b, model_row(ctrl, b), inputs, exo, state.Q[b], state.Qdot[b],
+                            params.h, params.substeps, trace, buf.work[b])
         if status == kernel.OK:
             state.t[b] += params.dt
         out.stat[b, EFFORT] = effort
@@ -343,12 +376,14 @@ def place(plant, ctrl, params, shape, forces, state, out, buf, b):
     trace = Trace(tr.Q[b], tr.Qdot[b], tr.F[b], tr.lam[b])
     no_steps = 0 * params.substeps  # an int64, not the literal 0: one kernel compilation
     plant_b = model_row(plant, b)
-    status = transition(plant_b, ctrl, inputs, exo, state.Q[b], state.Qdot[b], params.h,
-                        no_steps, trace, buf.work[b])
+    status = transition(plant_b, model_row(ctrl, b), inputs, exo, state.Q[b], state.Qdot[b],
+                        params.h, no_steps, trace, buf.work[b])
     kernel.copy_into(tr.F[b, 1], tr.F[b, 0])  # reported as the end of a step
     for j in range(tr.lam.shape[2]):
         tr.lam[b, 1, j] = tr.lam[b, 0, j]
     for k in range(out.stat.shape[1]):
         out.stat[b, k] = 0.0
+    for j in range(out.rod_terms.shape[1]):
+        out.rod_terms[b, j, 2] = 0.0
     report(plant_b, params, shape, forces, b, state, out)
     state.status[b] = status

@@ -29,8 +29,13 @@ TASKS: dict[str, Callable[..., Scenario]] = {
     "two_link": lambda n_links=None, tree_seed=None: scenarios.two_link(),
     "five_link": lambda n_links=None, tree_seed=None: scenarios.five_link(),
     "chain": lambda n_links=5, tree_seed=None: scenarios.chain(n_links),
-    "random_tree": lambda n_links=5, tree_seed=0: scenarios.random_tree(n_links, tree_seed),
+    "star": lambda n_links=5, tree_seed=None: scenarios.star(n_links),
+    # tree_seed None: a new tree every episode (tree 0 stands in until the first reset)
+    "random_tree": lambda n_links=5, tree_seed=None: scenarios.random_tree(
+        n_links, 0 if tree_seed is None else tree_seed),
 }
+FIXED_SIZE = ("two_link", "five_link")  # the paper's systems take no n_links
+ONE_TREE = ("chain", "star")  # one tree per n_links: no tree_seed
 ACTION_MODES = ("tangential", "projected")
 INITIAL_STATES = ("paper", "random")
 LEADER_FORCES = ("paper", "none", "random")
@@ -72,6 +77,8 @@ class EnvConfig:
     omega_max: float
     episode_seconds: float = EPISODE_SECONDS
     conditions: Conditions = field(default_factory=Conditions)
+    tree_varies: bool = False  # a new random tree every episode (RandomTree, tree_seed=None)
+    observe_tree: bool = False  # the observation carries spec.TREE_FIELDS
 
     @property
     def max_episode_steps(self) -> int:
@@ -88,10 +95,21 @@ class EnvConfig:
     def spec(self) -> SARSpec:
         """The env spec of this task (:mod:`sar_gym.envs.spec`)."""
         sc = self.scenario
-        return SARSpec(task=sc.name, obs=ObsLayout(sc.system.n_edges, sc.system.dim),
-                       action_mode=self.action_mode, lengths=np.array(sc.system.lengths),
+        ne = sc.system.n_edges
+        lengths = (np.full(ne, scenarios.RANDOM_LENGTHS[1]) if self.tree_varies
+                   else np.array(sc.system.lengths))
+        name = f"random_tree{ne}" if self.tree_varies else sc.name
+        return SARSpec(task=name, obs=ObsLayout(ne, sc.system.dim, self.observe_tree),
+                       action_mode=self.action_mode, lengths=lengths,
                        u_max=self.u_max, kc=sc.kc, kv=sc.kv, dt=self.dt,
-                       max_episode_steps=self.max_episode_steps, omega_max=self.omega_max)
+                       max_episode_steps=self.max_episode_steps, omega_max=self.omega_max,
+                       tree_varies=self.tree_varies)
+
+    def episode_scenario(self, rng: np.random.Generator) -> Scenario | None:
+        """This episode's tree, drawn from ``rng``, when the tree varies; else None."""
+        if not self.tree_varies:
+            return None
+        return scenarios.random_tree(self.scenario.system.n_edges, rng)
 
 
 def _real(name: str, value: Any, *, low: float = 0.0, high: float = np.inf) -> float:
@@ -138,9 +156,12 @@ def make_config(
     push_force: float = 0.0,
     push_prob: float = 0.0,
     actuator_limit: float = 1.0,
+    observe_tree: bool | None = None,
 ) -> EnvConfig:
     """Validate the env kwargs and build the task's configuration (see SAREnv for each, and
-    :mod:`sar_gym.conditions` for the last seven).
+    :mod:`sar_gym.conditions` for the seven conditions). ``tree_seed=None`` on ``random_tree``
+    draws a new tree every episode, and then the observation must carry the tree
+    (``observe_tree``, on by default there, off elsewhere).
 
     Raises:
         ValueError: naming the parameter, what was expected and the bad value.
@@ -151,10 +172,18 @@ def make_config(
         kwargs["n_links"] = _integer("n_links", n_links)
     if tree_seed is not None:
         kwargs["tree_seed"] = _integer("tree_seed", tree_seed, low=0)
-    if task in ("two_link", "five_link") and kwargs:
+    if task in FIXED_SIZE and kwargs:
         raise ValueError(f"task {task!r} is fixed by the paper; it takes no n_links or tree_seed")
-    if task == "chain" and "tree_seed" in kwargs:
-        raise ValueError("task 'chain' has one tree for each n_links; it takes no tree_seed")
+    if task in ONE_TREE and "tree_seed" in kwargs:
+        raise ValueError(f"task {task!r} has one tree for each n_links; it takes no tree_seed")
+    tree_varies = task == "random_tree" and tree_seed is None
+    if observe_tree is None:
+        observe_tree = tree_varies
+    if not isinstance(observe_tree, bool | np.bool_):
+        raise ValueError(f"observe_tree must be a bool or None, got {observe_tree!r}")
+    if tree_varies and not observe_tree:
+        raise ValueError("a tree drawn per episode (tree_seed=None) must be observed: "
+                         "observe_tree must be True (or None)")
     dt = _real("dt (the control period, s)", dt, high=DT_RANGE[1])
     if dt < DT_RANGE[0]:
         raise ValueError(f"dt (the control period, s) must be in [{DT_RANGE[0]:g}, "
@@ -178,12 +207,17 @@ def make_config(
         action_delay=action_delay, push_force=push_force, push_prob=push_prob,
         actuator_limit=actuator_limit)
     scenario = TASKS[task](**kwargs)
+    # a per-episode tree may be as deep (a chain) and its rods as long as the draw allows
+    depth = scenario.system.n_edges if tree_varies else int(scenario.system.tree.depth.max())
+    longest = (scenarios.RANDOM_LENGTHS[1] if tree_varies
+               else float(np.max(scenario.system.lengths)))
     if substeps is None:
-        substeps = default_substeps(dt, int(scenario.system.tree.depth.max()))
+        substeps = default_substeps(dt, depth)
     if u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
-        u_max = 2.0 * scenario.kc * float(np.max(scenario.system.lengths))
+        u_max = 2.0 * scenario.kc * longest
     return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
-                     float(w[2]), omega_max, episode_seconds, conditions)
+                     float(w[2]), omega_max, episode_seconds, conditions, bool(tree_varies),
+                     bool(observe_tree))
 
 
 def default_substeps(dt: float, depth: int) -> int:
@@ -203,9 +237,8 @@ def check_modes(initial_state: str, leader_force: object) -> None:
         )
 
 
-def initial_state(config: EnvConfig, mode: str, rng: np.random.Generator) -> tuple[Array, Array]:
-    """(Q, Q̇) at the start of an episode: the task's start, or a seeded perturbation of it."""
-    sc = config.scenario
+def initial_state(sc: Scenario, mode: str, rng: np.random.Generator) -> tuple[Array, Array]:
+    """(Q, Q̇) at the start of an episode of ``sc``: its start, or a seeded perturbation of it."""
     if mode == "paper":
         return np.array(sc.Q0), np.array(sc.Qdot0)
     tree, ell = sc.system.tree, sc.system.lengths
@@ -219,9 +252,9 @@ def initial_state(config: EnvConfig, mode: str, rng: np.random.Generator) -> tup
     return Q, Qdot
 
 
-def leader_force(config: EnvConfig, mode: object, rng: np.random.Generator) -> SinusoidalForce:
-    """The episode's f_l(t) as sinusoids; a user callable is evaluated by the env instead."""
-    sc = config.scenario
+def leader_force(sc: Scenario, mode: object, rng: np.random.Generator) -> SinusoidalForce:
+    """The episode's f_l(t) on ``sc`` as sinusoids; a user callable is evaluated by the env
+    instead."""
     if mode == "paper":
         return sc.leader_force
     if mode == "random":
@@ -237,14 +270,19 @@ def leader_force(config: EnvConfig, mode: object, rng: np.random.Generator) -> S
 
 def reset_episode(batch: SARBatch, b: int, config: EnvConfig, initial_state_mode: str,
                   leader_force_mode: object, rng: np.random.Generator) -> None:
-    """Draw a new episode for system b of ``batch`` from ``rng`` and place it at t = 0.
+    """Draw a new episode for system b of ``batch`` from ``rng`` and place it at t = 0: its tree
+    first (when the tree varies), then its start, its leader force and its conditions.
 
     Raises:
         ValueError: if a callable ``leader_force`` does not return a finite (d,) vector (the same
             check as every step's).
     """
-    Q, Qdot = initial_state(config, initial_state_mode, rng)
-    batch.set_leader_force(b, leader_force(config, leader_force_mode, rng))
+    scenario = config.episode_scenario(rng)
+    if scenario is not None:
+        batch.set_scenario(b, scenario)
+    sc = batch.scenarios[b]
+    Q, Qdot = initial_state(sc, initial_state_mode, rng)
+    batch.set_leader_force(b, leader_force(sc, leader_force_mode, rng))
     batch.start_episode(b, rng)  # the conditions' draws (none by default), after the episode's
     force = leader_force_mode if callable(leader_force_mode) else None
     batch.place(b, Q, Qdot, 0.0, batch.force_samples(force, 0.0))

@@ -236,7 +236,7 @@ class VectorCore:
         """
         idx = check_indices(indices, self.num_envs, distinct=True)
         system = self.config.scenario.system
-        shape = (system.n_nodes, system.dim)
+        shape = (system.n_nodes, system.dim)  # every sub-env's (its tree may differ)
         k = len(idx)
         per_env = []
         for name, X in (("Q", Q), ("Qdot", Qdot)):
@@ -254,7 +254,8 @@ class VectorCore:
             t_each = list(ts)
         else:
             raise ValueError(f"t must be a number or {k} numbers (one per index), got {t!r}")
-        states = [check_state(system, per_env[0][j], per_env[1][j], t_each[j]) for j in range(k)]
+        states = [check_state(self.batch.system(b), per_env[0][j], per_env[1][j], t_each[j])
+                  for j, b in enumerate(idx)]
         samples = self.batch.force_samples(self.force, [s[2] for s in states])  # before placing
         for j, (b, (Q_b, Qdot_b, t_b)) in enumerate(zip(idx, states, strict=True)):
             self.batch.place(b, Q_b, Qdot_b, t_b, None if samples is None else samples[j])
@@ -349,8 +350,14 @@ class SARVectorEnv(VectorEnv):
         return self._core.batch.masses.copy()
 
     @property
+    def lengths(self) -> NDArray[np.float64]:
+        """Every sub-env's rod lengths ℓ_j this episode, (num_envs, n-1)."""
+        return self._core.batch.lengths.copy()
+
+    @property
     def nominal_masses(self) -> NDArray[np.float64]:
-        """The nominal masses m̄_i, (n,), which the force structure assumes."""
+        """Every sub-env's nominal masses m̄_i, (num_envs, n), which the force structure
+        assumes (one tree's, repeated, unless the tree varies per episode)."""
         return self._core.batch.nominal_masses.copy()
 
     def set_state(self, Q: NDArray, Qdot: NDArray, t: Any = 0.0,
@@ -421,12 +428,16 @@ class SARVectorEnv(VectorEnv):
             return None
         from sar_gym.envs.rendering import SARRenderer
 
-        system = self._core.config.scenario.system
-        if self._renderers is None:
-            self._renderers = [SARRenderer(system.tree, system.lengths, self.render_mode,
-                                           self.metadata["render_fps"])
-                               for _ in range(self.num_envs)]
         b = self._core.batch
+        if self._renderers is None:
+            self._renderers = [None] * self.num_envs
+        for i, r in enumerate(self._renderers):
+            system = b.system(i)
+            if r is None or r.tree is not system.tree:  # first use, or a new tree this episode
+                if r is not None:
+                    r.close()
+                self._renderers[i] = SARRenderer(system.tree, system.lengths, self.render_mode,
+                                                 self.metadata["render_fps"])
         return tuple(r.render(b.state.Q[i], b.Rd[i], F=b.F[i],
                               leader_force=b.out.leader_force[i], t=float(b.state.t[i]),
                               draw_forces=self.draw_forces)
