@@ -3,6 +3,8 @@
     python train.py                                   # a short, useful run on TwoLink-v0
     python train.py --env sar_gym/FiveLink-v0 --total-timesteps 1000000 --n-envs 16 --seed 0 \
         --out runs/fivelink
+    python train.py --env sar_gym/RandomTree-v0 --env-kwargs '{"tree_seed": null}' --policy rod
+        # one shared network per rod, on a new random tree every episode: it acts on any tree
 
 What happens, in order:
 1. read the env's entry of hyperparams/ppo.yml (rl-zoo3 format);
@@ -40,7 +42,14 @@ from agents.callbacks import CompareCallback
 from agents.comparison import parse_json_object, run_comparison
 from agents.episodes import make_eval_env
 from agents.policies import PPOPolicy, analytic_policies
-from agents.ppo import DEFAULT_CONFIG, load_config, make_model, make_vec_env
+from agents.ppo import (
+    DEFAULT_CONFIG,
+    POLICIES,
+    load_config,
+    make_model,
+    make_vec_env,
+    with_policy,
+)
 from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
 from agents.tuning import tune_gains
 from agents.variants import LEARNED, variant_name, variant_setup
@@ -62,6 +71,7 @@ class Args:
     variant: str | None = None  # default: the config as it is (plain PPO, or its env_wrapper)
     env_kwargs: dict | None = None  # task kwargs for training and the comparison
     tuned_gains: dict | None = None  # default: searched afresh (agents/tuning.py)
+    policy: str = "mlp"  # the network: the config's MLP, or "rod" (agents/rod_policy.py)
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -83,6 +93,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--variant", choices=LEARNED, default=None,
                    help="ppo: plain PPO; ppo_residual: the residual option; ppo_robust: plain PPO "
                         "trained under the 'all' conditions (default: the config as it is)")
+    p.add_argument("--policy", choices=POLICIES, default=Args.policy,
+                   help="mlp: the config's network; rod: one network shared by every rod "
+                        "(agents/rod_policy.py), which acts on trees of any size")
     p.add_argument("--env-kwargs", default=None,
                    help='env kwargs as JSON, e.g. \'{"n_links": 20}\' (training and comparison)')
     p.add_argument("--tuned-gains", default=None,
@@ -98,7 +111,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
                 p.error(f"--tuned-gains needs positive numbers kc and kv, got {a.tuned_gains!r}")
     return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
                 a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs,
-                tuned)
+                tuned, a.policy)
 
 
 def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -> dict | None:
@@ -113,10 +126,14 @@ def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    env_kwargs = dict(args.env_kwargs or {})
+    if args.policy == "rod":  # the per-rod network reads the tree from the observation
+        env_kwargs = {"observe_tree": True, **env_kwargs}
     cfg, train_kwargs = variant_setup(load_config(args.env, args.config), args.variant,
-                                      args.env_kwargs)
+                                      env_kwargs)
+    cfg = with_policy(cfg, args.policy, make_eval_env(args.env, 1, env_kwargs).sar_spec.dim)
     variant = args.variant or variant_name(cfg)
-    eval_kwargs = dict(args.env_kwargs or {})  # every variant is compared on the nominal task
+    eval_kwargs = env_kwargs  # every variant is compared on the nominal task
     total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
     n_envs = cfg.n_envs if args.n_envs is None else args.n_envs
     for name, value in (("--total-timesteps", total), ("--n-envs", n_envs)):
@@ -126,7 +143,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = args.out or Path("runs") / f"{args.env.split('/')[-1]}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # small MLPs: threads cost more than they give on 2 cores
-    print(f"== {args.env}: {variant} for {total} steps on {n_envs} envs, seed {args.seed} -> {out}")
+    print(f"== {args.env}: {variant} ({args.policy} policy) for {total} steps on {n_envs} envs, "
+          f"seed {args.seed} -> {out}")
 
     # -- 1. the analytic controllers: the paper's gains, and gains tuned for this reward
     t0 = time.perf_counter()
@@ -159,14 +177,14 @@ def main(argv: list[str] | None = None) -> dict:
     if isinstance(venv, VecNormalize):
         venv.save(str(out / VECNORMALIZE_FILE))
     write_meta(out, args.env, cfg.residual, tuned, cfg.raw, args.seed, variant=variant,
-               env_kwargs=eval_kwargs, train_env_kwargs=train_kwargs)
+               env_kwargs=eval_kwargs, train_env_kwargs=train_kwargs, policy=args.policy)
 
     # -- 4. the fair comparison on held-out episodes of the raw env (agents/comparison.py)
     policies = {"ppo": PPOPolicy.load(out, args.env, device=args.device, env_kwargs=eval_kwargs),
                 **analytic_policies(make_eval_env(args.env, 1, eval_kwargs), tuned)}
     meta = {
         "tuned_gains": tuned,
-        "training": {"variant": variant, "env_kwargs": train_kwargs,
+        "training": {"variant": variant, "policy": args.policy, "env_kwargs": train_kwargs,
                      "total_timesteps": total, "n_envs": n_envs, "seed": args.seed,
                      "wall_time_s": round(train_seconds, 1),
                      "residual_scale": cfg.residual.scale if cfg.residual else None,

@@ -17,4 +17,6 @@
 | :mod:`agents.report` | report.json / report.md, bootstrap CIs, plots and GIFs |
 | :mod:`agents.robustness` | error against each condition's magnitude (the robustness figure) |
 | :mod:`agents.study` | the multi-seed study (``python -m agents.study``), aggregated with rliable |
+| :mod:`agents.rod_policy` | one network shared by every rod (``train.py --policy rod``), any tree |
+| :mod:`agents.transfer` | zero-shot transfer of the per-rod policy (``python -m agents.transfer``)|
 """

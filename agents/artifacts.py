@@ -7,7 +7,8 @@
 | ``policy.json`` | :func:`write_meta` | :func:`find_run` (plain JSON) |
 
 ``policy.json`` holds ``env_id``, the residual settings (``residual_scale``, ``residual_gains``,
-``residual_gate``: :meth:`ResidualSettings.to_meta`), ``tuned_gains``, ``config`` and ``seed``.
+``residual_gate``: :meth:`ResidualSettings.to_meta`), ``tuned_gains``, ``config``, ``seed`` and
+``policy`` (``"mlp"``, or ``"rod"``: a per-rod model, which acts on any tree).
 """
 
 from __future__ import annotations
@@ -50,13 +51,27 @@ class SavedRun:
         return ResidualSettings.from_meta(self.meta)
 
     @property
+    def per_rod(self) -> bool:
+        """A per-rod model (agents/rod_policy.py): it acts on any tree that observes itself."""
+        return self.meta.get("policy") == "rod"
+
+    def env_kwargs(self, env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+        """The env kwargs this run's model needs on top of ``env_kwargs``: a per-rod model reads
+        the tree from the observation (``observe_tree=True``)."""
+        kwargs = dict(env_kwargs or {})
+        if self.per_rod:
+            kwargs.setdefault("observe_tree", True)
+        return kwargs
+
+    @property
     def vecnormalize(self) -> Path | None:
         path = self.folder / VECNORMALIZE_FILE
         return path if path.is_file() else None
 
     def check_env(self, env_id: str) -> None:
-        """ModelEnvMismatch unless ``policy.json`` names ``env_id`` (or names no env)."""
-        if self.env_id is not None and self.env_id != env_id:
+        """ModelEnvMismatch unless ``policy.json`` names ``env_id`` (or names no env); a per-rod
+        model fits every env."""
+        if self.env_id is not None and self.env_id != env_id and not self.per_rod:
             raise ModelEnvMismatch(
                 f"{self.model} was trained on {self.env_id} (its {META_FILE}), not on {env_id}: "
                 f"evaluate it with --env {self.env_id}, or pass a model trained on {env_id}")
@@ -87,14 +102,15 @@ def find_run(path: str | Path) -> SavedRun:
 def write_meta(folder: Path, env_id: str, residual: ResidualSettings | None,
                tuned_gains: dict[str, Any] | None, config: dict[str, Any], seed: int,
                variant: str | None = None, env_kwargs: dict[str, Any] | None = None,
-               train_env_kwargs: dict[str, Any] | None = None) -> Path:
+               train_env_kwargs: dict[str, Any] | None = None, policy: str = "mlp") -> Path:
     """``policy.json``: what evaluating the run's model needs besides the model itself, and
-    what it was trained as (``variant``, the task's ``env_kwargs``, the training env's)."""
+    what it was trained as (``variant``, ``policy``, the task's ``env_kwargs``, the training
+    env's)."""
     residual_keys = (residual.to_meta() if residual is not None else
                      {"residual_scale": None, "residual_gains": {}, "residual_gate": None})
     meta = {"env_id": env_id, **residual_keys, "tuned_gains": tuned_gains, "config": config,
             "seed": seed, "variant": variant, "env_kwargs": env_kwargs or {},
-            "train_env_kwargs": train_env_kwargs or {}}
+            "train_env_kwargs": train_env_kwargs or {}, "policy": policy}
     path = Path(folder) / META_FILE
     path.write_text(json.dumps(meta, indent=2))
     return path

@@ -105,17 +105,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     want = POLICY_NAMES if args.policy == "all" else (args.policy,)
     if "ppo" in want and args.model is None:
         parser.error("--model is needed to evaluate PPO (or use --policy baseline)")
-    # -- every check first: the env kwargs, the model's files, its env, the output folder
-    try:
-        probe = make_eval_env(args.env, 1, env_kwargs)
-    except (ValueError, TypeError) as e:
-        parser.error(f"--env {args.env} with --env-kwargs {json.dumps(env_kwargs)}: {e}")
+    # -- every check first: the model's files, its env, the env kwargs, the output folder
     policies: dict[str, Any] = {}
     run = None
     try:
         if args.model is not None:
             run = find_run(args.model)
-            run.check_env(args.env)
+            run.check_env(args.env)  # a per-rod model fits every env
+            env_kwargs = run.env_kwargs(env_kwargs)  # the tree in the observation, for one
+    except (FileNotFoundError, ModelEnvMismatch) as e:
+        parser.error(str(e))
+    try:
+        probe = make_eval_env(args.env, 1, env_kwargs)
+    except (ValueError, TypeError) as e:
+        parser.error(f"--env {args.env} with --env-kwargs {json.dumps(env_kwargs)}: {e}")
+    try:
         if "ppo" in want:
             policies["ppo"] = PPOPolicy.load(run, args.env, device=args.device,
                                              env_kwargs=env_kwargs or None)

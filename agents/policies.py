@@ -63,7 +63,16 @@ class PPOPolicy:
         """
         run = path if isinstance(path, SavedRun) else find_run(path)
         run.check_env(env_id)
-        probe = gym.make(env_id, **(env_kwargs or {}))
+        probe = gym.make(env_id, **run.env_kwargs(env_kwargs))
+        if run.per_rod:  # trained on any tree, it acts on this one (agents/rod_policy.py)
+            from agents.rod_policy import load_rod_model
+
+            try:
+                model = load_rod_model(run.model, probe, device=device)
+            except ValueError as e:
+                raise ModelEnvMismatch(str(e)) from e
+            residual = Residual(probe, run.residual) if run.residual is not None else None
+            return cls(model, None, residual)
         model = PPO.load(run.model, device=device)
         _check_fits(run, env_id, model, probe)
         vn = None

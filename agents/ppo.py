@@ -10,6 +10,7 @@ never evaluated: :mod:`agents.kwargs_parser`); the rest go to PPO as they are.
 from __future__ import annotations
 
 import ast
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,9 @@ from sar_gym.envs import SB3VecEnv
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "hyperparams" / "ppo.yml"
 RESIDUAL_WRAPPER = "agents.residual.ResidualActionWrapper"
+# train.py --policy: the config's own network (``mlp``) or the per-rod one (agents/rod_policy.py)
+POLICIES = ("mlp", "rod")
+ROD_POLICY_KWARGS = {"hidden": 64, "message_rounds": 2}  # + the config's log_std_init, ortho_init
 
 
 @dataclass(frozen=True)
@@ -34,7 +38,7 @@ class PPOConfig:
     env_id: str
     n_envs: int = 8
     n_timesteps: int = 100_000
-    policy: str = "MlpPolicy"
+    policy: Any = "MlpPolicy"  # an SB3 policy name or class
     normalize: dict[str, Any] | None = None  # VecNormalize's kwargs; None: no normalisation
     residual: ResidualSettings | None = None  # None: plain PPO
     ppo_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -63,6 +67,29 @@ def load_config(env_id: str, path: str | Path | None = None) -> PPOConfig:
         hp["policy_kwargs"] = parse_policy_kwargs(hp["policy_kwargs"])
     return PPOConfig(env_id, n_envs, n_timesteps, policy,
                      None if normalize in (False, None) else dict(normalize), residual, hp, raw)
+
+
+def with_policy(cfg: PPOConfig, policy: str, dim: int = 2) -> PPOConfig:
+    """``cfg`` with the network ``policy`` names: ``"mlp"`` keeps the config's; ``"rod"`` puts
+    :class:`~agents.rod_policy.RodPolicy` in its place (ROD_POLICY_KWARGS, the config's
+    ``log_std_init`` and ``ortho_init``) and turns VecNormalize's observation statistics off,
+    since they are per observation entry and so would tie the model to one tree size (its
+    reward normalisation stays as configured). The env must observe its tree
+    (``observe_tree=True``: train.py adds it)."""
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    if policy == "mlp":
+        return cfg
+    from agents.rod_policy import RodPolicy
+
+    own = cfg.ppo_kwargs.get("policy_kwargs") or {}
+    kwargs = {**ROD_POLICY_KWARGS, "dim": dim,
+              **{k: own[k] for k in ("log_std_init", "ortho_init") if k in own}}
+    normalize = None if cfg.normalize is None else {**cfg.normalize, "norm_obs": False}
+    if normalize is not None and not normalize.get("norm_reward", True):
+        normalize = None  # nothing left to normalise
+    return dataclasses.replace(cfg, policy=RodPolicy, normalize=normalize,
+                               ppo_kwargs={**cfg.ppo_kwargs, "policy_kwargs": kwargs})
 
 
 def _residual(wrapper: Any) -> ResidualSettings | None:

@@ -32,3 +32,7 @@ sar_gym/Chain-v0:
 sar_gym/RandomTree-v0:
   <<: *defaults
   n_timesteps: !!float 1e6
+
+sar_gym/Star-v0:
+  <<: *defaults
+  n_timesteps: !!float 1e6
