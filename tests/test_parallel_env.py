@@ -221,3 +221,23 @@ def test_supersuit_and_sb3_train_with_parameter_sharing(tmp_path):
     acts = {a: loaded.predict(o, deterministic=True)[0] for a, o in obs.items()}
     _, rew, *_ = par.step(acts)
     assert np.isfinite(rew["rod_1"])
+
+
+def test_rendering_follows_the_tree_of_each_episode():
+    """A new tree at reset gets a renderer of its own (single, vector and parallel faces)."""
+    env = gym.make(RANDOM, tree_seed=None, n_links=4, render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    tree = env.unwrapped._renderer.tree
+    env.reset(seed=1)
+    second = env.render()
+    assert env.unwrapped._renderer.tree is env.unwrapped.system.tree is not tree
+    assert first.shape == second.shape and first.dtype == np.uint8
+    vec = gym.make_vec(RANDOM, num_envs=2, vectorization_mode="vector_entry_point",
+                       tree_seed=None, n_links=4, render_mode="rgb_array")
+    vec.reset(seed=0)
+    frames = vec.render()
+    assert len(frames) == 2 and frames[0].ndim == 3
+    par = sar_gym.parallel_env(RANDOM, tree_seed=None, n_links=4, render_mode="rgb_array")
+    par.reset(seed=0)
+    assert par.render().ndim == 3
