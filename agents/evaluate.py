@@ -95,6 +95,9 @@ def tuned_gains(env_id: str, env_kwargs: dict[str, Any] | None,
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser, args = parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)  # small networks: threads cost more than they give on few cores
     if args.episodes < 1:
         parser.error(f"--episodes must be a positive integer, got {args.episodes}")
     try:

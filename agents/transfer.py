@@ -76,9 +76,11 @@ def train_command(env_id: str, env_kwargs: dict[str, Any], seed: int, total: int
 
 
 def train(out: Path, env_id: str, seeds: list[int], total: int, episodes: int,
-          jobs: int, tune_episodes: int, extra: tuple[str, ...] = ()) -> dict[str, Path]:
+          jobs: int, tune_episodes: int, extra: tuple[str, ...] = (),
+          train_missing: bool = True) -> dict[str, Path]:
     """Every (source, seed) model, trained where its folder has no ``model.zip`` yet (the
-    source's gains tuned once, for the training-time comparison, as a study does)."""
+    source's gains tuned once, for the training-time comparison, as a study does); with
+    ``train_missing`` False, only the models already there."""
     from agents.tuning import tune_gains
 
     todo, folders = [], {}
@@ -86,8 +88,9 @@ def train(out: Path, env_id: str, seeds: list[int], total: int, episodes: int,
         tuned = None
         for seed in seeds:
             folder = out / "trials" / f"{name}-s{seed}"
-            folders[f"{name}-s{seed}"] = folder
-            if not (folder / "model.zip").is_file():
+            if (folder / "model.zip").is_file() or train_missing:
+                folders[f"{name}-s{seed}"] = folder
+            if train_missing and not (folder / "model.zip").is_file():
                 if tuned is None:
                     g = tune_gains(src_id, kwargs, episodes=tune_episodes)
                     tuned = {"kc": g["kc"], "kv": g["kv"]}
@@ -231,6 +234,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--mlp", type=Path, default=Path(MLP_STUDY),
                    help="a study folder whose trials/ppo-s* are MLPs trained on FiveLink")
     p.add_argument("--tune-episodes", type=int, default=8, help="episodes per gain pair")
+    p.add_argument("--train", action=argparse.BooleanOptionalAction, default=True,
+                   help="train the missing models (--no-train: evaluate those already there)")
     p.add_argument("--n-envs", type=int, default=None, help="train.py --n-envs (default: config)")
     p.add_argument("--eval-freq", type=int, default=None,
                    help="train.py --eval-freq: steps between training-time evaluations")
@@ -250,18 +255,21 @@ def command(args: argparse.Namespace) -> str:
             f"--mlp {shown(args.mlp)} --tune-episodes {args.tune_episodes} "
             + "".join(f"--{k.replace('_', '-')} {v} " for k, v in
                       (("n_envs", args.n_envs), ("eval_freq", args.eval_freq)) if v is not None)
-            + f"--out {shown(args.out)}")
+            + ("" if args.train else "--no-train ") + f"--out {shown(args.out)}")
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)  # small networks: threads cost more than they give (index_add_ 10x)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     extra = tuple(x for flag, v in (("--n-envs", args.n_envs), ("--eval-freq", args.eval_freq))
                   if v is not None for x in (flag, str(v)))
     folders = train(out, args.env, list(range(args.seeds)), args.total_timesteps,
-                    args.episodes, args.jobs, args.tune_episodes, extra)
+                    args.episodes, args.jobs, args.tune_episodes, extra, args.train)
     train_s = time.perf_counter() - t0
     mlp = args.mlp if (args.mlp / "trials").is_dir() else None
     results = {t: evaluate_target(t, folders, args.episodes, args.seed, mlp,
@@ -269,7 +277,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     meta = {"command": command(args),
             "sources": {k: {"env_id": v[0], "env_kwargs": v[1]} for k, v in
                         sources(args.env).items()},
-            "seeds": args.seeds, "total_timesteps": args.total_timesteps,
+            "seeds": args.seeds, "models": sorted(folders),
+            "total_timesteps": args.total_timesteps,
             "episodes": args.episodes, "eval_seed": args.seed,
             "mlp": portable_path(mlp, out) if mlp is not None else None,
             "wall_time_s": {"train": round(train_s, 1),

@@ -54,6 +54,12 @@ def test_the_study_trains_both_sources_and_reports_every_target(study):
                            "--targets", "FiveLink", "--tune-episodes", "1",
                            "--mlp", str(out / "none"), "--out", str(out)])
     assert again["meta"]["wall_time_s"]["train"] < 5.0
+    # --no-train evaluates the models there are, and says which
+    some = transfer.main(["--seeds", "2", "--no-train", "--episodes", "2", "--targets",
+                          "FiveLink", "--tune-episodes", "1", "--mlp", str(out / "none"),
+                          "--out", str(out)])
+    assert some["meta"]["models"] == ["fivelink-s0", "random5-s0"]
+    assert "--no-train" in some["meta"]["command"]
 
 
 def test_a_per_rod_model_runs_on_a_tree_of_another_size(study):
