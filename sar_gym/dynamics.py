@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sar_gym import kernel
 from sar_gym.graph import Tree
-from sar_gym.model import Model, make_model
+from sar_gym.model import Model, make_model, root_code
 
 __all__ = ["SARSystem"]
 
@@ -45,6 +45,11 @@ class SARSystem:
         gravity: g >= 0, acting along -e_d (the last axis points up).
         dim: d, the dimension of the space. The paper is planar (d = 2); the equations hold for
             any d, which the paper names as future work.
+        root: how the root (node 0) is held: ``"free"`` (the paper), ``"pinned"`` (fixed where
+            it is: a pendulum tree) or ``"rail"`` (it slides along the first axis x only: the
+            cart of Section III-A). A constrained axis is one of infinite mass: M_0^-1 =
+            P_root / m_0 in Theorem 1, P_root the projection onto the free axes, and the pin's
+            or rail's reaction is what that infinite mass absorbs (see :mod:`sar_gym.kernel`).
 
     Raises:
         ValueError: on non-positive or non-finite masses or lengths, wrong shapes, or a bad tree.
@@ -59,6 +64,7 @@ class SARSystem:
         lengths: ArrayLike,
         gravity: float = 9.81,
         dim: int = 2,
+        root: str = "free",
     ) -> None:
         if not isinstance(tree, Tree):
             tree = Tree(tree)
@@ -80,17 +86,26 @@ class SARSystem:
             raise ValueError(f"gravity must be finite and >= 0, got {gravity}")
         if not isinstance(dim, int | np.integer) or dim < 1:
             raise ValueError(f"dim must be a positive integer, got {dim!r}")
+        root_code(root)  # a ValueError naming the choices
         m.flags.writeable = False
         ell.flags.writeable = False
         self.masses = m
         self.lengths = ell
         self.gravity = float(gravity)
         self.dim = int(dim)
+        self.root = root
+
+    @property
+    def free_axes(self) -> NDArray[np.bool_]:
+        """(d,) True where the root may move: every axis when free, x alone on a rail."""
+        if self.root == "free":
+            return np.ones(self.dim, dtype=bool)
+        return np.arange(self.dim) == 0 if self.root == "rail" else np.zeros(self.dim, bool)
 
     @cached_property
     def model(self) -> Model:
         """The kernel's immutable record of this system (:class:`sar_gym.model.Model`)."""
-        return make_model(self.tree, self.masses, self.lengths, self.gravity, self.dim)
+        return make_model(self.tree, self.masses, self.lengths, self.gravity, self.dim, self.root)
 
     # -- constant matrices --------------------------------------------------------------------
     @property
@@ -172,6 +187,8 @@ class SARSystem:
         ``rod_tolerance`` × max(1, the fastest rod's rate), eq. (vel_const). Q, Qdot: (..., n, d).
         """
         Qe = self.edge_coordinates(Q)
+        if Qdot is not None:
+            self.check_root_velocity(Qdot)
         off = np.abs(np.linalg.norm(Qe, axis=-1) / self.lengths - 1.0)
         if np.any(off > self.rod_tolerance):
             raise ValueError(
@@ -189,6 +206,16 @@ class SARSystem:
                 f"Qdot stretches a rod at {radial.max():.3g} rad/s; every r_ej . rdot_ej must "
                 "be 0 (eq. (vel_const))")
 
+    def check_root_velocity(self, Qdot: ArrayLike) -> None:
+        """Raise ValueError if a pinned or railed root moves along a held axis (a moving pin or
+        rail would be another robot); Qdot (..., n, d)."""
+        if self.root == "free":
+            return
+        held = np.abs(np.asarray(Qdot, dtype=float)[..., 0, ~self.free_axes])
+        if np.any(held > 0.0):
+            raise ValueError(f"the root is {self.root}: its velocity along the held axes "
+                             f"must be 0, got {held.max():.3g} m/s")
+
     def accelerations(
         self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
     ) -> tuple[Array, Array]:
@@ -203,6 +230,7 @@ class SARSystem:
         """
         Q_b, Qdot_b, F_b, single = self._states(Q, Qdot, F)
         self.check_on_constraints(Q_b)
+        self.check_root_velocity(Qdot_b)
         B = Q_b.shape[0]
         Qddot = np.empty_like(Q_b)
         lam = np.empty((B, self.n_edges))
@@ -221,7 +249,12 @@ class SARSystem:
     def edge_accelerations(
         self, Q: ArrayLike, Qdot: ArrayLike, F: ArrayLike | None = None
     ) -> Array:
-        """Corollary 1, eq. (edge): Q̈_e = -L_e Lambda Q_e + D^T M^-1 F."""
+        """Corollary 1, eq. (edge): Q̈_e = -L_e Lambda Q_e + D^T M^-1 F.
+
+        With a constrained root the root's reaction adds to it; then this is D^T Q̈."""
+        if self.root != "free":
+            Qddot = self.accelerations(Q, Qdot, F)[0]
+            return self.tree.edge_coordinates(Qddot)
         Q_b, Qdot_b, F_b, single = self._states(Q, Qdot, F)
         lam = np.atleast_2d(self.multipliers(Q_b, Qdot_b, F_b))
         Qe = self.edge_coordinates(Q_b)
@@ -263,9 +296,18 @@ class SARSystem:
         return float(res[0]) if single else res
 
     def J(self, Q: ArrayLike) -> Array:
-        """J = L_e ⊙ Q_e Q_e^T, the matrix of eq. (Lambda) (positive definite, Theorem 1)."""
+        """J = L_e ⊙ Q_e Q_e^T, the matrix of eq. (Lambda) (positive definite, Theorem 1).
+
+        With a constrained root, J_jk = Σ_i D_ij D_ik r_jᵀ M_i^-1 r_k with M_0^-1 = P_root/m_0:
+        the root's share of rods j, k hanging from it loses its held axes."""
         Qe = self.edge_coordinates(Q)
-        return self.L_e * (Qe @ np.swapaxes(Qe, -1, -2))
+        J = self.L_e * (Qe @ np.swapaxes(Qe, -1, -2))
+        if self.root != "free":
+            at_root = (self.tree.parents[1:] == 0).astype(float)
+            held = Qe[..., ~self.free_axes]
+            J = J - (at_root[:, None] * at_root[None, :] / self.masses[0]
+                     * (held @ np.swapaxes(held, -1, -2)))
+        return J
 
     def min_eig_J(self, Q: ArrayLike) -> Array | float:
         """sigma(J), the smallest eigenvalue of J, which bounds the residual field (eq. (bound))."""
@@ -275,5 +317,6 @@ class SARSystem:
     def __repr__(self) -> str:
         return (
             f"SARSystem({self.tree!r}, masses={self.masses.tolist()}, "
-            f"lengths={self.lengths.tolist()}, gravity={self.gravity}, dim={self.dim})"
+            f"lengths={self.lengths.tolist()}, gravity={self.gravity}, dim={self.dim}"
+            + (f", root={self.root!r})" if self.root != "free" else ")")
         )

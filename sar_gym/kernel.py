@@ -14,6 +14,13 @@ and :func:`solve`: a dense Cholesky for small trees, the O(n) tree elimination o
 :func:`tree_factor` and :func:`tree_solve` beyond ``DENSE_MAX_EDGES`` rods. The last coordinate
 axis points up, so gravity is -g e_d.
 
+A constrained root (``Model.root``: pinned, or on a rail along x) has infinite mass along its
+constrained axes: its inverse mass is M_0^-1 = P_root / m_0, P_root the projection onto its free
+axes. Theorem 1 keeps its form with this M^-1 (J = D^T M^-1 D ⊙ Q_e Q_e^T generalises to
+J_jk = Σ_i D_ij D_ik r_jᵀ M_i^-1 r_k), and the rail's or pin's reaction is the force that the
+infinite mass absorbs. Such a tree is always solved by the O(n) tree elimination, where only the
+root's articulated inverse mass changes (:func:`_root_inverse`).
+
 Status codes returned per system: ``OK`` (0), ``NONFINITE`` (1, the state or a force became NaN or
 inf), ``SINGULAR`` (2, J was not positive definite: a rod of zero length) and ``DIVERGED`` (3, the
 projection onto the rod constraints did not converge).
@@ -28,7 +35,17 @@ import numba
 import numpy as np
 from numba import njit
 
-from sar_gym.model import DENSE_MAX_EDGES, LAW, PASSIVE, PROJECTED, EdgeInputs, Exogenous, Trace
+from sar_gym.model import (
+    DENSE_MAX_EDGES,
+    LAW,
+    PASSIVE,
+    PROJECTED,
+    ROOT_FREE,
+    ROOT_RAIL,
+    EdgeInputs,
+    Exogenous,
+    Trace,
+)
 
 OK, NONFINITE, SINGULAR, DIVERGED = 0, 1, 2, 3
 STATUS_MESSAGES = {
@@ -63,6 +80,21 @@ def bind(fn: Any, *args: Any) -> Callable[..., Any]:
     dispatch (about 0.3 µs per record field). The caller must pass arguments of exactly these
     types from then on: the environments do, with buffers and records they own."""
     return fn.compile(tuple(numba.typeof(a) for a in args))
+
+
+# -- the root's constraint ------------------------------------------------------------------------
+@_jit_inline
+def root_moves(root, a):
+    """True if the root may move along axis a: every axis when free, x alone on the rail."""
+    if root == ROOT_FREE:
+        return True
+    return root == ROOT_RAIL and a == 0
+
+
+@_jit_inline
+def dense_solve(model, ne):
+    """True if J is solved densely: a free root and at most DENSE_MAX_EDGES rods."""
+    return ne <= DENSE_MAX_EDGES and model.root == ROOT_FREE
 
 
 # -- geometry -------------------------------------------------------------------------------------
@@ -159,7 +191,7 @@ def factor(model, Qe, J, S):
     the O(n) tree elimination of :func:`tree_factor` beyond.
     """
     ne = Qe.shape[0]
-    if ne > DENSE_MAX_EDGES:
+    if not dense_solve(model, ne):
         return tree_factor(model, Qe, S)
     L_e = model.L_e
     for j in range(ne):
@@ -186,7 +218,7 @@ def solve(model, Qe, c, G, J, S, lam, acc):
     plain solve J λ = c of the projection. ``lam`` may be ``c`` and ``acc`` may be ``G``.
     """
     ne, d = Qe.shape
-    if ne > DENSE_MAX_EDGES:
+    if not dense_solve(model, ne):
         tree_solve(model, Qe, c, G, S, lam, acc)
         return
     parents, inv_m = model.parents, model.inv_m
@@ -208,7 +240,7 @@ def solve(model, Qe, c, G, J, S, lam, acc):
 def solve_J(model, Qe, c, J, S, Z):
     """c <- J^-1 c, given :func:`factor`."""
     ne = Qe.shape[0]
-    if ne > DENSE_MAX_EDGES:
+    if not dense_solve(model, ne):
         Z[:] = 0.0
         tree_solve(model, Qe, c, Z, S, c, Z)
     else:
@@ -218,15 +250,17 @@ def solve_J(model, Qe, c, J, S, Z):
 @_jit_inline
 def subtract_internal(model, X, w, Qe):
     """X <- X - M^-1 D diag(w) Q_e: the node response to internal rod forces w_j r_ej, which push
-    the head of rod j by -w_j r_ej and its tail by +w_j r_ej (Γ = D Λ Q_e, eq. (Gamma_thm))."""
-    parents, inv_m = model.parents, model.inv_m
+    the head of rod j by -w_j r_ej and its tail by +w_j r_ej (Γ = D Λ Q_e, eq. (Gamma_thm)).
+    A constrained root does not move along its constrained axes (infinite mass there)."""
+    parents, inv_m, root = model.parents, model.inv_m, model.root
     for j in range(Qe.shape[0]):
         i = j + 1
         k = parents[i]
         for a in range(Qe.shape[1]):
             f = w[j] * Qe[j, a]
             X[i, a] -= inv_m[i] * f
-            X[k, a] += inv_m[k] * f
+            if k != 0 or root_moves(root, a):
+                X[k, a] += inv_m[k] * f
 
 
 @_jit_inline
@@ -310,10 +344,10 @@ def _tree_factor(model, Qe, A, s, T):
             A[i, a, a] = m[i]
     for p in range(n - 1, -1, -1):  # children before parents
         i = order[p]
+        if i == 0:
+            return _root_inverse(model.root, A[0], T)
         if not _spd_inverse(A[i], T):
             return False
-        if i == 0:
-            break
         j = i - 1
         sj = 0.0
         for a in range(d):
@@ -326,6 +360,25 @@ def _tree_factor(model, Qe, A, s, T):
         for a in range(d):
             for c in range(d):
                 A[k, a, c] += Qe[j, a] * Qe[j, c] / sj
+    return True
+
+
+@_jit_inline
+def _root_inverse(root, A0, T):
+    """The root's articulated inverse mass, in place: (m_0 I + Σ r_c r_cᵀ / s_c)^-1 when free;
+    P (P A P)^+ P on the free axes P when constrained (infinite mass elsewhere): zero when pinned,
+    1 / A_xx on x alone on the rail. False if it is singular."""
+    if root == ROOT_FREE:
+        return _spd_inverse(A0, T)
+    axx = A0[0, 0]
+    d = A0.shape[0]
+    for a in range(d):
+        for c in range(d):
+            A0[a, c] = 0.0
+    if root == ROOT_RAIL:
+        if not axx > 0.0:
+            return False
+        A0[0, 0] = 1.0 / axx
     return True
 
 
@@ -507,11 +560,14 @@ def recursive_forces_one(model, U, f_l, f_ff, F):
     ``f_ff`` is the f̄_1 the followers are told (``f_l`` itself for the paper's law): the leader
     applies f_l, the followers feed forward f_ff:
     F = M(1 f_ffᵀ/m_1 + G + HᵀU) + e_1 (f_l − f_ff)ᵀ.
+    With a constrained root, f̄_1/m_1 becomes M_1^-1 f_ff = P_root f_ff / m_1, the acceleration
+    that force gives the leader's infinite-mass axes: the followers feed forward only its free
+    part (nothing when pinned, the x part on the rail).
     """
     n, d = F.shape
     parents, order, m, inv_m = model.parents, model.order, model.m, model.inv_m
     for a in range(d):
-        F[0, a] = f_ff[a]
+        F[0, a] = f_ff[a] if root_moves(model.root, a) else 0.0
     for p in range(1, n):
         i = order[p]
         k = parents[i]

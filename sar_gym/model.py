@@ -16,8 +16,9 @@ from numpy.typing import NDArray
 
 from sar_gym.graph import Tree
 
-__all__ = ["LAW", "PASSIVE", "PROJECTED", "TANGENTIAL", "EdgeInputs", "Exogenous", "Model",
-           "Trace", "edge_inputs", "exogenous"]
+__all__ = ["LAW", "PASSIVE", "PROJECTED", "ROOTS", "ROOT_FREE", "ROOT_PINNED", "ROOT_RAIL",
+           "TANGENTIAL", "EdgeInputs", "Exogenous", "Model", "Trace", "edge_inputs", "exogenous",
+           "root_code"]
 
 Array = NDArray[np.float64]
 
@@ -27,6 +28,19 @@ LAW, TANGENTIAL, PROJECTED, PASSIVE = 0, 1, 2, 3
 # beyond it with the O(n) tree elimination. Measured: the dense path is 20-40% faster at 2-10 rods
 # and 3-4x slower at 40.
 DENSE_MAX_EDGES = 10
+# How the root (node 0, the leader) is held (Model.root): free (the paper), pinned (a pendulum
+# tree) or on a rail along the first axis x (the cart of Section III-A). A constrained axis is an
+# axis of infinite mass: the root's inverse mass M_0^-1 = P_root / m_0 with P_root the diagonal
+# projection onto the free axes; see kernel.tree_factor.
+ROOTS = ("free", "pinned", "rail")
+ROOT_FREE, ROOT_PINNED, ROOT_RAIL = range(3)
+
+
+def root_code(root: str) -> int:
+    """The Model.root code of ``"free"``, ``"pinned"`` or ``"rail"``; ValueError otherwise."""
+    if not isinstance(root, str) or root not in ROOTS:
+        raise ValueError(f"root must be one of {ROOTS}, got {root!r}")
+    return ROOTS.index(root)
 
 
 class Model(NamedTuple):
@@ -40,7 +54,9 @@ class Model(NamedTuple):
         g: gravity, along -e_d.
         dim: d.
         L_e: (n-1, n-1) the node-weighted edge Laplacian D^T M^-1 D of Theorem 1 for trees of
-            at most DENSE_MAX_EDGES rods; (0, 0) beyond, where the kernel never forms it.
+            at most DENSE_MAX_EDGES rods with a free root; (0, 0) otherwise, where the kernel
+            never forms it.
+        root: ROOT_FREE, ROOT_PINNED or ROOT_RAIL (:data:`ROOTS`).
     """
 
     parents: NDArray[np.int64]
@@ -51,6 +67,7 @@ class Model(NamedTuple):
     g: float
     dim: int
     L_e: Array
+    root: int = ROOT_FREE
 
     # Copies and unpickled records stay read-only: numba compiles read-only arrays to another
     # type, so a writeable copy would run other machine code (and differ in the last bits).
@@ -65,14 +82,16 @@ def _frozen(*fields: object) -> Model:
     return Model(*fields)  # type: ignore[arg-type]
 
 
-def make_model(tree: Tree, masses: Array, lengths: Array, gravity: float, dim: int) -> Model:
+def make_model(tree: Tree, masses: Array, lengths: Array, gravity: float, dim: int,
+               root: str = "free") -> Model:
     """The record of a validated system (see :class:`sar_gym.SARSystem`, which calls this)."""
+    code = root_code(root)
     m = np.array(masses, dtype=np.float64)
     inv_m = 1.0 / m
-    dense = tree.n_edges <= DENSE_MAX_EDGES
+    dense = tree.n_edges <= DENSE_MAX_EDGES and code == ROOT_FREE
     L_e = tree.edge_laplacian(inv_m) if dense else np.zeros((0, 0))  # Def. 5 with W_n = M^-1
     return _frozen(tree.parents, tree.order, m, inv_m, np.array(lengths, dtype=np.float64),
-                   float(gravity), int(dim), np.ascontiguousarray(L_e))
+                   float(gravity), int(dim), np.ascontiguousarray(L_e), code)
 
 
 class EdgeInputs(NamedTuple):
