@@ -3,6 +3,11 @@
 A :class:`Scenario` bundles a system, the desired edge trajectory (with its derivatives), the
 leader's open-loop force f_l(t), the controller gains and the initial state. ``n_links`` counts
 rods, so a scenario with ``n_links`` rods has ``n_links + 1`` masses.
+
+Every family takes ``dim=3``: the same task in space, its plane the vertical x-z plane (z up,
+gravity along -z), so that a planar scenario's (x, y) becomes (x, 0, y). :func:`five_link_3d`
+leaves that plane, and :func:`random_tree` with ``dim=3`` draws its directions on the sphere.
+:func:`cart_two_pendulums` is the paper's motivating example (Section III-A), on a rail.
 """
 
 from __future__ import annotations
@@ -11,14 +16,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from sar_gym.dynamics import SARSystem
 from sar_gym.graph import Tree
 from sar_gym.trajectories import EdgeAngleShape, SinusoidalForce, flapping
 
-__all__ = ["RANDOM_LENGTHS", "RANDOM_MASSES", "Scenario", "chain", "five_link", "nodes_from_edges",
-           "random_tree", "star", "two_link"]
+__all__ = ["CART", "RANDOM_LENGTHS", "RANDOM_MASSES", "Scenario", "cart_two_pendulums", "chain",
+           "five_link", "five_link_3d", "nodes_from_edges", "random_tree", "star", "two_link"]
 
 Array = NDArray[np.float64]
 
@@ -63,6 +68,7 @@ class Scenario:
                 f"Q0 is off the rod constraints by {sysm.constraint_residual(self.Q0):.3g} m; "
                 "every |r_ej| must equal l_j (build Q0 with nodes_from_edges)"
             )
+        sysm.check_root_velocity(self.Qdot0)
         Qe, Qe_dot = sysm.edge_coordinates(self.Q0), sysm.edge_coordinates(self.Qdot0)
         rate = np.abs(np.sum(Qe * Qe_dot, axis=-1)) / ell
         if np.any(rate > 1e-9 * max(1.0, float(np.abs(Qe_dot).max()))):
@@ -82,42 +88,130 @@ def nodes_from_edges(tree: Tree, Qe: Array, root: Array | None = None) -> Array:
     return tree.nodes_from_edges(Qe, root)
 
 
-def _at_rest(tree: Tree, lengths: Array, angles: Array) -> tuple[Array, Array]:
+def _dim(dim: int) -> int:
+    if dim not in (2, 3) or isinstance(dim, bool):
+        raise ValueError(f"dim must be 2 (the plane) or 3 (space), got {dim!r}")
+    return int(dim)
+
+
+def _embed(X: ArrayLike, dim: int) -> Array:
+    """Planar vectors (..., 2) in the vertical x-z plane when dim = 3: (x, y) -> (x, 0, y)."""
+    X = np.asarray(X, dtype=float)
+    return X if dim == 2 else np.insert(X, 1, 0.0, axis=-1)
+
+
+def _force(amplitude: ArrayLike, dim: int, **kwargs: float) -> SinusoidalForce:
+    return SinusoidalForce(_embed(amplitude, dim), **kwargs)
+
+
+def _shape(shape: EdgeAngleShape, dim: int) -> EdgeAngleShape:
+    """A planar shape as the same shape in the x-z plane of space when dim = 3."""
+    if dim == 2:
+        return shape
+    return EdgeAngleShape(shape.lengths, shape.phi0, shape.amplitude, shape.omega, shape.phase,
+                          dim=3)
+
+
+def _at_rest(tree: Tree, lengths: Array, angles: Array, dim: int = 2,
+             chi: Array | None = None) -> tuple[Array, Array]:
+    """Rods at planar angles ``angles`` (tilted out of plane by ``chi`` in space), at rest."""
     Qe = lengths[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    if dim == 3:
+        c = np.ones_like(angles) if chi is None else np.cos(chi)
+        Qe = np.stack([Qe[:, 0] * c, lengths * (0.0 if chi is None else np.sin(chi)),
+                       Qe[:, 1] * c], axis=-1)
     Q = tree.nodes_from_edges(Qe)
     return Q, np.zeros_like(Q)
 
 
-def two_link() -> Scenario:
+def two_link(dim: int = 2) -> Scenario:
     """Section V-A: a two-link "bird". m = (0.7, 0.2, 0.2), l = 0.1, k_c = k_v = 10,
     r_e1,d = (-l, 0), r_e2,d = (l, 0), f_l(t) = (0, 0.5 cos pi t); starts hanging straight down at
     rest with the root at the origin."""
+    dim = _dim(dim)
     tree = Tree([-1, 0, 0])
     ell = np.full(2, 0.1)
-    system = SARSystem(tree, masses=[0.7, 0.2, 0.2], lengths=ell, gravity=9.81)
-    desired = EdgeAngleShape(ell, phi0=[np.pi, 0.0])
-    force = SinusoidalForce(amplitude=[0.0, 0.5], omega=np.pi)
-    Q0, Qdot0 = _at_rest(tree, ell, np.full(2, -np.pi / 2))
-    return Scenario("two_link", system, desired, force, 10.0, 10.0, Q0, Qdot0)
+    system = SARSystem(tree, masses=[0.7, 0.2, 0.2], lengths=ell, gravity=9.81, dim=dim)
+    desired = EdgeAngleShape(ell, phi0=[np.pi, 0.0], dim=dim)
+    force = _force([0.0, 0.5], dim, omega=np.pi)
+    Q0, Qdot0 = _at_rest(tree, ell, np.full(2, -np.pi / 2), dim)
+    return Scenario(_name("two_link", dim), system, desired, force, 10.0, 10.0, Q0, Qdot0)
 
 
-def five_link() -> Scenario:
+FIVE_LINK_TREE = [-1, 0, 0, 0, 3, 3]
+FIVE_LINK_MASSES = [0.7, 0.2, 0.2, 0.5, 0.1, 0.1]
+
+
+def five_link(dim: int = 2) -> Scenario:
     """Section V-B: a five-link flapper on Tree([-1, 0, 0, 0, 3, 3]).
 
     m = (0.7, 0.2, 0.2, 0.5, 0.1, 0.1), l_j = 0.3, gains 10, the flapping Q_e,d(t) with
     theta(t) = 3pi/16 cos(pi t) + pi/16, f_l(t) = (0, sin 2 pi t); starts with
     r_e1 = r_e2 = (0, -l) and r_e3 = r_e4 = r_e5 = (0, l) at rest, the root at the origin.
     """
-    tree = Tree([-1, 0, 0, 0, 3, 3])
+    dim = _dim(dim)
+    tree = Tree(FIVE_LINK_TREE)
     ell = np.full(5, 0.3)
-    system = SARSystem(tree, masses=[0.7, 0.2, 0.2, 0.5, 0.1, 0.1], lengths=ell, gravity=9.81)
-    force = SinusoidalForce(amplitude=[0.0, 1.0], omega=2 * np.pi, phase=-np.pi / 2)
-    Q0, Qdot0 = _at_rest(tree, ell, np.array([-1, -1, 1, 1, 1]) * np.pi / 2)
-    return Scenario("five_link", system, flapping(ell), force, 10.0, 10.0, Q0, Qdot0)
+    system = SARSystem(tree, masses=FIVE_LINK_MASSES, lengths=ell, gravity=9.81, dim=dim)
+    force = _force([0.0, 1.0], dim, omega=2 * np.pi, phase=-np.pi / 2)
+    Q0, Qdot0 = _at_rest(tree, ell, np.array([-1, -1, 1, 1, 1]) * np.pi / 2, dim)
+    return Scenario(_name("five_link", dim), system, _shape(flapping(ell), dim), force, 10.0,
+                    10.0, Q0, Qdot0)
+
+
+# five_link_3d's out-of-plane stroke: the amplitude B_j of chi_j per rod, which leads the flap
+# angle by a quarter period (chi_j = B_j sin(pi t)); the lower pair tilts against the upper one.
+FIVE_LINK_3D_CHI = (-np.pi / 8, -np.pi / 8, 0.0, np.pi / 5, np.pi / 5)
+
+
+def five_link_3d() -> Scenario:
+    """The five-link flapper of Section V-B in space: the paper's flapping angles phi_j(t) in the
+    vertical x-z plane, and every wing leaving that plane by chi_j(t) = B_j sin(pi t) with
+    B = :data:`FIVE_LINK_3D_CHI`, so that its stroke is out of plane and its tip traces a loop;
+    the lower pair's stroke twists against the upper pair's. Its masses, lengths, gains, start
+    (in plane, at rest) and leader force (0, 0, sin 2 pi t) are five_link's.
+    """
+    sc = five_link(dim=3)
+    d = sc.desired
+    desired = EdgeAngleShape(d.lengths, d.phi0, d.amplitude, d.omega, d.phase, dim=3,
+                             chi_amplitude=FIVE_LINK_3D_CHI, chi_phase=np.full(5, -np.pi / 2))
+    return Scenario("five_link_3d", sc.system, desired, sc.leader_force, sc.kc, sc.kv, sc.Q0,
+                    sc.Qdot0)
+
+
+# The cart with two pendulums of the paper's Fig. 1 (Section III-A, which gives no values):
+# cart m_1, bobs m_2, m_3 (kg), rods l_1, l_2 (m); unequal so that no symmetry hides an error.
+CART = {"masses": (1.0, 0.2, 0.3), "lengths": (0.4, 0.3), "gravity": 9.81}
+
+
+def cart_two_pendulums() -> Scenario:
+    """The paper's motivating example (Section III-A, Fig. 1): a cart on a platform with two
+    pendulums hanging from it, as a SAR system on Tree([-1, 0, 0]) whose root, the cart, is on a
+    rail along x (``root="rail"``). Parameters: :data:`CART`.
+
+    The pendulum angles q_2, q_3 are measured from straight down, counter-clockwise, so that a bob
+    sits at (q_1 + l sin q, -l cos q) from the cart at (q_1, 0). The task: q_2,d(t) =
+    -pi/6 + pi/12 cos(pi t) and q_3,d(t) = pi/6 - pi/12 cos(pi t) (the pendulums swing in
+    antiphase about +-30 degrees) while the leader force f_l(t) = (1.5 cos(pi t / 2), 0) N pushes
+    the cart along the rail (its vertical part would be absorbed by the rail). Gains 10, 10;
+    starts hanging at rest, the cart at the origin.
+    """
+    tree = Tree([-1, 0, 0])
+    ell = np.array(CART["lengths"])
+    system = SARSystem(tree, CART["masses"], ell, CART["gravity"], root="rail")
+    q0 = np.array([-np.pi / 6, np.pi / 6])
+    desired = EdgeAngleShape(ell, q0 - np.pi / 2, np.array([1.0, -1.0]) * np.pi / 12, np.pi)
+    force = SinusoidalForce([1.5, 0.0], omega=np.pi / 2)
+    Q0, Qdot0 = _at_rest(tree, ell, np.full(2, -np.pi / 2))
+    return Scenario("cart_two_pendulums", system, desired, force, 10.0, 10.0, Q0, Qdot0)
+
+
+def _name(base: str, dim: int) -> str:
+    return base if dim == 2 else f"{base}_3d"
 
 
 def chain(n_links: int = 5, *, length: float = 0.1, mass: float = 0.1, leader_mass: float = 0.5,
-          amplitude: float = np.pi / 6, frequency: float = 0.5) -> Scenario:
+          amplitude: float = np.pi / 6, frequency: float = 0.5, dim: int = 2) -> Scenario:
     """A serial chain 0 - 1 - ... - n swimming: a travelling wave along a horizontal body.
 
     phi_j(t) = A cos(2 pi f t - 2 pi j / n_links): one wavelength along the body, moving tailward.
@@ -125,58 +219,70 @@ def chain(n_links: int = 5, *, length: float = 0.1, mass: float = 0.1, leader_ma
     that even a 1000-link chain needs no violent correction; the leader gets no force.
     """
     n_links = _links(n_links)
+    dim = _dim(dim)
     tree = Tree([-1, *list(range(n_links))])
     ell = np.full(n_links, float(length))
     masses = np.r_[leader_mass, np.full(n_links, float(mass))]
-    system = SARSystem(tree, masses, ell)
+    system = SARSystem(tree, masses, ell, dim=dim)
     phase = -2 * np.pi * np.arange(n_links) / n_links
     desired = EdgeAngleShape(ell, np.zeros(n_links), np.full(n_links, amplitude),
-                             2 * np.pi * frequency, phase)
+                             2 * np.pi * frequency, phase, dim=dim)
     Rd0, Rd_dot0, _ = desired(0.0)  # start on Q_e,d(0) with its rates Q̇_e,d(0)
     Q0, Qdot0 = tree.nodes_from_edges(Rd0), tree.nodes_from_edges(Rd_dot0)
-    return Scenario(f"chain{n_links}", system, desired, SinusoidalForce([0.0, 0.0]), 10.0, 10.0,
-                    Q0, Qdot0)
+    return Scenario(_name(f"chain{n_links}", dim), system, desired, _force([0.0, 0.0], dim),
+                    10.0, 10.0, Q0, Qdot0)
 
 
 def star(n_links: int = 5, *, length: float = 0.2, mass: float = 0.1,
-         leader_mass: float = 0.5) -> Scenario:
+         leader_mass: float = 0.5, dim: int = 2) -> Scenario:
     """A leader with ``n_links`` spokes that spread from hanging down to evenly spaced angles,
     the whole star rotating slowly (0.1 Hz); f_l(t) = (0, 0.5 cos pi t) bobs the hub."""
     n_links = _links(n_links)
+    dim = _dim(dim)
     tree = Tree([-1] + [0] * n_links)
     ell = np.full(n_links, float(length))
     masses = np.r_[leader_mass, np.full(n_links, float(mass))]
-    system = SARSystem(tree, masses, ell)
+    system = SARSystem(tree, masses, ell, dim=dim)
     spread = -np.pi / 2 + 2 * np.pi * (np.arange(n_links) + 0.5) / n_links
     # phi_j = spread_j + 0.2 pi t would need a ramp; a slow 0.1 Hz sway keeps derivatives bounded.
-    desired = EdgeAngleShape(ell, spread, np.full(n_links, np.pi / 8), 2 * np.pi * 0.1)
-    Q0, Qdot0 = _at_rest(tree, ell, np.full(n_links, -np.pi / 2))
-    force = SinusoidalForce([0.0, 0.5], omega=np.pi)
-    return Scenario(f"star{n_links}", system, desired, force, 10.0, 10.0, Q0, Qdot0)
+    desired = EdgeAngleShape(ell, spread, np.full(n_links, np.pi / 8), 2 * np.pi * 0.1, dim=dim)
+    Q0, Qdot0 = _at_rest(tree, ell, np.full(n_links, -np.pi / 2), dim)
+    force = _force([0.0, 0.5], dim, omega=np.pi)
+    return Scenario(_name(f"star{n_links}", dim), system, desired, force, 10.0, 10.0, Q0, Qdot0)
 
 
 RANDOM_MASSES = (0.1, 0.5)  # random_tree's masses and lengths are uniform in these ranges
 RANDOM_LENGTHS = (0.1, 0.3)
 
 
-def random_tree(n_links: int = 5, seed: int | np.random.Generator = 0) -> Scenario:
+def random_tree(n_links: int = 5, seed: int | np.random.Generator = 0, dim: int = 2) -> Scenario:
     """A random arborescence (each node's parent drawn uniformly from earlier nodes), masses in
     RANDOM_MASSES, lengths in RANDOM_LENGTHS, a random constant desired shape, a random start at
     rest and no leader force. The same ``(n_links, seed)`` always gives the same scenario; a
     Generator ``seed`` is drawn from (the per-episode trees of ``RandomTree`` with
-    ``tree_seed=None``)."""
+    ``tree_seed=None``). With ``dim=3`` the desired and starting directions are uniform on the
+    sphere (the planar draws, then the out-of-plane angles chi with sin chi uniform)."""
     n_links = _links(n_links)
+    dim = _dim(dim)
     rng = np.random.default_rng(seed)
     parents = [-1] + [int(rng.integers(0, i)) for i in range(1, n_links + 1)]
     tree = Tree(parents)
     ell = rng.uniform(*RANDOM_LENGTHS, n_links)
     masses = rng.uniform(*RANDOM_MASSES, n_links + 1)
-    system = SARSystem(tree, masses, ell)
-    desired = EdgeAngleShape(ell, rng.uniform(-np.pi, np.pi, n_links))
-    Q0, Qdot0 = _at_rest(tree, ell, rng.uniform(-np.pi, np.pi, n_links))
+    system = SARSystem(tree, masses, ell, dim=dim)
+    phi_d = rng.uniform(-np.pi, np.pi, n_links)
+    phi0 = rng.uniform(-np.pi, np.pi, n_links)
+    chi_d = chi0 = None
+    if dim == 3:  # drawn after the planar draws, so that dim=2 draws what it always did
+        chi_d = np.arcsin(rng.uniform(-1.0, 1.0, n_links))
+        chi0 = np.arcsin(rng.uniform(-1.0, 1.0, n_links))
+    desired = (EdgeAngleShape(ell, phi_d) if dim == 2
+               else EdgeAngleShape(ell, phi_d, dim=3, chi0=chi_d))
+    Q0, Qdot0 = _at_rest(tree, ell, phi0, dim, chi0)
     name = (f"random_tree{n_links}" if isinstance(seed, np.random.Generator)
             else f"random_tree{n_links}_s{seed}")
-    return Scenario(name, system, desired, SinusoidalForce([0.0, 0.0]), 10.0, 10.0, Q0, Qdot0)
+    return Scenario(_name(name, dim), system, desired, _force([0.0, 0.0], dim), 10.0, 10.0, Q0,
+                    Qdot0)
 
 
 def _links(n_links: int) -> int:
