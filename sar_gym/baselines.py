@@ -86,16 +86,25 @@ class DecentralizedController:
         return U
 
     def actions(self, obs: NDArray) -> NDArray[np.float32]:
-        """The env action that applies U: u_j · n̂_j / u_max (tangential) or u_j / u_max
-        (projected; the env projects again, which changes nothing), clipped to [-1, 1]."""
+        """The env action that applies U: u_j · n̂_j / u_max (tangential in the plane), its
+        components on the rod's frame (b_j, r̂_j × b_j) / u_max (tangential in space), or
+        u_j / u_max (projected; the env projects again, which changes nothing), clipped to
+        [-1, 1]."""
         U = self.edge_inputs(obs)
         if self.projected:
             a = U.reshape(U.shape[0], -1)
         else:
-            direction = self.spec.obs.field(
-                np.asarray(obs, dtype=float).reshape(-1, self.observation_size), "direction")
-            n_hat = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # r_ej/l_j, +90°
-            a = np.sum(U * n_hat, axis=-1)
+            rows = np.asarray(obs, dtype=float).reshape(-1, self.observation_size)
+            direction = self.spec.obs.field(rows, "direction")
+            if self.spec.dim == 2:
+                n_hat = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # r̂_j, +90°
+                a = np.sum(U * n_hat, axis=-1)
+            else:
+                b1 = self.spec.obs.field(rows, "frame")
+                r_hat = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+                b2 = np.cross(r_hat, b1)
+                a = np.stack([np.sum(U * b1, -1), np.sum(U * b2, -1)], axis=-1).reshape(
+                    U.shape[0], -1)
         return np.clip(a / self.u_max, -1.0, 1.0).astype(np.float32)
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,

@@ -8,6 +8,13 @@
 | ``sar_gym/RandomTree-v0`` | a random tree holding a random shape (a new one per | ``n_links``, |
 | | episode with ``tree_seed=None``) | ``tree_seed`` |
 | ``sar_gym/Star-v0`` | a leader with ``n_links`` spokes spreading and swaying | ``n_links`` |
+| ``sar_gym/FiveLink3D-v0`` | the five-link flapper in space, flapping out of plane | |
+| ``sar_gym/RandomTree3D-v0`` | a random tree in space, directions on the sphere | as RandomTree |
+| ``sar_gym/CartPendulums-v0`` | the paper's Fig. 1: two pendulums on a cart on a rail, | |
+| | the cart pushed along it | |
+
+Every planar task also takes ``dim=3`` (the task in the vertical x-z plane of space), and every
+task ``root="free"|"pinned"|"rail"``.
 
 Every id has 10 s episodes, truncated by the env itself after ``round(10 / dt)`` steps (500 at the
 default ``dt=0.02``; ``env.spec.max_episode_steps`` follows ``dt``), and a ``vector_entry_point``,
@@ -40,6 +47,9 @@ ENV_IDS = {
     "sar_gym/Chain-v0": {"task": "chain", "n_links": 5},
     "sar_gym/RandomTree-v0": {"task": "random_tree", "n_links": 5, "tree_seed": 0},
     "sar_gym/Star-v0": {"task": "star", "n_links": 5},
+    "sar_gym/FiveLink3D-v0": {"task": "five_link_3d"},
+    "sar_gym/RandomTree3D-v0": {"task": "random_tree", "n_links": 5, "tree_seed": 0, "dim": 3},
+    "sar_gym/CartPendulums-v0": {"task": "cart_two_pendulums"},
 }
 
 

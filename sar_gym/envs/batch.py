@@ -79,10 +79,8 @@ class SARBatch:
         self.ctrl = _batched(system.model, num)  # the nominal models the force structure assumes
         self.plant = _batched(system.model, num)  # the tree and masses each system moves with
         self.params = config.step_params(sampled_force)
-        desired = scenario.desired
         self.shape = S.Shape(*(np.array(np.broadcast_to(x, (num, *np.shape(x))), dtype=float)
-                               for x in (desired.phi0, desired.amplitude, desired.omega,
-                                         desired.phase)))
+                               for x in _shape_rows(scenario.desired)))
         S_ = 2 * config.substeps + 1
         K = FORCE_COMPONENTS
         self.forces = S.LeaderForces(np.zeros((num, K, d)), np.zeros((num, K)),
@@ -90,12 +88,14 @@ class SARBatch:
                                      np.zeros((num, S_, d)), np.zeros((num, S_, d)),
                                      np.zeros((num, n, d)))
         self.state = S.State(np.zeros((num, n, d)), np.zeros((num, n, d)), np.zeros(num),
-                             np.zeros(num, dtype=np.int64))
+                             np.zeros(num, dtype=np.int64), np.zeros((num, ne, d)))
         self.out = S.Outputs(np.zeros((num, spec.obs.size), dtype=np.float32),
                              np.zeros((num, N_STAT)), np.zeros((num, ne)), np.zeros((num, d)),
                              np.zeros((num, 3, ne, d)), np.zeros((num, ne, 3)))
-        mode = PROJECTED if spec.action_mode == "projected" else TANGENTIAL
-        k = d if mode == PROJECTED else 1
+        # The kernel's modes: projected w_j, or the planar tangential w_j n̂_j; tangential inputs in
+        # space reach it projected, as u_max (a_j1 b_j + a_j2 r̂_j × b_j) on the rod's frame.
+        mode = PROJECTED if spec.action_mode == "projected" or d != 2 else TANGENTIAL
+        k = spec.action_shape[0] // ne
         self.buf = S.Buffers(
             np.zeros((num, ne, k)), edge_inputs(mode, ne, d, batch=(num,)),
             Trace(np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)),
@@ -214,6 +214,8 @@ class SARBatch:
         """Give system b another tree of the same size (a per-episode tree): its
         ``scenario``'s tree, masses (plant and controller), lengths and desired shape."""
         system, desired = scenario.system, scenario.desired
+        if system.model.root != self.plant.root:
+            raise ValueError(f"a system of the batch has a {system.root} root, not another")
         if system.n_nodes != self.plant.m.shape[1] or system.dim != self.plant.dim:
             raise ValueError(f"a system of the batch has {self.plant.m.shape[1]} nodes in "
                              f"{self.plant.dim}D, got {system.n_nodes} in {system.dim}D")
@@ -223,8 +225,7 @@ class SARBatch:
         fields["L_e"] = model.L_e if self.plant.L_e.shape[1] else None
         _set_row(self.plant, b, **fields)
         _set_row(self.ctrl, b, **fields)
-        for X, value in zip(self.shape, (desired.phi0, desired.amplitude, desired.omega,
-                                         desired.phase), strict=True):
+        for X, value in zip(self.shape, _shape_rows(desired), strict=True):
             X[b] = value
 
     def set_leader_force(self, b: int, force: SinusoidalForce) -> None:
@@ -358,6 +359,12 @@ def check_force_value(value: Any, dim: int, t: float) -> Array:
             f"leader_force(t) must return a finite real array of shape ({dim},); at t = {t:g} it "
             f"returned {value!r}")
     return v.astype(np.float64)
+
+
+def _shape_rows(desired: Any) -> tuple[Any, ...]:
+    """An EdgeAngleShape's arrays in the order of :class:`~sar_gym.envs.step.Shape`."""
+    return (desired.phi0, desired.amplitude, desired.omega, desired.phase, desired.chi0,
+            desired.chi_amplitude, desired.chi_phase)
 
 
 _PER_SYSTEM = ("parents", "order", "m", "inv_m", "lengths", "L_e")  # a Model's batched fields

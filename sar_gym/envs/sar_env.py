@@ -23,7 +23,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     A single articulated robotic (SAR) system, after Lane & Hyun, *Graph-Based Dynamics and Network
     Control of a Single Articulated Robotic System*: point masses on the nodes of a tree, joined by
-    massless rigid rods, moving in a vertical plane under gravity. Node 0 is the *leader*; an
+    massless rigid rods, moving in a vertical plane (or in space, ``dim=3``) under gravity. Node 0
+    is the *leader* (free, pinned or on a rail: ``root``); an
     exogenous force f_l(t) pushes it and is not under the agent's control. The agent steers the
     *followers* so that every rod r_ej tracks a desired, possibly moving, direction r_ej,d(t).
 
@@ -42,6 +43,14 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `sar_gym/Chain-v0` | a level chain swimming a travelling wave | `n_links` |
     | `sar_gym/RandomTree-v0` | a random tree holding a random shape | `n_links` |
     | `sar_gym/Star-v0` | a leader with `n_links` spokes spreading and swaying | `n_links` |
+    | `sar_gym/FiveLink3D-v0` | FiveLink in space: the flap plus an out-of-plane stroke | 5 |
+    | `sar_gym/RandomTree3D-v0` | RandomTree in space: directions on the sphere | `n_links` |
+    | `sar_gym/CartPendulums-v0` | Sec. III-A, Fig. 1: two pendulums on a cart on a rail | 2 |
+    | | (x); they swing in antiphase about ±30° while f_l = (1.5 cos πt/2, 0) N pushes it | |
+
+    Every planar task also runs in space with `dim=3`: the same task in the vertical x-z plane
+    (z up, gravity along −z; the plane's (x, y) is space's (x, 0, z)). `root="pinned"` fixes the
+    leader (a pendulum tree; f_l is then absorbed), `root="rail"` lets it slide along x only.
 
     `RandomTree-v0` with `tree_seed=None` draws a new tree of `n_links` rods at every reset
     (parents, masses, lengths, desired shape and start), from the env's seeded generator; see
@@ -55,6 +64,16 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     `action_mode="projected"`: `Box(-1, 1, (2(n-1),), float32)`; entries 2j and 2j+1 are a 2-vector
     a_j and u_j = u_max · P_j a_j with P_j = I − r_ej r_ejᵀ/ℓ_j².
+
+    In space (`dim=3`) "projected" takes a 3-vector per rod, `Box(-1, 1, (3(n-1),))`, and
+    "tangential" two numbers per rod, `Box(-1, 1, (2(n-1),))`:
+    u_j = u_max (a_j1 b_j + a_j2 r̂_j × b_j) on the rod's *frame* b_j ⊥ r_ej. No frame that
+    is a function of the rod's direction alone is smooth everywhere (the hairy-ball theorem: the
+    spherical basis spins about a rod passing a pole), so b_j is *transported*: after every step
+    it is turned by the smallest rotation that takes the rod's old direction to its new one. It
+    never flips, it turns only as the rod turns, and it is observed. At reset (and `set_state`)
+    b_j starts as the y axis made orthogonal to r_ej (the x axis when r_ej is within ~25° of
+    ±y), so that for a rod in the x-z plane b_j = y and a_j2 is the plane's tangential input.
 
     Actions are held over the control period `dt`. Entries outside [-1, 1] are clipped; a wrong
     shape, a complex or non-numeric dtype, or a NaN raises `ValueError`.
@@ -72,8 +91,11 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | 6, 7 | ṙ_ej,d / ℓ_j | -omega_max | omega_max |
     | 8, 9 | r̈_ej,d / ℓ_j: the desired acceleration | -omega_max² | omega_max² |
 
+    In space every vector has three entries (x, y, z), 15 numbers per rod at index 15j + k, and
+    tangential inputs add the rod's frame b_j (k = 15, 16, 17, bounds ±1): 18 numbers per rod.
+
     `observe_tree=True` (forced on for per-episode trees) appends two numbers per rod, so that a
-    row has 12 numbers, at index 12j + k:
+    row has 12 numbers in the plane, at index 12j + k:
 
     | k | observation | min | max |
     |---|---|---|---|
@@ -103,9 +125,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     `leader_force`: `"paper"` (default: the task's f_l; zero for Chain and RandomTree), `"none"`,
     `"random"` (a smooth force drawn per episode: three sinusoids of random direction, amplitude
-    up to 0.2 · total mass N each, 0.1-1 Hz, random phase), or a callable t ↦ f_l(t) of shape (2,)
-    (checked at `reset` and at every RK4 stage: anything but a finite real (2,) vector raises
-    `ValueError`).
+    up to 0.2 · total mass N each, 0.1-1 Hz, random phase; in space, directions uniform on the
+    sphere), or a callable t ↦ f_l(t) of shape (d,) (checked at `reset` and at every RK4 stage:
+    anything but a finite real (d,) vector raises `ValueError`).
 
     ## Episode End
 
@@ -136,7 +158,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     | kwarg | default | meaning |
     |---|---|---|
-    | `task` | set by the id | `"two_link"`, `"five_link"`, `"chain"`, `"star"`, `"random_tree"` |
+    | `task` | set by the id | a key of `sar_gym.envs.tasks.TASKS` (`"five_link"`, `"chain"`, ...) |
     | `n_links` | 5 | rods of Chain, Star and RandomTree |
     | `tree_seed` | 0 | RandomTree's tree; None: a new tree every episode |
     | `initial_state` | `"random"` | `"paper"` or `"random"` |
@@ -155,6 +177,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `push_force`, `push_prob` | 0.0, 0.0 | push a random follower, N, with probability per step |
     | `actuator_limit` | 1.0 | weak actuators: a_j clipped to ±this (≤ 1), not ±1 |
     | `observe_tree` | None | add the tree's fields to every rod's row (None: iff the tree varies) |
+    | `dim` | the task's | 3: the task in space (a planar task in the x-z plane) |
+    | `root` | the task's | `"free"`, `"pinned"` or `"rail"` (along x; the cart's) |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |
 
@@ -164,7 +188,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (20 episodes each, `tests/test_baselines.py`).
 
     `info` holds `t`, `edge_error` (|r_ej − r_ej,d| per rod, m), `mse` (mean squared edge error,
-    m²), `constraint_residual` (max_j |‖r_ej‖ − ℓ_j|), `forces` (F, n×2, at the end of the step),
+    m²), `constraint_residual` (max_j |‖r_ej‖ − ℓ_j|), `forces` (F, n×d, at the end of the step),
     `multipliers` (λ), `leader_force` (f_l(t)), `node_positions` (Q), the three reward terms,
     and `saturation` (the fraction of action entries that were clipped).
 
@@ -202,7 +226,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Version History
 
     * v0: Initial version. Later additions, all off by default: the conditions, `Star-v0`,
-      `observe_tree`, and per-episode trees (`tree_seed=None`; it was tree 0 before).
+      `observe_tree`, per-episode trees (`tree_seed=None`; it was tree 0 before), and `dim`,
+      `root`, `FiveLink3D-v0`, `RandomTree3D-v0` and `CartPendulums-v0`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
@@ -230,6 +255,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         push_prob: float = 0.0,
         actuator_limit: float = 1.0,
         observe_tree: bool | None = None,
+        dim: int | None = None,
+        root: str | None = None,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
@@ -239,7 +266,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             episode_seconds=episode_seconds, mass_range=mass_range,
             leader_feedforward=leader_feedforward, obs_noise=obs_noise, action_delay=action_delay,
             push_force=push_force, push_prob=push_prob, actuator_limit=actuator_limit,
-            observe_tree=observe_tree)
+            observe_tree=observe_tree, dim=dim, root=root)
         tasks.check_modes(initial_state, leader_force)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "

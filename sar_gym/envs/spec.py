@@ -7,10 +7,11 @@ diagnostics through :data:`STAT_COLUMNS`' named columns, and build ``info`` with
 
 Observation of rod j (paper's edge numbering, Section II): its direction r_ej/ℓ_j, rate ṙ_ej/ℓ_j,
 and the desired r_ej,d/ℓ_j, ṙ_ej,d/ℓ_j, r̈_ej,d/ℓ_j (the inputs of eq. (proposed_future_control)),
-each a d-vector, at index ``per_rod * j + field * d + a``. With ``observe_tree`` (always on for
-per-episode trees) two scalars follow (:data:`TREE_FIELDS`): the number of rod j's upstream rod
-(0 at the leader) and its action scale ℓ_j/u_max, so that a per-rod policy reads the tree it acts
-on from the observation alone.
+each a d-vector, at index ``per_rod * j + field * d + a``. With tangential inputs in space the
+rod's frame vector b_j follows (:data:`FRAME_FIELD`, d numbers: the inputs push along b_j and
+r̂_j × b_j). With ``observe_tree`` (always on for per-episode trees) two scalars follow
+(:data:`TREE_FIELDS`): the number of rod j's upstream rod (0 at the leader) and its action scale
+ℓ_j/u_max, so that a per-rod policy reads the tree it acts on from the observation alone.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from numpy.typing import NDArray
 from sar_gym import kernel
 
 __all__ = [
+    "FRAME_FIELD",
     "INFO_KEYS",
     "N_STAT",
     "OBS_FIELDS",
@@ -45,6 +47,9 @@ DIRECTION, RATE, DESIRED_DIRECTION, DESIRED_RATE, DESIRED_ACCELERATION = range(l
 # upstream of j (the rod whose head is rod j's tail, 1 .. n-1; 0 when rod j hangs from the leader)
 # and ℓ_j/u_max (s²), which turns an acceleration per rod length into the env's action units.
 TREE_FIELDS = ("upstream", "action_scale")
+# Tangential inputs in space act on each rod's transported frame (step.transport_frame): its first
+# vector b_j (a unit d-vector ⊥ r_ej) is observed after the fields, before the tree's.
+FRAME_FIELD = "frame"
 
 
 # The named columns of the step's per-system diagnostics ``stat`` (B, N_STAT).
@@ -71,16 +76,23 @@ INFO_KEYS = ("t", "edge_error", "mse", "constraint_residual", "forces", "multipl
 @dataclass(frozen=True)
 class ObsLayout:
     """The observation of ``n_edges`` rods in ``dim`` dimensions: one row of ``per_rod`` numbers
-    per rod, its fields named by :data:`OBS_FIELDS` and, with ``tree``, :data:`TREE_FIELDS`."""
+    per rod, its fields named by :data:`OBS_FIELDS`, then with ``frame`` the rod's frame vector
+    (:data:`FRAME_FIELD`) and with ``tree`` :data:`TREE_FIELDS`."""
 
     n_edges: int
     dim: int = 2
     tree: bool = False
+    frame: bool = False
+
+    @property
+    def _base(self) -> int:
+        return len(OBS_FIELDS) * self.dim + (self.dim if self.frame else 0)
 
     @property
     def per_rod(self) -> int:
-        """Numbers per rod: 10 in the plane, 15 in space; 2 more with the tree's fields."""
-        return len(OBS_FIELDS) * self.dim + (len(TREE_FIELDS) if self.tree else 0)
+        """Numbers per rod: 10 in the plane, 15 in space (18 with the frame of tangential
+        inputs); 2 more with the tree's fields."""
+        return self._base + (len(TREE_FIELDS) if self.tree else 0)
 
     @property
     def size(self) -> int:
@@ -91,10 +103,14 @@ class ObsLayout:
         if name in OBS_FIELDS:
             k = OBS_FIELDS.index(name)
             return slice(k * self.dim, (k + 1) * self.dim)
+        if self.frame and name == FRAME_FIELD:
+            k = len(OBS_FIELDS) * self.dim
+            return slice(k, k + self.dim)
         if self.tree and name in TREE_FIELDS:
-            k = len(OBS_FIELDS) * self.dim + TREE_FIELDS.index(name)
+            k = self._base + TREE_FIELDS.index(name)
             return slice(k, k + 1)
-        names = OBS_FIELDS + (TREE_FIELDS if self.tree else ())
+        names = (OBS_FIELDS + ((FRAME_FIELD,) if self.frame else ())
+                 + (TREE_FIELDS if self.tree else ()))
         raise ValueError(f"unknown observation field {name!r}; expected one of {names}")
 
     def rods(self, obs: NDArray) -> NDArray:
@@ -112,10 +128,11 @@ class ObsLayout:
     def low_high(self, omega_max: float, scale_high: float = 1.0
                  ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """The observation bounds (the env clips to them): ±1 for directions, ±omega_max for
-        rates and ±omega_max² for the desired acceleration; with the tree's fields, [0, n-1]
-        for the upstream rod and [0, ``scale_high``] for ℓ_j/u_max."""
+        rates and ±omega_max² for the desired acceleration, ±1 for the frame; with the tree's
+        fields, [0, n-1] for the upstream rod and [0, ``scale_high``] for ℓ_j/u_max."""
         w = float(omega_max)
-        high = np.repeat(np.array([1.0, w, 1.0, w, w * w], dtype=np.float32), self.dim)
+        high = np.repeat(np.array([1.0, w, 1.0, w, w * w] + ([1.0] if self.frame else []),
+                                  dtype=np.float32), self.dim)
         low = -high
         if self.tree:
             high = np.r_[high, self.n_edges, scale_high].astype(np.float32)
@@ -130,7 +147,8 @@ class SARSpec:
     Attributes:
         task: the scenario's name.
         obs: the observation layout.
-        action_mode: ``"tangential"`` or ``"projected"``.
+        action_mode: ``"tangential"`` (d - 1 numbers per rod: one in the plane, two on the rod's
+            frame in space) or ``"projected"`` (d per rod).
         lengths: ℓ_j, (n-1,).
         u_max: the edge-input scale, m/s².
         kc, kv: the scenario's controller gains (the paper's 10 and 10).
@@ -140,6 +158,7 @@ class SARSpec:
         tree_varies: every episode draws a new tree (``RandomTree`` with ``tree_seed=None``);
             then ``lengths`` are the longest a rod can be, and each episode's ℓ_j are in the
             observation (``action_scale`` · u_max).
+        root: how the leader is held: ``"free"``, ``"pinned"`` or ``"rail"``.
     """
 
     task: str
@@ -153,6 +172,7 @@ class SARSpec:
     max_episode_steps: int
     omega_max: float
     tree_varies: bool = False
+    root: str = "free"
 
     @property
     def n_edges(self) -> int:
@@ -164,8 +184,8 @@ class SARSpec:
 
     @property
     def action_shape(self) -> tuple[int, ...]:
-        """(n-1,) tangential, (d(n-1),) projected."""
-        per = 1 if self.action_mode == "tangential" else self.dim
+        """((d-1)(n-1),) tangential, (d(n-1),) projected."""
+        per = self.dim - 1 if self.action_mode == "tangential" else self.dim
         return (per * self.n_edges,)
 
     def action_space(self) -> spaces.Box:

@@ -45,7 +45,7 @@ from sar_gym.envs.spec import (
     VELOCITY,
 )
 from sar_gym.model import EdgeInputs, Exogenous, Model, Trace
-from sar_gym.trajectories import edge_angles_at, sinusoids_at
+from sar_gym.trajectories import shape_at, sinusoids_at
 
 Array = NDArray[np.float64]
 _N_FIELDS = len(OBS_FIELDS)
@@ -65,16 +65,21 @@ class StepParams(NamedTuple):
     sampled_force: bool  # f_l given as samples (a user callable) instead of sinusoids
     feedforward: int = FF_EXACT  # the followers' f̄_1: FF_EXACT f_l, FF_NONE 0, FF_DELAYED f_l(t-dt)
     a_max: float = 1.0  # |a_j| is clipped here: the actuator limit, a fraction of u_max
+    frame: bool = False  # tangential in space: a_j on each rod's transported frame (State.frame)
 
 
 class Shape(NamedTuple):
     """The desired edge trajectories φ_j(t) = φ0_j + A_j cos(ω t + ψ_j) of every system's
-    EdgeAngleShape: phi0, amplitude, phase (B, n-1), omega (B,)."""
+    EdgeAngleShape: phi0, amplitude, phase (B, n-1), omega (B,); in space also the out-of-plane
+    angle χ_j(t) = χ0_j + B_j cos(ω t + ψ'_j): chi0, chi_amplitude, chi_phase (B, n-1)."""
 
     phi0: Array
     amplitude: Array
     omega: Array
     phase: Array
+    chi0: Array
+    chi_amplitude: Array
+    chi_phase: Array
 
 
 class LeaderForces(NamedTuple):
@@ -95,12 +100,15 @@ class LeaderForces(NamedTuple):
 
 
 class State(NamedTuple):
-    """The batch's state: Q, Qdot (B, n, d), t (B,) and the status code (B,) of the last step."""
+    """The batch's state: Q, Qdot (B, n, d), t (B,), the status code (B,) of the last step and,
+    for tangential inputs in space, each rod's frame vector b_j (B, n-1, d) (see
+    :func:`transport_frame`; unused otherwise)."""
 
     Q: Array
     Qdot: Array
     t: Array
     status: NDArray[np.int64]
+    frame: Array
 
 
 class Outputs(NamedTuple):
@@ -135,13 +143,83 @@ _jit_inline = njit(cache=True, error_model="numpy", fastmath={"contract"}, inlin
 
 # -- the stages -----------------------------------------------------------------------------------
 @_jit_inline
-def edge_inputs_from_action(params, action, w, rod_terms):
+def unit_edge(Q, parents, j):
+    """r_ej / |r_ej| of a rod in space, as three floats."""
+    i = j + 1
+    k = parents[i]
+    x, y, z = Q[i, 0] - Q[k, 0], Q[i, 1] - Q[k, 1], Q[i, 2] - Q[k, 2]
+    inv = 1.0 / np.sqrt(x * x + y * y + z * z)
+    return x * inv, y * inv, z * inv
+
+
+@_jit_inline
+def seed_frame(r0, r1, r2, frame, j):
+    """A first frame vector b_j ⊥ the unit vector r: the out-of-plane axis y made orthogonal to
+    r (x when r is within ~25° of ±y), normalised, into frame[j]. In the x-z plane this is y
+    itself, so that r̂ × b_j is the plane's tangent n̂_j of the planar tangential input."""
+    if abs(r1) < 0.9:
+        x, y, z = -r1 * r0, 1.0 - r1 * r1, -r1 * r2
+    else:
+        x, y, z = 1.0 - r0 * r0, -r0 * r1, -r0 * r2
+    inv = 1.0 / np.sqrt(x * x + y * y + z * z)
+    frame[j, 0] = x * inv
+    frame[j, 1] = y * inv
+    frame[j, 2] = z * inv
+
+
+@_jit_inline
+def init_frame(Q, parents, frame):
+    """Every rod's frame vector b_j from its direction alone (:func:`seed_frame`): at the start
+    of an episode, or wherever a state is placed."""
+    for j in range(frame.shape[0]):
+        r0, r1, r2 = unit_edge(Q, parents, j)
+        seed_frame(r0, r1, r2, frame, j)
+
+
+@_jit_inline
+def transport_frame(Q_old, Q, parents, frame):
+    """Carry each rod's frame vector b_j from its direction u at the start of the step to its
+    direction v now by the smallest rotation between them (Rodrigues, about u × v), then
+    re-orthonormalise it against v.
+
+    A frame that is a function of the direction alone must be singular somewhere on the sphere
+    (the hairy-ball theorem): the spherical basis (e_θ, e_φ) spins about a rod that passes a
+    pole. The transported frame is nowhere singular and turns only as the rod does, so an action
+    means the same push before and after a pole; the price is that b_j depends on the rod's
+    path, so it is part of the state and of the observation."""
+    for j in range(frame.shape[0]):
+        u0, u1, u2 = unit_edge(Q_old, parents, j)
+        v0, v1, v2 = unit_edge(Q, parents, j)
+        c = u0 * v0 + u1 * v1 + u2 * v2
+        if not c > -0.9:  # no rod turns ~150° in one step; re-seed rather than divide by ~0
+            seed_frame(v0, v1, v2, frame, j)
+            continue
+        w0, w1, w2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+        b0, b1, b2 = frame[j, 0], frame[j, 1], frame[j, 2]
+        c0, c1, c2 = w1 * b2 - w2 * b1, w2 * b0 - w0 * b2, w0 * b1 - w1 * b0  # w × b
+        s = 1.0 / (1.0 + c)  # R b = b + w × b + w × (w × b) / (1 + c)
+        x0 = b0 + c0 + (w1 * c2 - w2 * c1) * s
+        x1 = b1 + c1 + (w2 * c0 - w0 * c2) * s
+        x2 = b2 + c2 + (w0 * c1 - w1 * c0) * s
+        p = x0 * v0 + x1 * v1 + x2 * v2
+        x0, x1, x2 = x0 - p * v0, x1 - p * v1, x2 - p * v2
+        inv = 1.0 / np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        frame[j, 0] = x0 * inv
+        frame[j, 1] = x1 * inv
+        frame[j, 2] = x2 * inv
+
+
+@_jit_inline
+def edge_inputs_from_action(params, action, w, rod_terms, Q, parents, frame):
     """w_j = u_max · clip(a_j, -a_max, a_max) (the kernel applies it as u_j = w_j n̂_j or
-    P_j w_j; a_max = 1 unless the actuators are weak); ‖a_j‖² into rod_terms[j, 2]; returns
-    (Σ‖a_j‖² of the clipped action, the number of clipped entries)."""
+    P_j w_j; a_max = 1 unless the actuators are weak); tangential in space (``params.frame``),
+    w_j = u_max (a_j1 b_j + a_j2 r̂_j × b_j) on the rod's frame, applied as P_j w_j.
+    ‖a_j‖² into rod_terms[j, 2]; returns (Σ‖a_j‖² of the clipped action, the number of clipped
+    entries)."""
     effort = 0.0
     clipped = 0
     a_max = params.a_max
+    on_frame = params.frame
     for j in range(action.shape[0]):
         for c in range(action.shape[1]):
             a = action[j, c]
@@ -149,7 +227,18 @@ def edge_inputs_from_action(params, action, w, rod_terms):
                 clipped += 1
                 a = min(max(a, -a_max), a_max)
             effort += a * a
-            w[j, c] = params.u_max * a
+            if not on_frame:
+                w[j, c] = params.u_max * a
+    if on_frame:  # b2 = r̂_j × b_j
+        for j in range(action.shape[0]):
+            r0, r1, r2 = unit_edge(Q, parents, j)
+            b0, b1, b2 = frame[j, 0], frame[j, 1], frame[j, 2]
+            n0, n1, n2 = r1 * b2 - r2 * b1, r2 * b0 - r0 * b2, r0 * b1 - r1 * b0
+            a1 = params.u_max * min(max(action[j, 0], -a_max), a_max)
+            a2 = params.u_max * min(max(action[j, 1], -a_max), a_max)
+            w[j, 0] = a1 * b0 + a2 * n0
+            w[j, 1] = a1 * b1 + a2 * n1
+            w[j, 2] = a1 * b2 + a2 * n2
     for j in range(action.shape[0]):  # a loop of its own, so that effort's sum stays as it was
         rod = 0.0
         for c in range(action.shape[1]):
@@ -193,7 +282,7 @@ def model_row(model, b):
     """System b's :class:`~sar_gym.model.Model` from a batched one (a tree and masses per
     system: the plant's true masses, or the controller's nominal ones)."""
     return Model(model.parents[b], model.order[b], model.m[b], model.inv_m[b], model.lengths[b],
-                 model.g, model.dim, model.L_e[b])
+                 model.g, model.dim, model.L_e[b], model.root)
 
 
 @_jit_inline
@@ -206,21 +295,23 @@ def transition(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, trace, work):
 
 @_jit_inline
 def desired(shape, b, lengths, t, Rd3):
-    """System b's Q_e,d(t), Q̇_e,d(t), Q̈_e,d(t) into Rd3 (3, n-1, 2), with exact derivatives."""
-    edge_angles_at(t, lengths, shape.phi0[b], shape.amplitude[b], shape.omega[b], shape.phase[b],
-                   Rd3[0], Rd3[1], Rd3[2])
+    """System b's Q_e,d(t), Q̇_e,d(t), Q̈_e,d(t) into Rd3 (3, n-1, d), with exact derivatives."""
+    shape_at(t, lengths, shape.phi0[b], shape.amplitude[b], shape.omega[b], shape.phase[b],
+             shape.chi0[b], shape.chi_amplitude[b], shape.chi_phase[b], Rd3[0], Rd3[1], Rd3[2])
 
 
 @_jit_inline
-def observation(model, params, Q, Qdot, Rd3, obs):
+def observation(model, params, Q, Qdot, Rd3, frame, obs):
     """Per rod j: r_ej/ℓ_j, ṙ_ej/ℓ_j, r_ej,d/ℓ_j, ṙ_ej,d/ℓ_j, r̈_ej,d/ℓ_j (the inputs of
-    eq. (proposed_future_control)), clipped to the observation bounds; then, when the row has
-    room for the tree's fields (spec.TREE_FIELDS), the upstream rod's number (edge j = (k, j+1)
-    hangs from rod k, the leader when k = 0) and ℓ_j/u_max."""
+    eq. (proposed_future_control)), clipped to the observation bounds; then the rod's frame
+    vector b_j when the action is on it (``params.frame``); then, when the row has room for the
+    tree's fields (spec.TREE_FIELDS), the upstream rod's number (edge j = (k, j+1) hangs from
+    rod k, the leader when k = 0) and ℓ_j/u_max."""
     parents, lengths = model.parents, model.lengths
     d = Q.shape[1]
     per_rod = obs.shape[0] // lengths.shape[0]
-    tree = per_rod > _N_FIELDS * d
+    base = _N_FIELDS * d + (d if params.frame else 0)
+    tree = per_rod > base
     omega_max = params.omega_max
     w2 = omega_max * omega_max
     for j in range(lengths.shape[0]):
@@ -235,9 +326,12 @@ def observation(model, params, Q, Qdot, Rd3, obs):
             obs[o + DESIRED_DIRECTION * d + a] = min(max(Rd3[0, j, a] * inv, -1.0), 1.0)
             obs[o + DESIRED_RATE * d + a] = min(max(Rd3[1, j, a] * inv, -omega_max), omega_max)
             obs[o + DESIRED_ACCELERATION * d + a] = min(max(Rd3[2, j, a] * inv, -w2), w2)
+        if params.frame:
+            for a in range(d):
+                obs[o + _N_FIELDS * d + a] = frame[j, a]
         if tree:
-            obs[o + _N_FIELDS * d] = k
-            obs[o + _N_FIELDS * d + 1] = lengths[j] / params.u_max
+            obs[o + base] = k
+            obs[o + base + 1] = lengths[j] / params.u_max
 
 
 @_jit_inline
@@ -314,7 +408,7 @@ def report(plant, params, shape, forces, b, state, out):
     """Desired shape, observation, measurements and f_l at system b's current time."""
     t = state.t[b]
     desired(shape, b, plant.lengths, t, out.Rd3[b])
-    observation(plant, params, state.Q[b], state.Qdot[b], out.Rd3[b], out.obs[b])
+    observation(plant, params, state.Q[b], state.Qdot[b], out.Rd3[b], state.frame[b], out.obs[b])
     measurements(plant, state.Q[b], state.Qdot[b], out.Rd3[b], out.stat[b], out.edge_error[b],
                  out.rod_terms[b])
     if not params.sampled_force:
@@ -339,7 +433,8 @@ def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
     ne = actions.shape[1]
     for b in range(lo, hi):
         inputs = kernel.row(buf.inputs, b)
-        effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w, out.rod_terms[b])
+        effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w, out.rod_terms[b],
+                                                  state.Q[b], plant.parents[b], state.frame[b])
         if not params.sampled_force:
             leader_force_samples(params, forces, b, state.t[b], forces.samples[b])
         exo = Exogenous(forces.samples[b], feedforward_samples(params, forces, b, state.t[b]),
@@ -350,6 +445,8 @@ def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
                             params.h, params.substeps, trace, buf.work[b])
         if status == kernel.OK:
             state.t[b] += params.dt
+        if params.frame:
+            transport_frame(trace.Q[0], state.Q[b], plant_b.parents, state.frame[b])
         out.stat[b, EFFORT] = effort
         out.stat[b, SATURATION] = clipped / (ne * actions.shape[2])
         report(plant_b, params, shape, forces, b, state, out)
@@ -376,6 +473,8 @@ def place(plant, ctrl, params, shape, forces, state, out, buf, b):
     trace = Trace(tr.Q[b], tr.Qdot[b], tr.F[b], tr.lam[b])
     no_steps = 0 * params.substeps  # an int64, not the literal 0: one kernel compilation
     plant_b = model_row(plant, b)
+    if params.frame:
+        init_frame(state.Q[b], plant_b.parents, state.frame[b])
     status = transition(plant_b, model_row(ctrl, b), inputs, exo, state.Q[b], state.Qdot[b],
                         params.h, no_steps, trace, buf.work[b])
     kernel.copy_into(tr.F[b, 1], tr.F[b, 0])  # reported as the end of a step

@@ -7,6 +7,7 @@ vector env seeded s is the single env seeded s + i.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from numbers import Integral, Real
@@ -17,24 +18,32 @@ from numpy.typing import NDArray
 
 from sar_gym import scenarios
 from sar_gym.conditions import Conditions, make_conditions
+from sar_gym.dynamics import SARSystem
 from sar_gym.envs.batch import FORCE_COMPONENTS, SARBatch
 from sar_gym.envs.spec import ObsLayout, SARSpec
 from sar_gym.envs.step import StepParams
+from sar_gym.model import root_code
 from sar_gym.scenarios import Scenario
 from sar_gym.trajectories import SinusoidalForce
 
 Array = NDArray[np.float64]
 
 TASKS: dict[str, Callable[..., Scenario]] = {
-    "two_link": lambda n_links=None, tree_seed=None: scenarios.two_link(),
-    "five_link": lambda n_links=None, tree_seed=None: scenarios.five_link(),
-    "chain": lambda n_links=5, tree_seed=None: scenarios.chain(n_links),
-    "star": lambda n_links=5, tree_seed=None: scenarios.star(n_links),
+    "two_link": lambda n_links=None, tree_seed=None, dim=2: scenarios.two_link(dim),
+    "five_link": lambda n_links=None, tree_seed=None, dim=2: scenarios.five_link(dim),
+    "five_link_3d": lambda n_links=None, tree_seed=None, dim=3: scenarios.five_link_3d(),
+    "cart_two_pendulums": lambda n_links=None, tree_seed=None, dim=2: (
+        scenarios.cart_two_pendulums()),
+    "chain": lambda n_links=5, tree_seed=None, dim=2: scenarios.chain(n_links, dim=dim),
+    "star": lambda n_links=5, tree_seed=None, dim=2: scenarios.star(n_links, dim=dim),
     # tree_seed None: a new tree every episode (tree 0 stands in until the first reset)
-    "random_tree": lambda n_links=5, tree_seed=None: scenarios.random_tree(
-        n_links, 0 if tree_seed is None else tree_seed),
+    "random_tree": lambda n_links=5, tree_seed=None, dim=2: scenarios.random_tree(
+        n_links, 0 if tree_seed is None else tree_seed, dim),
 }
-FIXED_SIZE = ("two_link", "five_link")  # the paper's systems take no n_links
+# the paper's systems and the spatial flapper take no n_links
+FIXED_SIZE = ("two_link", "five_link", "five_link_3d", "cart_two_pendulums")
+FIXED_DIM = {"five_link_3d": 3, "cart_two_pendulums": 2}  # the tasks of one dimension only
+DIMS = (2, 3)
 ONE_TREE = ("chain", "star")  # one tree per n_links: no tree_seed
 ACTION_MODES = ("tangential", "projected")
 INITIAL_STATES = ("paper", "random")
@@ -81,6 +90,11 @@ class EnvConfig:
     observe_tree: bool = False  # the observation carries spec.TREE_FIELDS
 
     @property
+    def on_frame(self) -> bool:
+        """Tangential inputs in space: two numbers per rod on its transported frame."""
+        return self.action_mode == "tangential" and self.scenario.system.dim == 3
+
+    @property
     def max_episode_steps(self) -> int:
         """The truncation length: the episode's seconds at this dt (500 at dt = 0.02 s)."""
         return max(1, round(self.episode_seconds / self.dt))
@@ -90,7 +104,7 @@ class EnvConfig:
         return StepParams(self.dt, self.dt / self.substeps, self.substeps, self.u_max,
                           self.omega_max, self.w_tracking, self.w_velocity, self.w_effort,
                           bool(sampled_force), self.conditions.feedforward_code,
-                          self.conditions.actuator_limit)
+                          self.conditions.actuator_limit, self.on_frame)
 
     def spec(self) -> SARSpec:
         """The env spec of this task (:mod:`sar_gym.envs.spec`)."""
@@ -98,18 +112,33 @@ class EnvConfig:
         ne = sc.system.n_edges
         lengths = (np.full(ne, scenarios.RANDOM_LENGTHS[1]) if self.tree_varies
                    else np.array(sc.system.lengths))
-        name = f"random_tree{ne}" if self.tree_varies else sc.name
-        return SARSpec(task=name, obs=ObsLayout(ne, sc.system.dim, self.observe_tree),
+        dim = sc.system.dim
+        name = ((f"random_tree{ne}" + ("_3d" if dim == 3 else "")) if self.tree_varies
+                else sc.name)
+        return SARSpec(task=name, obs=ObsLayout(ne, dim, self.observe_tree, self.on_frame),
                        action_mode=self.action_mode, lengths=lengths,
                        u_max=self.u_max, kc=sc.kc, kv=sc.kv, dt=self.dt,
                        max_episode_steps=self.max_episode_steps, omega_max=self.omega_max,
-                       tree_varies=self.tree_varies)
+                       tree_varies=self.tree_varies, root=sc.system.root)
 
     def episode_scenario(self, rng: np.random.Generator) -> Scenario | None:
         """This episode's tree, drawn from ``rng``, when the tree varies; else None."""
         if not self.tree_varies:
             return None
-        return scenarios.random_tree(self.scenario.system.n_edges, rng)
+        system = self.scenario.system
+        return with_root(scenarios.random_tree(system.n_edges, rng, system.dim), system.root)
+
+
+def with_root(sc: Scenario, root: str) -> Scenario:
+    """``sc`` with its root held as ``root`` (``"free"``, ``"pinned"`` or ``"rail"``), starting
+    at rest along the held axes."""
+    s = sc.system
+    if root == s.root:
+        return sc
+    system = SARSystem(s.tree, s.masses, s.lengths, s.gravity, s.dim, root)
+    Qdot0 = np.array(sc.Qdot0)
+    Qdot0 -= Qdot0[0] * ~system.free_axes  # the held axes of every node: the root's rest frame
+    return dataclasses.replace(sc, system=system, Qdot0=Qdot0)
 
 
 def _real(name: str, value: Any, *, low: float = 0.0, high: float = np.inf) -> float:
@@ -157,11 +186,15 @@ def make_config(
     push_prob: float = 0.0,
     actuator_limit: float = 1.0,
     observe_tree: bool | None = None,
+    dim: int | None = None,
+    root: str | None = None,
 ) -> EnvConfig:
     """Validate the env kwargs and build the task's configuration (see SAREnv for each, and
     :mod:`sar_gym.conditions` for the seven conditions). ``tree_seed=None`` on ``random_tree``
     draws a new tree every episode, and then the observation must carry the tree
-    (``observe_tree``, on by default there, off elsewhere).
+    (``observe_tree``, on by default there, off elsewhere). ``dim`` 3 puts a planar task in the
+    vertical x-z plane of space (``five_link_3d`` is spatial only, ``cart_two_pendulums`` planar
+    only); ``root`` holds the leader (the task's own by default: a rail for the cart).
 
     Raises:
         ValueError: naming the parameter, what was expected and the bad value.
@@ -172,10 +205,18 @@ def make_config(
         kwargs["n_links"] = _integer("n_links", n_links)
     if tree_seed is not None:
         kwargs["tree_seed"] = _integer("tree_seed", tree_seed, low=0)
-    if task in FIXED_SIZE and kwargs:
+    if task in FIXED_SIZE and ("n_links" in kwargs or "tree_seed" in kwargs):
         raise ValueError(f"task {task!r} is fixed by the paper; it takes no n_links or tree_seed")
     if task in ONE_TREE and "tree_seed" in kwargs:
         raise ValueError(f"task {task!r} has one tree for each n_links; it takes no tree_seed")
+    if dim is not None:
+        if isinstance(dim, bool) or dim not in DIMS:
+            raise ValueError(f"dim must be one of {DIMS}, got {dim!r}")
+        if task in FIXED_DIM and dim != FIXED_DIM[task]:
+            raise ValueError(f"task {task!r} is {FIXED_DIM[task]}D only; got dim={dim!r}")
+        kwargs["dim"] = int(dim)
+    if root is not None:
+        root_code(root)
     tree_varies = task == "random_tree" and tree_seed is None
     if observe_tree is None:
         observe_tree = tree_varies
@@ -207,6 +248,8 @@ def make_config(
         action_delay=action_delay, push_force=push_force, push_prob=push_prob,
         actuator_limit=actuator_limit)
     scenario = TASKS[task](**kwargs)
+    if root is not None:
+        scenario = with_root(scenario, root)
     # a per-episode tree may be as deep (a chain) and its rods as long as the draw allows
     depth = scenario.system.n_edges if tree_varies else int(scenario.system.tree.depth.max())
     longest = (scenarios.RANDOM_LENGTHS[1] if tree_varies
@@ -232,7 +275,7 @@ def check_modes(initial_state: str, leader_force: object) -> None:
     if not (callable(leader_force) or (isinstance(leader_force, str)
                                         and leader_force in LEADER_FORCES)):
         raise ValueError(
-            f"leader_force must be one of {LEADER_FORCES} or a callable t -> (2,), "
+            f"leader_force must be one of {LEADER_FORCES} or a callable t -> (d,), "
             f"got {leader_force!r}"
         )
 
@@ -243,6 +286,8 @@ def initial_state(sc: Scenario, mode: str, rng: np.random.Generator) -> tuple[Ar
         return np.array(sc.Q0), np.array(sc.Qdot0)
     tree, ell = sc.system.tree, sc.system.lengths
     Qe0 = tree.edge_coordinates(sc.Q0)
+    if sc.system.dim == 3:
+        return _initial_state_3d(sc, Qe0, rng)
     phi = np.arctan2(Qe0[:, 1], Qe0[:, 0]) + rng.uniform(-ANGLE_NOISE, ANGLE_NOISE, ell.size)
     rate = rng.uniform(-RATE_NOISE, RATE_NOISE, ell.size)
     radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
@@ -250,6 +295,30 @@ def initial_state(sc: Scenario, mode: str, rng: np.random.Generator) -> tuple[Ar
     Q = tree.nodes_from_edges(ell[:, None] * radial)
     Qdot = tree.nodes_from_edges((ell * rate)[:, None] * tangent)
     return Q, Qdot
+
+
+def _orthonormal(r: Array, v: Array) -> Array:
+    """v made orthogonal to the unit rows of r and normalised, row by row (v random, so never
+    parallel to r in practice)."""
+    v = v - np.sum(v * r, axis=-1, keepdims=True) * r
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _initial_state_3d(sc: Scenario, Qe0: Array, rng: np.random.Generator) -> tuple[Array, Array]:
+    """A random start in space: each rod turned off its start by an angle uniform in
+    +-ANGLE_NOISE towards a random direction, its rate a random tangent vector with each of its
+    two components uniform in +-RATE_NOISE rad/s; the leader at rest."""
+    tree, ell = sc.system.tree, sc.system.lengths
+    r = Qe0 / ell[:, None]
+    e = _orthonormal(r, rng.normal(size=r.shape))
+    theta = rng.uniform(-ANGLE_NOISE, ANGLE_NOISE, ell.size)[:, None]
+    r = np.cos(theta) * r + np.sin(theta) * e
+    r /= np.linalg.norm(r, axis=-1, keepdims=True)
+    e1 = _orthonormal(r, rng.normal(size=r.shape))
+    e2 = np.cross(r, e1)
+    rate = rng.uniform(-RATE_NOISE, RATE_NOISE, (ell.size, 2))
+    Qe_dot = ell[:, None] * (rate[:, :1] * e1 + rate[:, 1:] * e2)
+    return tree.nodes_from_edges(ell[:, None] * r), tree.nodes_from_edges(Qe_dot)
 
 
 def leader_force(sc: Scenario, mode: object, rng: np.random.Generator) -> SinusoidalForce:
@@ -260,11 +329,16 @@ def leader_force(sc: Scenario, mode: object, rng: np.random.Generator) -> Sinuso
     if mode == "random":
         K = FORCE_COMPONENTS
         size = rng.uniform(0.0, RANDOM_FORCE_ACCEL * sc.system.total_mass / K, K)
-        direction = rng.uniform(0.0, 2 * np.pi, K)
-        amp = size[:, None] * np.stack([np.cos(direction), np.sin(direction)], axis=-1)
+        if sc.system.dim == 2:
+            direction = rng.uniform(0.0, 2 * np.pi, K)
+            unit = np.stack([np.cos(direction), np.sin(direction)], axis=-1)
+        else:  # uniform on the sphere
+            unit = rng.normal(size=(K, sc.system.dim))
+            unit /= np.linalg.norm(unit, axis=-1, keepdims=True)
+        amp = size[:, None] * unit
         omega = 2 * np.pi * rng.uniform(*RANDOM_FORCE_HZ, K)
         return SinusoidalForce(amp, omega, rng.uniform(0.0, 2 * np.pi, K))
-    return SinusoidalForce([0.0, 0.0])  # "none", and the zero bank behind a callable
+    return SinusoidalForce(np.zeros(sc.system.dim))  # "none", and the zero bank behind a callable
 
 
 
