@@ -33,10 +33,11 @@ class Stepper:
     """One env from ``gym.make`` with pre-sampled actions, warmed up; :meth:`window` times one
     window of ``steps`` steps."""
 
-    def __init__(self, env_id: str, steps: int, warmup: int, seed: int = 0) -> None:
+    def __init__(self, env_id: str, steps: int, warmup: int, seed: int = 0,
+                 **kwargs: Any) -> None:
         import sar_gym  # noqa: F401  (registers the sar_gym/... ids)
 
-        self.env: gym.Env[Any, Any] = gym.make(env_id)
+        self.env: gym.Env[Any, Any] = gym.make(env_id, **kwargs)
         self.env.action_space.seed(seed)
         self.actions = [self.env.action_space.sample() for _ in range(steps)]
         self.seed, self.windows = seed, 0

@@ -1,0 +1,50 @@
+"""``env.step`` in space against the same tree in the plane: the cost of the third dimension.
+
+The same task, ``gym.make(id, dim=3)`` (the planar task in the vertical x-z plane) against
+``gym.make(id)``, so both integrate the same tree with the same substeps and the same inputs:
+
+* ``sar_gym/FiveLink-v0`` (5 rods: the kernel's dense Cholesky of J);
+* ``sar_gym/Chain-v0`` with 50 rods (the O(n) tree elimination, with a 3×3 articulated inverse
+  mass per node instead of a 2×2 one);
+
+each in both action modes (in space the tangential inputs act on each rod's transported frame,
+which the step carries along). Target: 3D / 2D <= 1.6. The timing is :mod:`benchmarks.env_step`'s
+(the windows of the two envs alternate; µs per step, resets taken out, best window).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from benchmarks.env_step import SIZES, Stepper, _summary
+from benchmarks.harness import Row, Target, interleave
+
+TARGET = 1.6
+CASES: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("sar_gym/FiveLink-v0", {}),
+    ("sar_gym/FiveLink-v0", {"action_mode": "projected"}),
+    ("sar_gym/Chain-v0", {"n_links": 50}),
+    ("sar_gym/Chain-v0", {"n_links": 50, "action_mode": "projected"}),
+)
+
+
+def run(quick: bool) -> list[Row]:
+    """One row per case of :data:`CASES`: 3D over 2D µs per ``env.step``."""
+    size = SIZES[quick]
+    rows = []
+    for env_id, kwargs in CASES:
+        plane = Stepper(env_id, size["steps"], size["warmup"], **kwargs)
+        space = Stepper(env_id, size["steps"], size["warmup"], dim=3, **kwargs)
+        results = interleave([space.window, plane.window], size["repeat"])
+        d3, d2 = _summary(results[0], space.env), _summary(results[1], plane.env)
+        b3, b2 = d3["us_per_step"]["best"], d2["us_per_step"]["best"]
+        name = env_id.split("/")[1]
+        mode = kwargs.get("action_mode", "tangential")
+        n = kwargs.get("n_links", 5)
+        rows.append(Row(
+            f"spatial.{name}.{n}.{mode}", f"`{name}` ({n} rods, {mode}) step: 3D vs 2D", "us",
+            b3, b2, b3 / b2, "3D/2D", Target("ratio", "<=", TARGET),
+            details={"3d": d3, "2d": d2, "steps": size["steps"], "kwargs": kwargs}))
+        space.env.close()
+        plane.env.close()
+    return rows
