@@ -36,3 +36,15 @@ sar_gym/RandomTree-v0:
 sar_gym/Star-v0:
   <<: *defaults
   n_timesteps: !!float 1e6
+
+sar_gym/FiveLink3D-v0:
+  <<: *defaults
+  n_timesteps: !!float 1e6  # space: 2 inputs per rod on its frame, 18 numbers per rod observed
+
+sar_gym/RandomTree3D-v0:
+  <<: *defaults
+  n_timesteps: !!float 1e6
+
+sar_gym/CartPendulums-v0:
+  <<: *defaults
+  n_timesteps: !!float 3e5  # two rods, as TwoLink
