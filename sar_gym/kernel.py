@@ -279,7 +279,8 @@ def _tree_views(S, n, d):
 
 @_jit
 def _spd_inverse(M, T):
-    """M <- M^-1 for a small SPD d x d matrix, via Cholesky in T; False if not PD."""
+    """M <- M^-1 for a small SPD d x d matrix: in closed form for d = 2 and 3, else via
+    Cholesky in T; False if not PD."""
     d = M.shape[0]
     if d == 2:  # the planar case in closed form
         det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
@@ -291,6 +292,22 @@ def _spd_inverse(M, T):
         M[0, 1] = -b * inv
         M[1, 0] = -b * inv
         M[1, 1] = a * inv
+        return True
+    if d == 3:  # in space: the adjugate over the determinant (Sylvester's criterion for PD)
+        a, b, c = M[0, 0], M[0, 1], M[0, 2]
+        e, f, k = M[1, 1], M[1, 2], M[2, 2]
+        c00, c01, c02 = e * k - f * f, c * f - b * k, b * f - c * e
+        c11, c12, c22 = a * k - c * c, b * c - a * f, a * e - b * b
+        det = a * c00 + b * c01 + c * c02
+        if not (a > 0.0 and c22 > 0.0 and det > 0.0):
+            return False
+        inv = 1.0 / det
+        M[0, 0] = c00 * inv
+        M[0, 1] = M[1, 0] = c01 * inv
+        M[0, 2] = M[2, 0] = c02 * inv
+        M[1, 1] = c11 * inv
+        M[1, 2] = M[2, 1] = c12 * inv
+        M[2, 2] = c22 * inv
         return True
     for i in range(d):
         for j in range(d):
