@@ -15,7 +15,8 @@ import sys
 
 from benchmarks import harness
 
-SUITE = ("benchmarks.simulate", "benchmarks.env_step", "benchmarks.vector", "benchmarks.scale")
+SUITE = ("benchmarks.simulate", "benchmarks.env_step", "benchmarks.vector", "benchmarks.scale",
+         "benchmarks.spatial")
 QUICK_WALL_TARGET = 60.0  # seconds for one --quick run
 
 

@@ -40,7 +40,7 @@ def run(quick: bool) -> list[Row]:
         b3, b2 = d3["us_per_step"]["best"], d2["us_per_step"]["best"]
         name = env_id.split("/")[1]
         mode = kwargs.get("action_mode", "tangential")
-        n = kwargs.get("n_links", 5)
+        n = plane.env.unwrapped.sar_spec.n_edges
         rows.append(Row(
             f"spatial.{name}.{n}.{mode}", f"`{name}` ({n} rods, {mode}) step: 3D vs 2D", "us",
             b3, b2, b3 / b2, "3D/2D", Target("ratio", "<=", TARGET),

@@ -107,3 +107,17 @@ def test_reference_table_lives_in_one_module():
     assert all(len(v) == len(reference.TIMES) for e in reference.EDGE_ERRORS.values()
                for v in e.values())
     assert {t for _, t in reference.ROOT_Y} <= set(reference.TIMES)
+
+
+def test_spatial_benchmark_runs_on_a_tiny_budget(monkeypatch):
+    """benchmarks.spatial times the same tree in space and in the plane and reports 3D/2D."""
+    from benchmarks import env_step, spatial
+
+    monkeypatch.setitem(env_step.SIZES, True, {"steps": 20, "repeat": 2, "warmup": 5})
+    monkeypatch.setattr(spatial, "CASES", (("sar_gym/TwoLink-v0", {}),))
+    (row,) = spatial.run(quick=True)
+    assert row.key == "spatial.TwoLink-v0.2.tangential"
+    assert row.sar_gym > 0 and row.peer > 0
+    assert row.ratio == pytest.approx(row.sar_gym / row.peer)
+    assert row.target == Target("ratio", "<=", spatial.TARGET)
+    assert row.details["3d"]["sim_dt"] == row.details["2d"]["sim_dt"]

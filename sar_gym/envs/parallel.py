@@ -8,9 +8,10 @@ there is no second copy of anything and its transitions are the single env's, bi
 | | per agent ``rod_j`` (j = 1 … n-1, the paper's edge numbering) |
 |---|---|
 | observation | rod j's row of the env's observation, then its upstream rod's row (zeros at |
-| | the leader): 2 × 10 numbers in the plane (2 × 12 with ``observe_tree``) |
-| action | rod j's entries of the env's action: u_j = u_max a_j n̂_j (1 number, tangential) |
-| | or u_max P_j a_j (d numbers, projected) |
+| | the leader): 2 × 10 numbers in the plane (2 × 12 with ``observe_tree``), 2 × 18 in |
+| | space with tangential inputs (2 × 15 projected) |
+| action | rod j's entries of the env's action: u_j = u_max a_j n̂_j (1 number, tangential in |
+| | the plane; 2 on the rod's frame in space) or u_max P_j a_j (d numbers, projected) |
 | reward | ``"team"``: the env's reward, the same for every rod; ``"local"``: rod j's own |
 | | terms −(w_c ‖e_c,j‖²/ℓ_j² + w_v ‖e_v,j‖²/ℓ_j² + w_u ‖a_j‖²), whose mean is the team's |
 | termination | every agent together, when the system fails (reason in each info) |
