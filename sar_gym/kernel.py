@@ -533,18 +533,32 @@ def edge_inputs_one(inputs, idx, Qe, Qe_dot, lengths, U):
 
     LAW: u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d), eq. (proposed_future_control);
     PROJECTED: u_j = P_j w_j; TANGENTIAL: u_j = w_j n̂_j with n̂_j = r_ej turned +90° over ℓ_j
-    (planar). P_j = I - r_ej r_ej^T / ℓ_j^2 is applied with |r_ej|^2 in place of ℓ_j^2, equal on
-    the constraint manifold, so that u_j ⊥ r_ej holds exactly also at RK stages off it
-    (Proposition 1).
+    in the plane, and u_j = w_j0 P_j b_j + w_j1 (r_ej/ℓ_j) × b_j on the rod's frame vector b_j
+    (``inputs.frame``, held over the call) in space: for a rod in the x-z plane with b_j = y
+    that is the planar input, and both terms are ⊥ r_ej at every stage. P_j = I - r_ej r_ej^T /
+    ℓ_j^2 is applied with |r_ej|^2 in place of ℓ_j^2, equal on the constraint manifold, so that
+    u_j ⊥ r_ej holds exactly also at RK stages off it (Proposition 1).
     """
     ne, d = Qe.shape
     mode = inputs.mode
     w = inputs.w
     if mode != LAW and mode != PROJECTED:  # tangential
+        if d == 2:
+            for j in range(ne):
+                s = w[j, 0] / lengths[j]
+                U[j, 0] = -s * Qe[j, 1]
+                U[j, 1] = s * Qe[j, 0]
+            return
+        frame = inputs.frame
         for j in range(ne):
-            s = w[j, 0] / lengths[j]
-            U[j, 0] = -s * Qe[j, 1]
-            U[j, 1] = s * Qe[j, 0]
+            r0, r1, r2 = Qe[j, 0], Qe[j, 1], Qe[j, 2]
+            b0, b1, b2 = frame[j, 0], frame[j, 1], frame[j, 2]
+            c = (r0 * b0 + r1 * b1 + r2 * b2) / (r0 * r0 + r1 * r1 + r2 * r2)
+            s0 = w[j, 0]
+            s1 = w[j, 1] / lengths[j]
+            U[j, 0] = s0 * (b0 - c * r0) + s1 * (r1 * b2 - r2 * b1)
+            U[j, 1] = s0 * (b1 - c * r1) + s1 * (r2 * b0 - r0 * b2)
+            U[j, 2] = s0 * (b2 - c * r2) + s1 * (r0 * b1 - r1 * b0)
         return
     kc, kv = inputs.kc, inputs.kv
     Rd, Rd_dot, Rd_ddot = inputs.Rd[idx], inputs.Rd_dot[idx], inputs.Rd_ddot[idx]
@@ -741,7 +755,7 @@ def integrate_one(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, record_every, t
 def row(inputs, b):
     """System b's :class:`~sar_gym.model.EdgeInputs` from a batched record."""
     return EdgeInputs(inputs.mode, inputs.w[b], inputs.kc[b], inputs.kv[b], inputs.Rd[b],
-                      inputs.Rd_dot[b], inputs.Rd_ddot[b])
+                      inputs.Rd_dot[b], inputs.Rd_ddot[b], inputs.frame[b])
 
 
 @_jit_inline

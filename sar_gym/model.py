@@ -100,7 +100,8 @@ class EdgeInputs(NamedTuple):
     | mode | u_j |
     |---|---|
     | LAW | P_j(−k_c e_c,j − k_v e_v,j + r̈_ej,d), eq. (proposed_future_control) |
-    | TANGENTIAL | w_j0 n̂_j, n̂_j = r_ej turned +90° over ℓ_j (planar) |
+    | TANGENTIAL | w_j0 n̂_j, n̂_j = r_ej turned +90° over ℓ_j (planar); in space |
+    | | w_j0 P_j b_j + w_j1 (r_ej/ℓ_j) × b_j on the rod's frame vector b_j = ``frame[j]`` |
     | PROJECTED | P_j w_j |
     | PASSIVE | no force at all: F = 0 (gravity uncompensated) |
 
@@ -109,10 +110,12 @@ class EdgeInputs(NamedTuple):
 
     Attributes:
         mode: LAW, TANGENTIAL, PROJECTED or PASSIVE.
-        w: (n-1, k) the agent's inputs (k = 1 tangential, d projected), m/s².
+        w: (n-1, k) the agent's inputs (k = d - 1 tangential, d projected), m/s².
         kc, kv: (n-1,) the gains k_c, k_v (LAW).
         Rd, Rd_dot, Rd_ddot: (S, n-1, d) Q_e,d and its derivatives at the RK4 stage samples
             (LAW; see kernel.integrate_one).
+        frame: (n-1, d) each rod's frame vector b_j, held over the call (TANGENTIAL in space;
+            see sar_gym.envs.step.transport_frame).
 
     A batch of systems uses the same record with a leading axis on every array.
     """
@@ -124,15 +127,16 @@ class EdgeInputs(NamedTuple):
     Rd: Array
     Rd_dot: Array
     Rd_ddot: Array
+    frame: Array
 
 
 def edge_inputs(mode: int, n_edges: int, dim: int, *, w: Array | None = None,
                 kc: Array | float = 0.0, kv: Array | float = 0.0, Rd: Array | None = None,
                 Rd_dot: Array | None = None, Rd_ddot: Array | None = None,
-                batch: tuple[int, ...] = ()) -> EdgeInputs:
+                frame: Array | None = None, batch: tuple[int, ...] = ()) -> EdgeInputs:
     """An :class:`EdgeInputs` with every unused array present (as zeros) and contiguous, so that
     every mode compiles to one type."""
-    k = dim if mode == PROJECTED else 1
+    k = dim if mode == PROJECTED else (dim - 1 if mode == TANGENTIAL else 1)
     zeros_t = np.zeros((*batch, 1, n_edges, dim))
 
     def arr(x, shape):
@@ -143,7 +147,8 @@ def edge_inputs(mode: int, n_edges: int, dim: int, *, w: Array | None = None,
     return EdgeInputs(int(mode), arr(w, (*batch, n_edges, k)), arr(kc, (*batch, n_edges)),
                       arr(kv, (*batch, n_edges)), Rd,
                       zeros_t if Rd_dot is None else np.ascontiguousarray(Rd_dot, np.float64),
-                      zeros_t if Rd_ddot is None else np.ascontiguousarray(Rd_ddot, np.float64))
+                      zeros_t if Rd_ddot is None else np.ascontiguousarray(Rd_ddot, np.float64),
+                      arr(frame, (*batch, n_edges, dim)))
 
 
 class Trace(NamedTuple):

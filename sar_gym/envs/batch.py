@@ -92,9 +92,7 @@ class SARBatch:
         self.out = S.Outputs(np.zeros((num, spec.obs.size), dtype=np.float32),
                              np.zeros((num, N_STAT)), np.zeros((num, ne)), np.zeros((num, d)),
                              np.zeros((num, 3, ne, d)), np.zeros((num, ne, 3)))
-        # The kernel's modes: projected w_j, or the planar tangential w_j n̂_j; tangential inputs in
-        # space reach it projected, as u_max (a_j1 b_j + a_j2 r̂_j × b_j) on the rod's frame.
-        mode = PROJECTED if spec.action_mode == "projected" or d != 2 else TANGENTIAL
+        mode = PROJECTED if spec.action_mode == "projected" else TANGENTIAL
         k = spec.action_shape[0] // ne
         self.buf = S.Buffers(
             np.zeros((num, ne, k)), edge_inputs(mode, ne, d, batch=(num,)),

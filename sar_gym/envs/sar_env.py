@@ -67,7 +67,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     In space (`dim=3`) "projected" takes a 3-vector per rod, `Box(-1, 1, (3(n-1),))`, and
     "tangential" two numbers per rod, `Box(-1, 1, (2(n-1),))`:
-    u_j = u_max (a_j1 b_j + a_j2 r̂_j × b_j) on the rod's *frame* b_j ⊥ r_ej. No frame that
+    u_j = u_max (a_j1 P_j b_j + a_j2 r̂_j × b_j) on the rod's *frame* b_j ⊥ r_ej, r̂_j recomputed
+    at every substep as n̂_j is in the plane (b_j is held over the period). No frame that
     is a function of the rod's direction alone is smooth everywhere (the hairy-ball theorem: the
     spherical basis spins about a rod passing a pole), so b_j is *transported*: after every step
     it is turned by the smallest rotation that takes the rod's old direction to its new one. It

@@ -210,16 +210,13 @@ def transport_frame(Q_old, Q, parents, frame):
 
 
 @_jit_inline
-def edge_inputs_from_action(params, action, w, rod_terms, Q, parents, frame):
-    """w_j = u_max · clip(a_j, -a_max, a_max) (the kernel applies it as u_j = w_j n̂_j or
-    P_j w_j; a_max = 1 unless the actuators are weak); tangential in space (``params.frame``),
-    w_j = u_max (a_j1 b_j + a_j2 r̂_j × b_j) on the rod's frame, applied as P_j w_j.
-    ‖a_j‖² into rod_terms[j, 2]; returns (Σ‖a_j‖² of the clipped action, the number of clipped
-    entries)."""
+def edge_inputs_from_action(params, action, w, rod_terms):
+    """w_j = u_max · clip(a_j, -a_max, a_max) (the kernel applies it as u_j = w_j n̂_j, on the
+    rod's frame in space, or P_j w_j; a_max = 1 unless the actuators are weak); ‖a_j‖² into
+    rod_terms[j, 2]; returns (Σ‖a_j‖² of the clipped action, the number of clipped entries)."""
     effort = 0.0
     clipped = 0
     a_max = params.a_max
-    on_frame = params.frame
     for j in range(action.shape[0]):
         for c in range(action.shape[1]):
             a = action[j, c]
@@ -227,18 +224,7 @@ def edge_inputs_from_action(params, action, w, rod_terms, Q, parents, frame):
                 clipped += 1
                 a = min(max(a, -a_max), a_max)
             effort += a * a
-            if not on_frame:
-                w[j, c] = params.u_max * a
-    if on_frame:  # b2 = r̂_j × b_j
-        for j in range(action.shape[0]):
-            r0, r1, r2 = unit_edge(Q, parents, j)
-            b0, b1, b2 = frame[j, 0], frame[j, 1], frame[j, 2]
-            n0, n1, n2 = r1 * b2 - r2 * b1, r2 * b0 - r0 * b2, r0 * b1 - r1 * b0
-            a1 = params.u_max * min(max(action[j, 0], -a_max), a_max)
-            a2 = params.u_max * min(max(action[j, 1], -a_max), a_max)
-            w[j, 0] = a1 * b0 + a2 * n0
-            w[j, 1] = a1 * b1 + a2 * n1
-            w[j, 2] = a1 * b2 + a2 * n2
+            w[j, c] = params.u_max * a
     for j in range(action.shape[0]):  # a loop of its own, so that effort's sum stays as it was
         rod = 0.0
         for c in range(action.shape[1]):
@@ -432,9 +418,10 @@ def step_batch(plant, ctrl, params, shape, forces, state, out, buf, lo, hi):
                     return False
     ne = actions.shape[1]
     for b in range(lo, hi):
-        inputs = kernel.row(buf.inputs, b)
-        effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w, out.rod_terms[b],
-                                                  state.Q[b], plant.parents[b], state.frame[b])
+        ins = buf.inputs  # in space the tangential inputs act on the rods' frames, b_j
+        inputs = EdgeInputs(ins.mode, ins.w[b], ins.kc[b], ins.kv[b], ins.Rd[b], ins.Rd_dot[b],
+                            ins.Rd_ddot[b], state.frame[b])
+        effort, clipped = edge_inputs_from_action(params, actions[b], inputs.w, out.rod_terms[b])
         if not params.sampled_force:
             leader_force_samples(params, forces, b, state.t[b], forces.samples[b])
         exo = Exogenous(forces.samples[b], feedforward_samples(params, forces, b, state.t[b]),
