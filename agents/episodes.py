@@ -13,7 +13,8 @@ One episode per sub-env of a batched vector env, sub-env i seeded ``seed + i``. 
 
 ``effort`` is read from the action, not from the applied forces (which include the leader's
 feed-forward and gravity compensation): with a = clip(action, −1, 1) and u_max the env's
-edge-input scale (``sar_spec.u_max``), ‖u_j‖ = u_max |a_j| for tangential actions and
+edge-input scale (``sar_spec.u_max``), ‖u_j‖ = u_max ‖a_j‖ for tangential actions (|a_j| in
+the plane; in space a_j's two numbers are on an orthonormal basis of the plane ⊥ r_ej) and
 ‖P_j u_max a_j‖ for projected ones, P_j = I − r̂_j r̂_jᵀ with r̂_j the rod's direction in the
 observation the policy acted on. An action delay does not change it (it is what was chosen).
 
@@ -63,8 +64,10 @@ def action_effort(spec: SARSpec, obs: NDArray, actions: NDArray) -> NDArray[np.f
     B = np.shape(obs)[0]
     a = np.clip(np.asarray(actions, dtype=float).reshape(B, spec.n_edges, -1), -1.0, 1.0)
     w = spec.u_max * a
-    if spec.action_mode == "tangential":
-        return np.abs(w[..., 0]).mean(axis=1)
+    if spec.action_mode == "tangential":  # on an orthonormal basis of the plane ⊥ r_ej
+        if w.shape[-1] == 1:
+            return np.abs(w[..., 0]).mean(axis=1)
+        return np.linalg.norm(w, axis=-1).mean(axis=1)
     r = np.asarray(spec.obs.field(np.asarray(obs, dtype=float), "direction"))  # (B, n-1, d)
     norm = np.linalg.norm(r, axis=-1, keepdims=True)
     r = np.divide(r, norm, out=np.zeros_like(r), where=norm > 0)

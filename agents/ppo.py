@@ -123,5 +123,9 @@ def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, A
 def make_model(cfg: PPOConfig, venv: VecEnv, seed: int, device: str = "auto",
                tensorboard_log: str | None = None, verbose: int = 0) -> PPO:
     """PPO with the configured hyperparameters."""
-    return PPO(cfg.policy, venv, seed=seed, device=device, tensorboard_log=tensorboard_log,
-               verbose=verbose, **cfg.ppo_kwargs)
+    model = PPO(cfg.policy, venv, seed=seed, device=device, tensorboard_log=tensorboard_log,
+                verbose=verbose, **cfg.ppo_kwargs)
+    frame = getattr(model.policy, "frame", None)  # RodPolicy: the layout it read, in the zip
+    if frame is not None:
+        model.policy_kwargs = {**model.policy_kwargs, "frame": frame}
+    return model

@@ -7,22 +7,49 @@ a model trained on a 5-rod tree loads and acts on a 50- or 1000-rod tree (:func:
 and its parameter count does not depend on n.
 
 **The observation** is the env's flat rod-major Box with the tree fields (``observe_tree``): rod j
-(0-based) owns ``obs[P*j : P*(j+1)]``, P = 5·d + 2: direction r_ej/ℓ_j, rate, desired direction,
-desired rate, desired acceleration (d numbers each), then ``upstream`` (the 1-based number of the
-rod whose head is rod j's tail, 0 at the leader, stored as a float) and ``action_scale`` ℓ_j/u_max.
-n-1 is read from each batch's width, so the same parameters act on any size.
+(0-based) owns ``obs[P*j : P*(j+1)]``: direction r_ej/ℓ_j, rate, desired direction, desired rate,
+desired acceleration (d numbers each), in space with tangential actions the rod's frame vector
+b_j (d numbers, a unit vector ⊥ r̂_j: the env's ``frame`` field), then ``upstream`` (the 1-based
+number of the rod whose head is rod j's tail, 0 at the leader, stored as a float) and
+``action_scale`` ℓ_j/u_max. So P = 5·d + 2 (12 in the plane, 17 in space with projected actions)
+or 6·d + 2 with the frame (20: :func:`rod_width`). n-1 is read from each batch's width, so the same
+parameters act on any size. The ``frame`` kwarg says which layout the policy reads (None: the
+frame is there exactly in space with tangential actions, 2 numbers per rod).
 
-**The network.** Per rod: the normalised fields, their tracking errors and (in the plane) every
-vector in the rod's own frame (direction, normal n̂_j), so that the paper's law is *linear* in the
-features in both action modes; the same for the upstream rod (zeros at the leader); the upstream
-direction in the rod's frame; ``action_scale / SCALE_REF``, a has-upstream flag and
-log(1 + children). An encoder MLP gives h_j; ``message_rounds`` residual rounds
+**The features** are built so that the paper's law u_j = P_j(−k_c e_c − k_v e_v + r̈_d) is
+*linear* in them in every mode (the actor's skip path can represent it exactly):
+
+- plane (d = 2): the normalised fields and their tracking errors e_c, e_v (world frame) and every
+  vector but the direction in the rod's own frame (r̂_j, n̂_j = r̂_j rotated by +90°);
+- space, tangential (``frame``): the env acts along (b_j, r̂_j × b_j), and every vector (the five
+  fields, e_c, e_v) enters in the rod's frame (r̂_j, b_j, r̂_j × b_j), so the action components
+  u_j·b_j and u_j·(r̂_j × b_j) are linear in the features. Nothing of the world frame enters (no
+  world vertical either: gravity does not appear in the paper's u_j), so the action and the value
+  are *invariant* under any rotation of the whole scene that turns every vector and every b_j;
+- space, projected (no frame): no rod frame can be computed from r̂_j alone — a smooth tangent
+  vector field on the sphere would be needed, and the hairy-ball theorem says there is none, so
+  any such frame would jump somewhere (and hanging rods sit near the poles of the obvious
+  z-based one). The vectors stay in the world frame, plus for each of the other six vectors
+  its rotation-invariant radial component v·r̂_j and its tangent part P_j v = v − (v·r̂_j) r̂_j:
+  products an MLP would otherwise have to learn, and with them both the unprojected u_j (the env
+  projects the 3 numbers itself) and the analytic P_j u_j are linear in the features. Nothing
+  here is rotation-equivariant beyond the features themselves: each vector block turns with the
+  scene, each scalar stays, but the MLPs are free functions of the world-frame numbers.
+
+The same for the upstream rod (its own features, zeros at the leader); the upstream direction in
+this rod's frame (plane: 2 numbers; space with frame: the upstream r̂ and b in this rod's frame, 6
+numbers, the relative orientation of the two frames; projected: r̂_j·r̂_up and r̂_j × r̂_up);
+``action_scale / SCALE_REF``, a has-upstream flag and log(1 + children).
+
+**The network.** An encoder MLP gives h_j; ``message_rounds`` residual rounds
 h_j ← h_j + MLP([h_j, h_parent(j), mean over children h_c]) carry information both ways along the
 tree, with gather / ``index_add_`` on one graph of B·(n-1) nodes (O(n), no n×n matrix). The actor's
 mean is ``action_j = (action_scale_j / SCALE_REF) · (head(h_j) + skip(x_j))`` (skip: a linear map of
 the rod's features, the analytic law's shape), so a change of rod length or u_max rescales the
-action exactly; its log-std is one vector of k numbers shared by every rod. The critic pools h over
-the rods (mean and max) into an MLP. Actor and critic have their own trunks unless ``share_trunk``.
+action exactly; it has k numbers per rod (k = 1 in the plane's tangential mode, 2 in space's on
+(b_j, r̂_j × b_j), d projected), and its log-std is one vector of k numbers shared by every rod.
+The critic pools h over the rods (mean and max) into an MLP. Actor and critic have their own
+trunks unless ``share_trunk``.
 
 **No VecNormalize.** Inputs are scaled by fixed per-field constants (:data:`RATE_SCALE`,
 :data:`ACC_SCALE`), the same for every rod. VecNormalize's running statistics are per observation
@@ -55,25 +82,72 @@ ACC_SCALE = 100.0  # rad/s²: desired accelerations (usually |.| < 20, at most 2
 N_FIELDS = 5  # direction, rate, desired direction, desired rate, desired acceleration
 
 
-def rod_width(dim: int) -> int:
-    """Numbers per rod in the observation: the five d-vectors, ``upstream`` and ``action_scale``."""
-    return N_FIELDS * dim + 2
+def rod_width(dim: int, frame: bool = False) -> int:
+    """Numbers per rod in the observation: the five d-vectors, with ``frame`` the rod's frame
+    vector b_j (space, tangential actions), then ``upstream`` and ``action_scale``."""
+    return N_FIELDS * dim + (dim if frame else 0) + 2
 
 
-def _layout_error(dim: int, width: int, what: str) -> ValueError:
-    p = rod_width(dim)
+def _layout_error(dim: int, width: int, what: str, frame: bool = False) -> ValueError:
+    p = rod_width(dim, frame)
+    if frame:
+        formula, fields = "6*dim+2", ("desired acceleration, frame b_j, upstream, action_scale; "
+                                      "the env's observe_tree layout with tangential actions")
+    else:
+        formula, fields = "5*dim+2", ("desired acceleration, upstream, action_scale; the env's "
+                                      "observe_tree layout" + (" with projected actions"
+                                                               if dim == 3 else ""))
     return ValueError(
-        f"RodPolicy expects a rod-major observation of n_rods * {p} numbers per row ({p} = 5*dim+2"
-        f" with dim={dim}: direction, rate, desired direction, desired rate, desired acceleration,"
-        f" upstream, action_scale; the env's observe_tree layout), {what}, got width {width}")
+        f"RodPolicy expects a rod-major observation of n_rods * {p} numbers per row ({p} = "
+        f"{formula} with dim={dim}: direction, rate, desired direction, desired rate, {fields}),"
+        f" {what}, got width {width}")
 
 
-def _n_rods(width: int, dim: int) -> int:
+def _n_rods(width: int, dim: int, frame: bool = False) -> int:
     """n-1 from an observation width (a ValueError naming the layout when it does not divide)."""
-    p = rod_width(dim)
+    p = rod_width(dim, frame)
     if width <= 0 or width % p:
-        raise _layout_error(dim, width, "not a multiple of the row")
+        raise _layout_error(dim, width, "not a multiple of the row", frame)
     return width // p
+
+
+def _resolve_layout(dim: int, frame: bool | None, obs_width: int, action_width: int
+                    ) -> tuple[bool, int, int]:
+    """(frame, n_rods, k) of a flat observation / action pair; ValueError when they do not fit.
+
+    ``frame=None`` infers it: in space the observation carries the rod's frame exactly when the
+    actions are tangential (2 per rod, on b_j and r̂_j × b_j); never in the plane."""
+    if dim not in (2, 3):
+        raise ValueError(f"dim must be 2 or 3, got {dim}")
+    if frame is None:
+        p = rod_width(3, True)
+        inferred = dim == 3 and obs_width > 0 and obs_width % p == 0 and (
+            action_width == 2 * (obs_width // p))
+        try:
+            return _resolve_layout(dim, inferred, obs_width, action_width)
+        except ValueError as e:
+            if dim == 2:
+                raise
+            raise ValueError(
+                f"{e}. In space RodPolicy reads either n_rods * {p} numbers ({p} = 6*dim+2, "
+                "the frame b_j after the five fields: tangential actions, 2 per rod) or n_rods * "
+                f"{rod_width(3)} ({rod_width(3)} = 5*dim+2: projected actions, 3 per rod); got "
+                f"observation {obs_width} and action {action_width} wide") from None
+    frame = bool(frame)
+    if frame and dim != 3:
+        raise ValueError("frame=True needs dim=3: the rod's frame vector b_j is observed only in "
+                         "space with tangential actions")
+    n = _n_rods(obs_width, dim, frame)
+    k, rem = divmod(action_width, n)
+    allowed = (1, 2) if dim == 2 else ((2,) if frame else (3,))
+    if rem or k not in allowed:
+        what = {2: "k = 1 (tangential) or 2 (projected)",
+                3: ("k = 2 (tangential, on b_j and r̂_j × b_j: the frame layout)" if frame else
+                    "k = 3 (projected; tangential actions in space need the frame layout, "
+                    "frame=True)")}[dim]
+        raise ValueError(f"the action space must be n_rods * k wide with {what} ({n} rods, "
+                         f"dim={dim}, frame={frame}), got {action_width}")
+    return frame, n, k
 
 
 class _Graph(NamedTuple):
@@ -96,9 +170,9 @@ class _Features(nn.Module):
     The linear part (scales, tracking errors) is one matmul and the rod-frame part one batched
     matmul: at small n the cost is the number of torch calls, not the arithmetic."""
 
-    def __init__(self, dim: int) -> None:
+    def __init__(self, dim: int, frame: bool = False) -> None:
         super().__init__()
-        self.dim = dim
+        self.dim, self.has_frame = dim, bool(frame) and dim == 3
         d, eye = dim, th.eye(dim)
         # the raw fields -> [dir, rate, ddir, drate, dacc, dir - ddir, rate - drate], scaled
         lin = th.zeros(N_FIELDS * d, 7 * d)
@@ -112,20 +186,29 @@ class _Features(nn.Module):
         self.register_buffer("frame", frame, persistent=False)
 
     @property
+    def width(self) -> int:
+        """Numbers per rod in the observation it reads."""
+        return rod_width(self.dim, self.has_frame)
+
+    @property
     def n_out(self) -> int:
         """Width of the features ``x``."""
-        own = 7 * self.dim + (12 if self.dim == 2 else 0)
-        return 2 * own + 3 + (2 if self.dim == 2 else 0)
+        if self.dim == 2:  # 7 world vectors, 6 of them again in (r̂, n̂); upstream r̂ in (r̂, n̂)
+            return 2 * (7 * 2 + 12) + 3 + 2
+        if self.has_frame:  # 7 vectors in (r̂, b, r̂ × b); the upstream r̂ and b in that frame
+            return 2 * 21 + 3 + 6
+        return 2 * (21 + 6 + 18) + 3 + 4  # world vectors, v·r̂, P_j v; r̂·r̂_up, r̂ × r̂_up
 
     def forward(self, obs: th.Tensor) -> _Graph:
         d = self.dim
         obs = obs.float()
         obs = obs.reshape(1, -1) if obs.dim() == 1 else obs.flatten(1)
         batch, width = obs.shape
-        n = _n_rods(width, d)
+        n = _n_rods(width, d, self.has_frame)
         N = batch * n
-        rows = obs.reshape(N, rod_width(d))
-        up_f = rows[:, N_FIELDS * d]
+        P = self.width
+        rows = obs.reshape(N, P)
+        up_f = rows[:, P - 2]
         up = up_f.round().long().view(batch, n)  # NaN / inf fall outside 0..n
         own = th.arange(1, n + 1, device=obs.device)
         if bool(((up.clamp(0, n) != up) | (up == own)).any()):
@@ -133,21 +216,36 @@ class _Features(nn.Module):
                              "the leader), never the rod's own number; got "
                              f"{up_f.view(batch, n)[(up.clamp(0, n) != up) | (up == own)][:5]}")
         lin = rows[:, :N_FIELDS * d] @ self.lin  # (N, 7d)
-        feats = [lin]
-        frame = None
         if d == 2:  # every vector but the direction, along r̂_j and along n̂_j
             frame = (rows[:, :2] @ self.frame).view(N, 2, 2)
-            feats.append(th.matmul(lin.view(N, 7, 2)[:, 1:], frame.transpose(1, 2)).flatten(1))
-        f = th.cat(feats, dim=1) if frame is not None else lin
+            f = th.cat([lin, th.matmul(lin.view(N, 7, 2)[:, 1:], frame.transpose(1, 2)).flatten(1)],
+                       dim=1)
+        elif self.has_frame:  # every vector in the rod's frame (rows r̂_j, b_j, r̂_j × b_j)
+            r, b = rows[:, :3], rows[:, N_FIELDS * 3:N_FIELDS * 3 + 3]
+            frame = th.stack([r, b, th.linalg.cross(r, b)], dim=1)  # (N, 3, 3)
+            f = th.matmul(lin.view(N, 7, 3), frame.transpose(1, 2)).flatten(1)
+        else:  # world frame (no smooth frame of r̂ alone): radial parts v·r̂, tangent parts P_j v
+            v = lin.view(N, 7, 3)
+            r, rest = v[:, :1], v[:, 1:]
+            radial = (rest * r).sum(dim=2, keepdim=True)  # (N, 6, 1)
+            f = th.cat([lin, radial.flatten(1), (rest - radial * r).flatten(1)], dim=1)
 
         parent = (th.arange(batch, device=obs.device)[:, None] * n + up - 1).view(N)
         parent = parent.masked_fill(up.view(N) == 0, N)  # the sink row
         f_parent = th.cat([f, f.new_zeros(1, f.shape[1])])[parent]
         children = f.new_zeros(N + 1).index_add_(0, parent, f.new_ones(N))[:N, None]
-        scale = rows[:, N_FIELDS * d + 1:] / SCALE_REF
+        scale = rows[:, P - 1:] / SCALE_REF
         parts = [f, f_parent, scale, (parent < N).unsqueeze(1).float(), th.log1p(children)]
-        if frame is not None:  # the upstream rod's direction in this rod's frame (0 at the leader)
+        # the upstream rod's direction as this rod sees it (0 at the leader)
+        if d == 2:
             parts.append(th.bmm(frame, f_parent[:, :2, None]).view(N, 2))
+        elif self.has_frame:  # its r̂ and b in this rod's frame: the frames' relative rotation
+            rb = th.cat([r, b], dim=1)
+            rb_parent = th.cat([rb, rb.new_zeros(1, 6)])[parent].view(N, 2, 3)
+            parts.append(th.bmm(frame, rb_parent.transpose(1, 2)).flatten(1))
+        else:
+            r, r_up = r[:, 0], f_parent[:, :3]
+            parts += [(r * r_up).sum(dim=1, keepdim=True), th.linalg.cross(r, r_up, dim=1)]
         x = th.cat(parts, dim=1)
         return _Graph(x, scale, parent, 1.0 / children.clamp(min=1.0), batch, n)
 
@@ -190,9 +288,13 @@ class RodPolicy(ActorCriticPolicy):
 
     Args:
         observation_space, action_space, lr_schedule: as for :class:`ActorCriticPolicy`; the
-            spaces are flat Boxes, ``n_rods * (5*dim+2)`` and ``n_rods * k`` wide, k = 1
-            (tangential) or ``dim`` (projected).
+            spaces are flat Boxes, ``n_rods * P`` (:func:`rod_width`: 5*dim+2, or 6*dim+2 with
+            the frame) and ``n_rods * k`` wide: k = 1 (tangential in the plane), 2 (tangential
+            in space, on b_j and r̂_j × b_j) or ``dim`` (projected).
         dim: 2 (the plane) or 3 (space).
+        frame: whether each rod's row carries its frame vector b_j (the env's ``frame`` field,
+            there in space with tangential actions); the features then live in the rod's frame.
+            None infers it from ``dim`` and the spaces (space with 2 actions per rod: True).
         hidden: width of every hidden layer and of h_j.
         message_rounds: message-passing rounds r: a rod's action depends on the rods within r
             hops of it along the tree and on their upstream rods (r = 0: itself and its upstream
@@ -202,6 +304,9 @@ class RodPolicy(ActorCriticPolicy):
         log_std_init: initial log-std of each of the k action components (shared by all rods).
         activation_fn, ortho_init, **kwargs: as for :class:`ActorCriticPolicy` (``net_arch`` and
             ``use_sde`` are not supported).
+
+    The resolved ``frame`` is among the constructor parameters (``policy.save``), and
+    :func:`load_rod_model` passes it explicitly when it loads a PPO zip.
     """
 
     def __init__(
@@ -210,6 +315,7 @@ class RodPolicy(ActorCriticPolicy):
         action_space: spaces.Space,
         lr_schedule: Callable[[float], float],
         dim: int = 2,
+        frame: bool | None = None,
         hidden: int = 64,
         message_rounds: int = 2,
         share_trunk: bool = False,
@@ -231,11 +337,8 @@ class RodPolicy(ActorCriticPolicy):
         if not (isinstance(observation_space, spaces.Box) and isinstance(action_space, spaces.Box)
                 and len(observation_space.shape) == 1 and len(action_space.shape) == 1):
             raise ValueError("RodPolicy needs flat Box observation and action spaces")
-        n = _n_rods(observation_space.shape[0], dim)
-        k, rem = divmod(action_space.shape[0], n)
-        if rem or k not in (1, dim):
-            raise ValueError(f"the action space must be n_rods * k wide with k = 1 or {dim} "
-                             f"({n} rods), got {action_space.shape[0]}")
+        self.frame, _, k = _resolve_layout(dim, frame, observation_space.shape[0],
+                                           action_space.shape[0])
         self.dim, self.hidden, self.message_rounds = dim, hidden, message_rounds
         self.share_trunk, self.per_rod_actions = share_trunk, k
         super().__init__(observation_space, action_space, lr_schedule, net_arch=[],
@@ -245,14 +348,14 @@ class RodPolicy(ActorCriticPolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.pop("net_arch", None)
-        data.update(dim=self.dim, hidden=self.hidden, message_rounds=self.message_rounds,
-                    share_trunk=self.share_trunk)
+        data.update(dim=self.dim, frame=self.frame, hidden=self.hidden,
+                    message_rounds=self.message_rounds, share_trunk=self.share_trunk)
         return data
 
     def _build(self, lr_schedule: Callable[[float], float]) -> None:
         """The trunks, heads, log-std and optimizer (SB3's init gains: √2, 0.01 actor out, 1 value
         out)."""
-        self.features = _Features(self.dim)
+        self.features = _Features(self.dim, self.frame)
         n_in, H, k = self.features.n_out, self.hidden, self.per_rod_actions
         act = self.activation_fn
         self.pi_trunk = _Trunk(n_in, H, self.message_rounds, act)
@@ -334,19 +437,61 @@ class RodPolicy(ActorCriticPolicy):
         return self.get_distribution(observation).get_actions(deterministic=False)
 
 
+def _env_dim(env: Any) -> int | None:
+    """The space dimension of a sar_gym env (single or vector, wrapped or not), None for others."""
+    for obj in (env, getattr(env, "unwrapped", None)):
+        try:
+            spec = getattr(obj, "sar_spec", None)
+        except AttributeError:  # a VecEnv wrapper that finds no such attribute below it
+            spec = None
+        if spec is not None:
+            return int(spec.dim)
+    return None
+
+
+def _describe(dim: int, frame: bool, k: int) -> str:
+    mode = "projected" if k == dim else "tangential"
+    return f"{dim}D {mode} ({k} action(s) per rod{', rod frame b_j observed' if frame else ''})"
+
+
 def load_rod_model(path: str | Path, env: gym.Env | VecEnv, device: str = "cpu") -> PPO:
     """A saved PPO-with-:class:`RodPolicy` zip, set up to act on ``env`` whatever its size.
 
     The zip's parameters do not depend on n, so SB3 loads them as they are; only the spaces it
     saved (which it would check the env against) are replaced by ``env``'s. ``env`` must give raw
-    observations (no VecNormalize). ValueError when the zip's policy is not a RodPolicy.
+    observations (no VecNormalize). ValueError when the zip's policy is not a RodPolicy, or when
+    ``env`` is not of the model's kind: its dimension (a planar model on a space env) or its
+    layout (tangential with the rod frame vs projected), read from the saved policy kwargs
+    (``dim``, ``frame``; an older zip without ``frame`` is resolved from its saved spaces).
     """
     if isinstance(env, VecNormalize) and env.norm_obs:
         raise ValueError("RodPolicy reads raw observations: VecNormalize's per-dimension obs "
                          "statistics depend on n (use norm_obs=False)")
     custom = {"observation_space": env.observation_space, "action_space": env.action_space}
-    data, _, _ = load_from_zip_file(path, device=device, custom_objects=custom)
-    policy_class = (data or {}).get("policy_class")
+    data, _, _ = load_from_zip_file(path, device=device, load_data=True)
+    data = data or {}
+    policy_class = data.get("policy_class")
     if not (isinstance(policy_class, type) and issubclass(policy_class, RodPolicy)):
         raise ValueError(f"{path}: its policy is {policy_class!r}, not a RodPolicy")
+    kwargs = dict(data.get("policy_kwargs") or {})
+    dim = int(kwargs.get("dim", 2))
+    trained_obs, trained_act = data["observation_space"], data["action_space"]
+    frame, _, k = _resolve_layout(dim, kwargs.get("frame"), trained_obs.shape[0],
+                                  trained_act.shape[0])
+    trained = _describe(dim, frame, k)
+    env_dim = _env_dim(env)
+    if env_dim is not None and env_dim != dim:
+        raise ValueError(f"{path} is a {trained} model (RodPolicy dim={dim}): it cannot act on "
+                         f"a {env_dim}D env; train a RodPolicy on a {env_dim}D env instead")
+    obs_w, act_w = env.observation_space.shape[0], env.action_space.shape[0]
+    try:
+        env_frame, _, env_k = _resolve_layout(dim, None, obs_w, act_w)
+    except ValueError as e:
+        raise ValueError(f"{path} is a {trained} model; this env's spaces (observation {obs_w}, "
+                         f"action {act_w} wide) do not fit it: {e}") from None
+    if (env_frame, env_k) != (frame, k):
+        raise ValueError(f"{path} is a {trained} model; this env is "
+                         f"{_describe(dim, env_frame, env_k)}: make the env with the model's "
+                         "action_mode")
+    custom["policy_kwargs"] = {**kwargs, "dim": dim, "frame": frame}
     return PPO.load(path, env=env, device=device, custom_objects=custom)

@@ -30,8 +30,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from sar_gym import scenarios
 from sar_gym.reference import TIMES as TABLE_TIMES
@@ -129,6 +131,22 @@ def plot_edges(tr: Trajectory, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _draw_robot(ax: Any, tr: Trajectory, k: int, *, ghost: str, ghost_lw: float,
+                sizes: tuple[float, float], **scatter: Any) -> NDArray[np.float64]:
+    """Sample k of ``tr`` on ``ax`` (2-D or 3-D): the desired shape ghosted (dashed, hung from
+    the actual root), the rods black, the followers blue and the leader a red ring; returns Q."""
+    tree = tr.scenario.system.tree
+    Q = tr.Q[k]
+    Q_desired = tree.nodes_from_edges(tr.Qe_desired[k], root=Q[0])
+    for tail, head in tree.edges:
+        ax.plot(*Q_desired[[tail, head]].T, color=ghost, ls="--", lw=ghost_lw)
+        ax.plot(*Q[[tail, head]].T, color="black", lw=2.0)
+    ax.scatter(*Q[1:].T, s=sizes[0], color="tab:blue", **scatter)
+    leader = {**scatter, "zorder": scatter["zorder"] + 1} if "zorder" in scatter else scatter
+    ax.scatter(*Q[0], s=sizes[1], facecolor="white", edgecolor="red", lw=2, **leader)
+    return Q
+
+
 def plot_frames(
     tr: Trajectory, path: Path, times: tuple[float, ...] = (0.0, 1.0, 3.0, 6.0)
 ) -> None:
@@ -140,13 +158,7 @@ def plot_frames(
     reach = float(np.max(np.abs(tr.Qe))) * (tree.depth.max() + 0.5)
     for ax, t in zip(axes, times, strict=True):
         k = tr.at(t)
-        Q = tr.Q[k]
-        Q_desired = tree.nodes_from_edges(tr.Qe_desired[k], root=Q[0])
-        for tail, head in tree.edges:
-            ax.plot(*Q_desired[[tail, head]].T, color="0.7", ls="--", lw=1.5)
-            ax.plot(*Q[[tail, head]].T, color="black", lw=2.0)
-        ax.scatter(*Q[1:].T, s=40, color="tab:blue", zorder=3)
-        ax.scatter(*Q[0], s=80, facecolor="white", edgecolor="red", lw=2, zorder=4)
+        Q = _draw_robot(ax, tr, k, ghost="0.7", ghost_lw=1.5, sizes=(40, 80), zorder=3)
         ax.set_xlim(Q[0, 0] - reach, Q[0, 0] + reach)
         ax.set_ylim(Q[0, 1] - reach, Q[0, 1] + reach)
         ax.set_aspect("equal")
@@ -231,13 +243,7 @@ def plot_3d(tr: Trajectory, path: Path, times: tuple[float, ...] = (0.0, 1.0, 3.
     for i, t in enumerate(times):
         ax = fig.add_subplot(grid[0, i], projection="3d")
         k = tr.at(t)
-        Q = tr.Q[k]
-        Q_desired = tree.nodes_from_edges(tr.Qe_desired[k], root=Q[0])
-        for tail, head in tree.edges:
-            ax.plot(*Q_desired[[tail, head]].T, color="0.6", ls="--", lw=1.3)
-            ax.plot(*Q[[tail, head]].T, color="black", lw=2.0)
-        ax.scatter(*Q[1:].T, s=30, color="tab:blue", depthshade=False)
-        ax.scatter(*Q[0], s=60, facecolor="white", edgecolor="red", lw=2, depthshade=False)
+        Q = _draw_robot(ax, tr, k, ghost="0.6", ghost_lw=1.3, sizes=(30, 60), depthshade=False)
         for a, set_lim in enumerate((ax.set_xlim, ax.set_ylim, ax.set_zlim)):
             set_lim(Q[0, a] - reach, Q[0, a] + reach)
         ax.set_box_aspect((1, 1, 1))
