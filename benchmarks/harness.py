@@ -339,6 +339,24 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def module_main(module: str, suite: str, out: str, description: str, quick_help: str,
+                argv: list[str] | None = None) -> int:
+    """``python -m <module> [--quick] [--repeat K] [--out FILE.json]``: one benchmark module on
+    its own, through :func:`run_suite` and :func:`finish`; the exit status."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog=f"python -m {module}", description=description)
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    parser.add_argument("--repeat", type=int, default=1, help="runs; the median is reported")
+    parser.add_argument("--out", default=out, help="JSON file ('-': none)")
+    args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
+    result = run_suite([module], args.quick, args.repeat, suite,
+                       argv=sys.argv[1:] if argv is None else argv)
+    return finish(result, None if args.out == "-" else args.out)
+
+
 def finish(result: dict[str, Any], out: str | Path | None) -> int:
     """Write ``result`` as JSON to ``out`` (unless None), print the machine, a load warning where
     other processes were busy, and the median table; the exit status."""

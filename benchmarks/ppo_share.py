@@ -16,7 +16,6 @@ plain PPO with that file's TwoLink hyperparameters on ``VecNormalize(SB3VecEnv(.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from typing import Any
@@ -87,14 +86,8 @@ def run(quick: bool) -> list[harness.Row]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; the exit status."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help=f"{STEPS[True]} steps")
-    parser.add_argument("--repeat", type=int, default=1, help="runs; the median is reported")
-    parser.add_argument("--out", default="results/ppo_share.json", help="JSON file ('-': none)")
-    args = parser.parse_args(argv)
-    result = harness.run_suite(["benchmarks.ppo_share"], args.quick, args.repeat, "ppo",
-                               argv=sys.argv[1:] if argv is None else argv)
-    return harness.finish(result, None if args.out == "-" else args.out)
+    return harness.module_main("benchmarks.ppo_share", "ppo", "results/ppo_share.json",
+                               __doc__.split("\n\n")[0], f"{STEPS[True]} steps", argv)
 
 
 if __name__ == "__main__":

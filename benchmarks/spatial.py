@@ -10,12 +10,16 @@ The same task, ``gym.make(id, dim=3)`` (the planar task in the vertical x-z plan
 each in both action modes (in space the tangential inputs act on each rod's transported frame,
 which the step carries along). Target: 3D / 2D <= 1.6. The timing is :mod:`benchmarks.env_step`'s
 (the windows of the two envs alternate; µs per step, resets taken out, best window).
+``python -m benchmarks.spatial [--quick] [--repeat K] [--out FILE.json]`` runs it alone
+(JSON to ``results/spatial_benchmark.json``); ``python -m benchmarks`` includes it.
 """
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
+from benchmarks import harness
 from benchmarks.env_step import SIZES, Stepper, _summary
 from benchmarks.harness import Row, Target, interleave
 
@@ -48,3 +52,13 @@ def run(quick: bool) -> list[Row]:
         space.env.close()
         plane.env.close()
     return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; the exit status."""
+    return harness.module_main("benchmarks.spatial", "spatial", "results/spatial_benchmark.json",
+                               __doc__.split("\n\n")[0], "shorter windows", argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
