@@ -35,10 +35,11 @@ class Scenario:
     Attributes:
         name: a short identifier.
         system: the :class:`~sar_gym.dynamics.SARSystem`.
-        desired: t -> (Rd, Rd_dot, Rd_ddot) = (Q_e,d, Q̇_e,d, Q̈_e,d), each t.shape + (n-1, 2).
-        leader_force: t -> f_l(t), t.shape + (2,).
+        desired: t -> (Rd, Rd_dot, Rd_ddot) = (Q_e,d, Q̇_e,d, Q̈_e,d), each t.shape + (n-1, d).
+        leader_force: t -> f_l(t), t.shape + (d,).
         kc, kv: the gains k_c, k_v of eq. (final_control_u).
-        Q0, Qdot0: the initial node positions and velocities, (n, 2), on the constraint manifold.
+        Q0, Qdot0: the initial node positions and velocities, (n, d), on the constraint manifold
+            (a held root at rest along its held axes).
     """
 
     name: str
