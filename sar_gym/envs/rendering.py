@@ -549,8 +549,8 @@ class SARRenderer:
         S = self._to_screen(np.nan_to_num(Qa), center)
 
         # The desired shape, ghosted, behind everything else.
-        if Rd is not None and finite[0]:
-            Q_ghost = self.tree.nodes_from_edges(Rd, root=Qa[0])
+        Q_ghost = self._ghost_nodes(Qa, Rd, finite)
+        if Q_ghost is not None:
             ok = np.all(np.isfinite(Q_ghost), axis=1)
             ghost_px = self._to_screen(np.nan_to_num(Q_ghost), center)
             for i in self.order[1:]:
@@ -570,16 +570,9 @@ class SARRenderer:
                 self._thick_line(gfx, surf, S[k], S[i], self._rod_w, ROD)
 
         # Force arrows, under the masses so that they leave the discs' rims.
-        if draw_forces and (Fa is not None or f_l is not None):
-            scale = self._force_scale(Fa, f_l)
-            if Fa is not None:
-                for i in range(n):
-                    if finite[i] and np.all(np.isfinite(Fa[i])):
-                        tip = self._to_screen(Qa[i] + scale * Fa[i], center)
-                        self._arrow(gfx, surf, S[i], tip, FORCE)
-            if f_l is not None and finite[0] and np.all(np.isfinite(f_l)):
-                tip = self._to_screen(Qa[0] + scale * f_l, center)
-                self._arrow(gfx, surf, S[0], tip, LEADER_FORCE)
+        if draw_forces:
+            for i, tip, color in self._force_arrows(Qa, finite, Fa, f_l):
+                self._arrow(gfx, surf, S[i], self._to_screen(tip, center), color)
 
         # Masses: followers, then the leader on top.
         for i in range(1, n):
@@ -589,6 +582,32 @@ class SARRenderer:
         if finite[0]:
             self._disc(gfx, surf, S[0], self._leader_r, LEADER_RING)
             self._disc(gfx, surf, S[0], self._leader_r - self._ring_w, LEADER_FILL)
+
+    # ------------------------------------------------------------------ both views
+
+    def _ghost_nodes(self, Qa: NDArray[np.float64], Rd: NDArray[np.float64] | None,
+                     finite: NDArray[np.bool_]) -> NDArray[np.float64] | None:
+        """The desired shape's nodes hung from the actual root, or None (no shape, or no root)."""
+        if Rd is None or not finite[0]:
+            return None
+        return self.tree.nodes_from_edges(Rd, root=Qa[0])
+
+    def _force_arrows(self, Qa: NDArray[np.float64], finite: NDArray[np.bool_],
+                      Fa: NDArray[np.float64] | None, f_l: NDArray[np.float64] | None
+                      ) -> list[tuple[int, NDArray[np.float64], tuple[int, int, int]]]:
+        """The force arrows to draw, (node, tip in world coordinates, colour): F[i] at every
+        finite node, then f_l at the leader, on one shared scale."""
+        if Fa is None and f_l is None:
+            return []
+        scale = self._force_scale(Fa, f_l)
+        arrows = []
+        if Fa is not None:
+            for i in range(self.n_nodes):
+                if finite[i] and np.all(np.isfinite(Fa[i])):
+                    arrows.append((i, Qa[i] + scale * Fa[i], FORCE))
+        if f_l is not None and finite[0] and np.all(np.isfinite(f_l)):
+            arrows.append((0, Qa[0] + scale * f_l, LEADER_FORCE))
+        return arrows
 
     # ------------------------------------------------------------------ 3D
 
@@ -981,7 +1000,6 @@ class SARRenderer:
     ) -> None:
         """The perspective view: ground grid, origin axes, ghost, then rods, arrows and masses
         far to near."""
-        n = self.n_nodes
         center = self._center(Qa)
         gz = self._draw_grid_3d(pygame, surf, center)
         self._draw_origin_axes(gfx, surf, center)
@@ -990,8 +1008,8 @@ class SARRenderer:
             self._draw_shadows(gfx, surf, Qa, finite, center, gz)
 
         # The desired shape, ghosted, behind everything else (sorted among itself).
-        if Rd is not None and finite[0]:
-            Q_ghost = self.tree.nodes_from_edges(Rd, root=Qa[0])
+        Q_ghost = self._ghost_nodes(Qa, Rd, finite)
+        if Q_ghost is not None:
             ghost_items: list[tuple[float, int, str, tuple]] = []
             self._tree_items(Q_ghost, np.all(np.isfinite(Q_ghost), axis=1), center, True,
                              ghost_items)
@@ -1000,27 +1018,16 @@ class SARRenderer:
         items: list[tuple[float, int, str, tuple]] = []
         # Force arrows: each sorted at its mean depth but never in front of its own mass, so that
         # (as in 2D) it leaves the disc's rim unless it points at the camera.
-        if draw_forces and (Fa is not None or f_l is not None):
-            scale = self._force_scale(Fa, f_l)
-            base, tip, colors = [], [], []
-            if Fa is not None:
-                for i in range(n):
-                    if finite[i] and np.all(np.isfinite(Fa[i])):
-                        base.append(i)
-                        tip.append(Qa[i] + scale * Fa[i])
-                        colors.append(FORCE)
-            if f_l is not None and finite[0] and np.all(np.isfinite(f_l)):
-                base.append(0)
-                tip.append(Qa[0] + scale * f_l)
-                colors.append(LEADER_FORCE)
-            if base:
-                idx = np.array(base)
-                a, b, da, db, ok = self._project_segments(Qa[idx], np.array(tip), center)
-                _, node_depth = self.project(Qa[idx], center)
-                for j in np.nonzero(ok)[0]:
-                    r = (self._leader_r if idx[j] == 0 else self._node_r) / self.scale
-                    key = max(0.5 * (da[j] + db[j]), node_depth[j] - r)
-                    items.append((key, -1, "arrow", (a[j], b[j], colors[j])))
+        arrows = self._force_arrows(Qa, finite, Fa, f_l) if draw_forces else []
+        if arrows:
+            base, tip, colors = zip(*arrows, strict=True)
+            idx = np.array(base)
+            a, b, da, db, ok = self._project_segments(Qa[idx], np.array(tip), center)
+            _, node_depth = self.project(Qa[idx], center)
+            for j in np.nonzero(ok)[0]:
+                r = (self._leader_r if idx[j] == 0 else self._node_r) / self.scale
+                key = max(0.5 * (da[j] + db[j]), node_depth[j] - r)
+                items.append((key, -1, "arrow", (a[j], b[j], colors[j])))
         self._tree_items(Qa, finite, center, False, items)
         self._draw_items(gfx, surf, items, ghost=False)
 
