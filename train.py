@@ -9,8 +9,10 @@
 What happens, in order:
 1. read the env's entry of hyperparams/ppo.yml (rl-zoo3 format);
 2. tune the analytic controller's gains for the env's reward (``baseline_tuned``, agents/tuning.py);
-3. train SB3 PPO on the native batched env (VecNormalize, TensorBoard, checkpoints, and a
-   periodic evaluation that logs PPO beside both analytic controllers on the same episodes);
+3. train SB3 PPO on the native batched env (VecNormalize, TensorBoard, and a periodic evaluation
+   that logs PPO beside both analytic controllers on the same episodes), writing a checkpoint of
+   the whole training state to DIR/checkpoints/step-<N>/ every ``--checkpoint-freq`` steps;
+   ``--resume`` goes on from the newest one bit for bit (agents/resume.py);
 4. save DIR/model.zip, DIR/vecnormalize.pkl and DIR/policy.json;
 5. compare PPO, ``baseline`` (paper gains) and ``baseline_tuned`` on 50 held-out episodes of the
    raw env (agents/comparison.py, the pipeline ``python -m agents.evaluate`` runs too), and write
@@ -23,6 +25,7 @@ comparison use their own disjoint ranges (agents/seeds.py).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -32,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -50,6 +52,7 @@ from agents.ppo import (
     make_vec_env,
     with_policy,
 )
+from agents.resume import ResumableCheckpoint, latest, resume
 from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
 from agents.tuning import tune_gains
 from agents.variants import LEARNED, variant_name, variant_setup
@@ -72,6 +75,8 @@ class Args:
     env_kwargs: dict | None = None  # task kwargs for training and the comparison
     tuned_gains: dict | None = None  # default: searched afresh (agents/tuning.py)
     policy: str = "mlp"  # the network: the config's MLP, or "rod" (agents/rod_policy.py)
+    resume: bool = False  # go on from DIR/checkpoints' newest checkpoint, if there is one
+    checkpoint_freq: int | None = None  # default: eval_freq
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -101,7 +106,14 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--tuned-gains", default=None,
                    help="baseline_tuned's gains as JSON, e.g. '{\"kc\": 160, \"kv\": 40}' (a "
                         "study tunes once for all its trials); default: searched afresh")
+    p.add_argument("--resume", action="store_true",
+                   help="go on from the newest checkpoint in DIR/checkpoints (bit for bit; a "
+                        "checkpoint of other settings is refused); none there: start afresh")
+    p.add_argument("--checkpoint-freq", type=int, default=None,
+                   help="steps between checkpoints (default: --eval-freq's)")
     a = p.parse_args(argv)
+    if a.checkpoint_freq is not None and a.checkpoint_freq < 1:
+        p.error(f"--checkpoint-freq must be a positive integer, got {a.checkpoint_freq}")
     env_kwargs, tuned = (_json_object(p, flag, text) for flag, text in
                          (("--env-kwargs", a.env_kwargs), ("--tuned-gains", a.tuned_gains)))
     if tuned is not None:
@@ -111,7 +123,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
                 p.error(f"--tuned-gains needs positive numbers kc and kv, got {a.tuned_gains!r}")
     return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
                 a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs,
-                tuned, a.policy)
+                tuned, a.policy, a.resume, a.checkpoint_freq)
 
 
 def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -> dict | None:
@@ -159,17 +171,35 @@ def main(argv: list[str] | None = None) -> dict:
     # -- 2. PPO on the native batched env
     set_random_seed(args.seed)
     venv = make_vec_env(cfg, n_envs, args.seed, train_kwargs)
-    model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
     eval_freq = args.eval_freq or max(total // 10, n_envs)
-    compare_cb = CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
-                                 eval_freq=eval_freq, residual=cfg.residual, verbose=1,
-                                 env_kwargs=eval_kwargs)
-    checkpoints = CheckpointCallback(save_freq=max(eval_freq // n_envs, 1),
-                                     save_path=str(out / "checkpoints"), name_prefix="ppo",
-                                     save_vecnormalize=True)
+
+    def compare() -> CompareCallback:
+        return CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
+                               eval_freq=eval_freq, residual=cfg.residual, verbose=1,
+                               env_kwargs=eval_kwargs)
+
+    run = json.loads(json.dumps(
+        {"env_id": args.env, "variant": variant, "policy": args.policy, "seed": args.seed,
+         "total_timesteps": total, "n_envs": n_envs, "eval_freq": eval_freq,
+         "env_kwargs": train_kwargs, "hyperparams": cfg.raw}, default=str))
+    start = latest(out) if args.resume else None
+    if start is None:
+        model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
+        compare_cb = compare()
+    else:  # the generators are restored last, after everything that is built afresh
+        compare_cb = compare()
+        try:
+            model, states = resume(start, venv, run, args.device)
+        except ValueError as e:
+            raise SystemExit(f"train.py --resume: {e}") from None
+        compare_cb.restore(states["compare"])
+        print(f"resumed from {start.name} ({model.num_timesteps} of {total} steps)")
+    checkpoints = ResumableCheckpoint(out, args.checkpoint_freq or eval_freq, run,
+                                      {"compare": compare_cb})
     t0 = time.perf_counter()
-    model.learn(total, callback=[compare_cb, checkpoints], progress_bar=args.progress_bar,
-                tb_log_name="ppo")
+    model.learn(total - model.num_timesteps, callback=[compare_cb, checkpoints],
+                progress_bar=args.progress_bar, tb_log_name="ppo",
+                reset_num_timesteps=start is None)
     train_seconds = time.perf_counter() - t0
 
     # -- 3. save what evaluation needs: model.zip, vecnormalize.pkl, policy.json

@@ -46,6 +46,7 @@ class CompareCallback(BaseCallback):
         self.points: list[dict[str, float]] = []
         self._last = 0
         self._t0 = time.perf_counter()
+        self._resumed = False
 
     def _policy(self) -> PPOPolicy:
         venv = self.model.get_env()
@@ -69,8 +70,23 @@ class CompareCallback(BaseCallback):
         return point
 
     def _on_training_start(self) -> None:
+        if self._resumed:  # its evaluations so far came with the checkpoint
+            return
         self._t0 = time.perf_counter()  # wall time since training started, evaluations included
         self.evaluate_now()
+
+    def state(self) -> dict[str, Any]:
+        """What a checkpoint keeps (agents/resume.py): the points and the wall time so far."""
+        return {"points": self.points, "last": self._last,
+                "wall_time_s": time.perf_counter() - self._t0}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Go on from :meth:`state`: wall times count the run's time up to the checkpoint, then
+        this process's (the time lost after the checkpoint is not counted)."""
+        self.points = [dict(p) for p in state["points"]]
+        self._last = int(state["last"])
+        self._t0 = time.perf_counter() - float(state["wall_time_s"])
+        self._resumed = True
 
     def _on_step(self) -> bool:
         if self.num_timesteps - self._last >= self.eval_freq:

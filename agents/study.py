@@ -2,14 +2,18 @@
 
     python -m agents.study --env sar_gym/TwoLink-v0 --seeds 5 \
         --variants ppo,ppo_residual,ppo_robust --total-timesteps 300000 --out runs/study \
-        [--episodes 50] [--jobs 2] [--conditions all] [--no-sweeps]
+        [--episodes 50] [--jobs 2] [--conditions all] [--no-sweeps] \
+        [--backend sequential|ray] [--address HEAD:6379] [--cpus-per-trial 1]
 
 ``--seeds K`` is seeds 0 .. K−1; a comma list (``0,3,7``, or ``7,`` for seed 7 alone) names them.
 
 Every (variant, seed) is a trial (:mod:`agents.trials`): train.py in its own process, then an
 evaluation under every preset; a trial recorded with other settings is refused unless
-``--force``. The analytic policies (``baseline``: the paper's gains; ``baseline_tuned``) do not
-depend on the training seed: they are evaluated once per preset, on the same episodes. The
+``--force``. The ``sequential`` backend (default) runs the trials here, ``--jobs`` at a time;
+``--backend ray`` runs them as Ray Tune trials (:mod:`agents.tune_backend`: a local Ray, or the
+cluster at ``--address``), with checkpoints and retries. Both give the same numbers. The
+analytic policies (``baseline``: the paper's gains; ``baseline_tuned``) do not depend on the
+training seed: they are evaluated once per preset, on the same episodes. The
 statistics are :mod:`agents.aggregate`'s (rliable), the outputs :mod:`agents.study_report`'s;
 with ``--sweeps`` (default) the robustness sweeps run over every trial's model, each variant's
 seeds × episodes pooled (:mod:`agents.robustness`).
@@ -54,6 +58,9 @@ __all__ = ["TrialConfig", "aggregate", "main", "markdown", "run_trial", "run_tri
            "summarize_times", "time_to_beat", "trial_name", "trial_spec", "write"]
 
 
+BACKENDS = ("sequential", "ray")
+
+
 def parse_seeds(text: str) -> list[int]:
     """``K`` -> 0 .. K−1; ``a,b,c`` -> those seeds (distinct, >= 0). ValueError otherwise."""
     text = str(text).strip()
@@ -95,7 +102,14 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     p.add_argument("--out", type=Path, default=None,
                    help="study folder (default: runs/study-<env>)")
     p.add_argument("--episodes", type=int, default=50, help="held-out episodes per preset")
-    p.add_argument("--jobs", type=int, default=1, help="trials run at once")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="trials run at once (default: 1 sequential; ray: as the CPUs allow)")
+    p.add_argument("--backend", choices=BACKENDS, default="sequential",
+                   help="run the trials here (sequential) or as Ray Tune trials (ray)")
+    p.add_argument("--address", default=None,
+                   help="with --backend ray: a running Ray cluster (default: a local Ray)")
+    p.add_argument("--cpus-per-trial", type=float, default=None,
+                   help="with --backend ray: CPUs each trial asks for (default 1)")
     p.add_argument("--conditions", default="all", help="'all' or a comma list of presets")
     p.add_argument("--env-kwargs", default=None, help="env kwargs as a JSON object")
     p.add_argument("--n-envs", type=int, default=None, help="train.py --n-envs")
@@ -114,8 +128,17 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
     from agents.ppo import load_config
 
     for name in ("episodes", "jobs", "reps"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             parser.error(f"--{name} must be a positive integer, got {getattr(args, name)}")
+    if args.backend != "ray" and (args.address is not None or args.cpus_per_trial is not None):
+        parser.error("--address and --cpus-per-trial need --backend ray")
+    if args.cpus_per_trial is not None and not args.cpus_per_trial > 0:
+        parser.error(f"--cpus-per-trial must be positive, got {args.cpus_per_trial}")
+    if args.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            parser.error('--backend ray needs Ray: pip install -e ".[distributed]"')
     try:
         seeds = parse_seeds(args.seeds)
         variants = parse_variants(args.variants)
@@ -188,7 +211,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     print(f"== study on {args.env}: {len(variants)} variants x {len(seeds)} seeds, "
           f"{checked['total']} steps each, {len(conditions)} conditions -> {out}")
-    trials = run_trials(args.env, variants, seeds, config, args.jobs)
+    if args.backend == "ray":
+        from agents import tune_backend
+
+        trials = tune_backend.run_trials(
+            args.env, variants, seeds, config, args.jobs, args.address,
+            args.cpus_per_trial or tune_backend.CPUS_PER_TRIAL)
+    else:
+        trials = run_trials(args.env, variants, seeds, config, args.jobs or 1)
 
     # -- the analytic policies, once per preset, on the same episodes
     from agents.policies import analytic_policies
@@ -256,6 +286,7 @@ def _meta(argv: list[str], args: argparse.Namespace, out: Path, config: TrialCon
             "budgets": {"total_timesteps": config.total_timesteps, "episodes": config.episodes,
                         "n_envs": config.n_envs, "eval_freq": config.eval_freq,
                         "jobs": args.jobs, "reps": args.reps},
+            "backend": args.backend, "cluster": args.address is not None,
             "conditions": {k: dict(v) for k, v in conditions.items()},
             "env_kwargs": config.env_kwargs, "eval_seed": config.eval_seed,
             "success_fraction": SUCCESS_FRACTION,

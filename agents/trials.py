@@ -1,19 +1,23 @@
 """One trial of a study: :func:`run_trial` (env, variant, seed, config) -> dict, a pure function
 of its arguments (the next issues fan trials out on a cluster).
 
-It runs ``train.py --variant V --seed S`` in its own process into
+It runs ``train.py --variant V --seed S --resume`` in its own process into
 ``DIR/trials/<variant>-s<seed>/``, then evaluates the saved model under every preset of the
 config's conditions on the same held-out episodes (seeds ``EVAL_SEED + i``) and writes
 ``conditions.json`` there. A trial folder whose ``conditions.json`` records the same trial is
-reused (resume). :func:`run_trials` runs trials in a pool of processes.
+reused; a trial killed mid-training goes on from its newest checkpoint, bit for bit
+(:mod:`agents.resume`). :func:`run_trials` runs trials in a pool of processes (the
+``sequential`` backend; :mod:`agents.tune_backend` runs the same :func:`run_trial` on Ray Tune).
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
@@ -27,9 +31,13 @@ from agents.comparison import (
     per_episode,
     presets,
 )
+from agents.resume import CHECKPOINTS, latest
 from agents.seeds import EVAL_SEED
 
 TRIAL_FILE = "conditions.json"
+STARTED_FILE = "started.json"  # the trial whose training the folder's checkpoints belong to
+PID_FILE = "train.pid"  # while train.py runs: its process id
+POLL_S = 1.0  # how often a running trial looks for a new checkpoint
 
 
 @dataclass(frozen=True)
@@ -79,7 +87,7 @@ def train_command(env_id: str, variant: str, seed: int, config: TrialConfig,
     cmd = [sys.executable, str(REPO / "train.py"), "--env", env_id, "--variant", variant,
            "--seed", str(seed), "--total-timesteps", str(config.total_timesteps),
            "--out", _shown(folder), "--eval-episodes", str(config.episodes), "--no-gifs",
-           "--no-progress-bar"]
+           "--no-progress-bar", "--resume"]
     for flag, value in (("--n-envs", config.n_envs), ("--eval-freq", config.eval_freq),
                         ("--config", config.hyperparams)):
         if value is not None:
@@ -104,9 +112,36 @@ def _trained(folder: Path, spec: dict[str, Any]) -> bool:
             and marker.is_file() and json.loads(marker.read_text()) == spec)
 
 
-def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig) -> dict[str, Any]:
+def _train(cmd: list[str], folder: Path, on_checkpoint: Callable[[Path], None] | None) -> int:
+    """Run train.py; hand each new checkpoint to ``on_checkpoint`` as it appears (Tune's
+    report). Returns its exit status."""
+    seen = latest(folder)
+    with open(folder / "train.log", "a") as log:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        pid = folder / PID_FILE  # for whoever must stop this trial's training
+        pid.write_text(str(proc.pid))
+        try:
+            while proc.poll() is None:
+                time.sleep(POLL_S)
+                newest = latest(folder)
+                if on_checkpoint is not None and newest is not None and newest != seen:
+                    seen = newest
+                    on_checkpoint(newest)
+        finally:  # a trial that is stopped takes its training with it
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            pid.unlink(missing_ok=True)
+    return proc.returncode
+
+
+def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
+              on_checkpoint: Callable[[Path], None] | None = None) -> dict[str, Any]:
     """Train (train.py, its own process) and evaluate one (variant, seed) under every preset of
-    ``config.conditions``; returns what ``conditions.json`` holds (reused when it is there)."""
+    ``config.conditions``; returns what ``conditions.json`` holds (reused when it is there).
+
+    Training goes on from the folder's newest checkpoint of the same trial (a trial killed
+    mid-run); ``on_checkpoint(folder)`` is called with each new one."""
     from agents.policies import PPOPolicy
 
     spec = trial_spec(env_id, variant, seed, config)
@@ -119,9 +154,12 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig) -> dict
     if not _trained(folder, spec):
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "trial.json").unlink(missing_ok=True)
-        with open(folder / "train.log", "w") as log:
-            rc = subprocess.run(train_command(env_id, variant, seed, config, folder), cwd=REPO,
-                                stdout=log, stderr=subprocess.STDOUT).returncode
+        started = folder / STARTED_FILE
+        if not started.is_file() or json.loads(started.read_text()) != spec:
+            shutil.rmtree(folder / CHECKPOINTS, ignore_errors=True)  # another trial's
+            (folder / "train.log").unlink(missing_ok=True)
+            started.write_text(json.dumps(spec, indent=2))
+        rc = _train(train_command(env_id, variant, seed, config, folder), folder, on_checkpoint)
         if rc != 0:
             tail = (folder / "train.log").read_text()[-2000:]
             raise RuntimeError(f"train.py failed for {trial_name(variant, seed)} (exit {rc}); "

@@ -85,7 +85,7 @@ def test_smoke_run_writes_every_artifact(smoke):
     for name in FILES:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     assert (out / "checkpoints").is_dir()
-    assert any((out / "checkpoints").glob("*.zip"))
+    assert any((out / "checkpoints").glob("step-*/model.zip"))  # agents/resume.py
     with Image.open(out / "learning_curve.png") as im:
         assert im.format == "PNG"
     with Image.open(out / "tracking.png") as im:
