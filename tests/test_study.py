@@ -1,14 +1,25 @@
 """Issue 9, the study (``python -m agents.study``): the rliable aggregation on synthetic scores
 (hand-checked IQM, probability of improvement of dominated/dominating policies, the schema), the
 time to beat the paper gains, the CLI's input checks, and one end-to-end study on a tiny budget
-(one seed of plain PPO, 256 steps, 2 episodes, two presets): its files and schema, resume, and a
-trial that repeats exactly from its seed."""
+(one seed of plain PPO, 1024 steps, 2 episodes, two presets): its files and schema, resume, and a
+trial that repeats exactly from its seed.
+
+Issue 12: where Ray is installed, the twin study runs on Ray Tune (``--backend ray``, a local
+Ray in a child process), and its trial's training is killed (SIGKILL) after its first
+checkpoint: Tune retries it from there, the study completes, and every number equals the
+sequential backend's, the resumed trial's weights included, bit for bit."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
+import signal
 import subprocess
 import sys
+import threading
+import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +31,14 @@ from agents.artifacts import REPO
 from agents.comparison import compare
 from agents.episodes import make_eval_env
 from agents.policies import analytic_policies
+from agents.resume import latest
+from agents.trials import PID_FILE
 from sar_gym.conditions import CONDITIONS
 
 ENV = "sar_gym/TwoLink-v0"
 REPS = 200
-TINY = ["--env", ENV, "--seeds", "1", "--variants", "ppo", "--total-timesteps", "256",
+RAY = importlib.util.find_spec("ray") is not None
+TINY = ["--env", ENV, "--seeds", "1", "--variants", "ppo", "--total-timesteps", "1024",
         "--episodes", "2", "--conditions", "nominal,noise", "--n-envs", "4",
         "--eval-freq", "512", "--reps", str(REPS)]
 
@@ -137,6 +151,8 @@ def test_parse_seeds():
     (["--jobs", "0"], "--jobs"),
     (["--total-timesteps", "0"], "--total-timesteps"),
     (["--env", "sar_gym/Nope-v0"], "Nope"),
+    (["--address", "localhost:6379"], "--backend ray"),
+    (["--backend", "ray", "--cpus-per-trial", "0"], "--cpus-per-trial"),
 ])
 def test_study_bad_input_is_a_usage_error(argv, says, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
@@ -149,21 +165,44 @@ def test_study_bad_input_is_a_usage_error(argv, says, tmp_path, capsys):
 # -- one tiny study, end to end --------------------------------------------------------------------
 
 
+def _kill_after_first_checkpoint(folder: Path, killed: dict, stop: threading.Event) -> None:
+    """SIGKILL the trial's train.py as soon as it has written a checkpoint."""
+    while not stop.is_set():
+        pid = folder / PID_FILE
+        if latest(folder) is not None and pid.is_file():
+            try:
+                os.kill(int(pid.read_text()), signal.SIGKILL)
+            except (ProcessLookupError, ValueError):
+                pass  # it has just finished, or the file is being written: look again
+            else:
+                killed["at"] = latest(folder).name
+                return
+        time.sleep(0.02)
+
+
 @pytest.fixture(scope="module")
 def twins(tmp_path_factory):
     """The same tiny study twice at once, to save time on 2 cores: ``python -m agents.study``
-    in a child process and ``study.main`` here, into two folders. Returns (folder, study.main's
-    result, the child's folder)."""
+    in a child process (on Ray, its trial killed once, where Ray is installed) and
+    ``study.main`` here, into two folders. Returns (folder, study.main's result, the child's
+    folder, what was killed)."""
     out, other = tmp_path_factory.mktemp("study"), tmp_path_factory.mktemp("twin")
+    backend = ["--backend", "ray", "--no-sweeps"] if RAY else []
     child = subprocess.Popen([sys.executable, "-m", "agents.study", *TINY, "--out", str(other),
-                              "--no-plots"], cwd=REPO, stdout=subprocess.DEVNULL,
+                              "--no-plots", *backend], cwd=REPO, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True)
+    killed: dict = {}
+    stop = threading.Event()
+    if RAY:
+        threading.Thread(target=_kill_after_first_checkpoint, daemon=True,
+                         args=(other / "trials/ppo-s0", killed, stop)).start()
     try:
         result = study.main([*TINY, "--out", str(out)])
     finally:
         _, err = child.communicate(timeout=600)
+        stop.set()
     assert child.returncode == 0, err[-3000:]
-    return out, result, other
+    return out, result, other, killed
 
 
 @pytest.fixture(scope="module")
@@ -191,7 +230,8 @@ def test_study_writes_its_files_and_schema(tiny):
     t = data["variants"]["ppo"]["time_to_beat_paper"]
     assert t["seeds"] == 1 and t["per_seed"][0]["seed"] == 0
     meta = data["meta"]
-    assert meta["budgets"]["total_timesteps"] == 256 and meta["budgets"]["episodes"] == 2
+    assert meta["budgets"]["total_timesteps"] == 1024 and meta["budgets"]["episodes"] == 2
+    assert meta["backend"] == "sequential" and meta["cluster"] is False
     assert meta["conditions"] == json.loads(json.dumps(
         {"nominal": CONDITIONS["nominal"], "noise": CONDITIONS["noise"]}))
     assert meta["command"].startswith("python -m agents.study --env")
@@ -225,7 +265,7 @@ def test_study_resumes_without_retraining(tiny, capsys):
     out, data = tiny
     before = {p: (out / "trials/ppo-s0" / p).stat().st_mtime_ns
               for p in ("model.zip", "conditions.json", "train.log")}
-    again = study.main([*TINY, "--out", str(out)])
+    again = study.main([*TINY, "--out", str(out), "--no-sweeps", "--no-plots"])
     after = {p: (out / "trials/ppo-s0" / p).stat().st_mtime_ns for p in before}
     assert after == before
     assert again["variants"] == data["variants"]
@@ -242,7 +282,7 @@ def test_study_refuses_a_trial_of_other_settings(tiny, capsys):
 def test_trial_is_deterministic_in_its_seed(twins):
     """The same (env, variant, seed, config), trained and evaluated in another process into
     another folder, gives the very same episodes and learning curve."""
-    out, _, other = twins
+    out, _, other, _ = twins
     first, again = (json.loads((d / "trials/ppo-s0/conditions.json").read_text())
                     for d in (out, other))
     assert again["trial"] == first["trial"]
@@ -251,7 +291,32 @@ def test_trial_is_deterministic_in_its_seed(twins):
              for p in first["learning_curve"]["points"]]
     assert strip == [{k: v for k, v in p.items() if k != "wall_time_s"}
                      for p in again["learning_curve"]["points"]]
-    config = study.TrialConfig(str(other), 256, 2, ("nominal", "noise"), {}, 4, 512,
+    config = study.TrialConfig(str(other), 1024, 2, ("nominal", "noise"), {}, 4, 512,
                                tuned_gains=again["trial"]["tuned_gains"])
     assert study.run_trial(ENV, "ppo", 0, config) == again  # a pure function: reused as is
     assert not (other / "study.md").read_text() == ""
+
+
+@pytest.mark.skipif(not RAY, reason="Ray is the [distributed] extra")
+def test_on_ray_a_killed_trial_resumes_and_the_study_completes(twins):
+    _, _, other, killed = twins
+    assert killed.get("at", "").startswith("step-"), "the trial was never killed mid-run"
+    assert f"resumed from {killed['at']}" in (other / "trials/ppo-s0/train.log").read_text()
+    meta = json.loads((other / "study.json").read_text())["meta"]
+    assert meta["backend"] == "ray" and meta["cluster"] is False
+    assert any((other / "ray").rglob("checkpoint_*")), "Tune stored no checkpoint"
+
+
+@pytest.mark.skipif(not RAY, reason="Ray is the [distributed] extra")
+def test_both_backends_give_the_same_numbers(twins):
+    """The sequential study and the Ray one (whose trial was killed and resumed)."""
+    out, data, other, _ = twins
+    on_ray = json.loads((other / "study.json").read_text())
+    assert list(on_ray["variants"]) == list(data["variants"])
+    for name, v in data["variants"].items():
+        for c, entry in v["conditions"].items():
+            for key in ("iqm", "ci", "per_seed", "mean", "success", "p_improvement"):
+                assert entry.get(key) == on_ray["variants"][name]["conditions"][c].get(key)
+    for member in ("policy.pth", "policy.optimizer.pth"):  # the resumed trial's weights
+        x, y = (zipfile.ZipFile(d / "trials/ppo-s0/model.zip").read(member) for d in (out, other))
+        assert x == y, member
