@@ -5,6 +5,8 @@
 | ``model.zip`` | SB3's ``PPO.save`` | ``PPO.load`` (holds cloudpickle: trusted files only) |
 | ``vecnormalize.pkl`` | ``VecNormalize.save`` | ``VecNormalize.load`` (a pickle: the same) |
 | ``policy.json`` | :func:`write_meta` | :func:`find_run` (plain JSON) |
+| ``rllib.json``, ``checkpoint/`` | ``python -m agents.rllib`` | :func:`is_rllib_run`, then
+``agents.rllib.RLlibPolicy.load`` (RLlib's checkpoint holds pickles: trusted files only) |
 
 ``policy.json`` holds ``env_id``, the residual settings (``residual_scale``, ``residual_gains``,
 ``residual_gate``: :meth:`ResidualSettings.to_meta`), ``tuned_gains``, ``config``, ``seed`` and
@@ -24,6 +26,8 @@ from agents.residual import ResidualSettings
 MODEL_FILE = "model.zip"
 VECNORMALIZE_FILE = "vecnormalize.pkl"
 META_FILE = "policy.json"
+RLLIB_META_FILE = "rllib.json"  # an agents.rllib run folder: this file and RLLIB_CHECKPOINT/
+RLLIB_CHECKPOINT = "checkpoint"
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -97,6 +101,13 @@ def find_run(path: str | Path) -> SavedRun:
     meta_path = model.parent / META_FILE
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     return SavedRun(model, meta)
+
+
+def is_rllib_run(path: str | Path) -> bool:
+    """Whether ``path`` is an ``agents.rllib`` run folder (``rllib.json`` and ``checkpoint/``),
+    told apart without importing Ray."""
+    path = Path(path)
+    return (path / RLLIB_META_FILE).is_file() and (path / RLLIB_CHECKPOINT).is_dir()
 
 
 def write_meta(folder: Path, env_id: str, residual: ResidualSettings | None,

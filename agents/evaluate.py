@@ -1,7 +1,8 @@
 """``python -m agents.evaluate``: a saved PPO model against the paper's controller.
 
 ``python -m agents.evaluate --env sar_gym/TwoLink-v0 --model runs/twolink`` (the folder,
-``runs/twolink/model.zip`` or ``runs/twolink/model``) compares the saved PPO model with the
+``runs/twolink/model.zip`` or ``runs/twolink/model``; or an ``agents.rllib`` run folder, whose
+``rllib.json`` and RLlib checkpoint give the policy) compares the saved PPO model with the
 paper's controller (``baseline``, the paper's gains) and with the controller tuned for the env's
 reward (``baseline_tuned``, :mod:`agents.tuning`), on the same held-out episodes
 (:mod:`agents.comparison`); ``--policy baseline`` evaluates the analytic controller alone.
@@ -28,7 +29,15 @@ import json
 from pathlib import Path
 from typing import Any
 
-from agents.artifacts import ModelEnvMismatch, SavedRun, find_run, portable_path
+from agents.artifacts import (
+    RLLIB_CHECKPOINT,
+    RLLIB_META_FILE,
+    ModelEnvMismatch,
+    SavedRun,
+    find_run,
+    is_rllib_run,
+    portable_path,
+)
 from agents.comparison import (
     parse_conditions,
     parse_env_kwargs,
@@ -45,7 +54,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     p = argparse.ArgumentParser(description="Compare PPO with the paper's controller.")
     p.add_argument("--env", default="sar_gym/TwoLink-v0", help="registered sar_gym id")
     p.add_argument("--model", type=Path, default=None,
-                   help="a train.py output folder DIR, DIR/model.zip or DIR/model")
+                   help="a train.py output folder DIR, DIR/model.zip or DIR/model, or an "
+                        "agents.rllib output folder")
     p.add_argument("--policy", choices=["all", *POLICY_NAMES], default="all",
                    help="which policies to evaluate")
     p.add_argument("--episodes", type=int, default=50, help="held-out episodes per policy")
@@ -65,11 +75,14 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     return p, p.parse_args(argv)
 
 
-def default_out(env_id: str, seed: int, run: SavedRun | None, conditions: bool = False) -> Path:
-    """``DIR/evaluate-<env>-<seed>`` beside the model, ``out/evaluate-<env>-<seed>`` without
-    (``-conditions`` appended for an evaluation under conditions)."""
+def default_out(env_id: str, seed: int, run: SavedRun | Path | None,
+                conditions: bool = False) -> Path:
+    """``DIR/evaluate-<env>-<seed>`` beside the model (``run``: its run, or an RLlib run's
+    folder), ``out/evaluate-<env>-<seed>`` without (``-conditions`` appended for an evaluation
+    under conditions)."""
     name = f"evaluate-{env_id.split('/')[-1]}-{seed}" + ("-conditions" if conditions else "")
-    return (run.folder if run is not None else Path("out")) / name
+    folder = run.folder if isinstance(run, SavedRun) else run
+    return (folder if folder is not None else Path("out")) / name
 
 
 def holds_training_report(out: Path) -> bool:
@@ -111,8 +124,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     # -- every check first: the model's files, its env, the env kwargs, the output folder
     policies: dict[str, Any] = {}
     run = None
+    rllib = args.model is not None and is_rllib_run(args.model)  # agents.rllib's folder
+    rllib_meta: dict[str, Any] = {}
     try:
-        if args.model is not None:
+        if rllib:
+            rllib_meta = json.loads((args.model / RLLIB_META_FILE).read_text())
+        elif args.model is not None:
             run = find_run(args.model)
             run.check_env(args.env)  # a per-rod model fits every env
             env_kwargs = run.env_kwargs(env_kwargs)  # the tree in the observation, for one
@@ -123,23 +140,32 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     except (ValueError, TypeError) as e:
         parser.error(f"--env {args.env} with --env-kwargs {json.dumps(env_kwargs)}: {e}")
     try:
-        if "ppo" in want:
+        if "ppo" in want and rllib:
+            from agents.rllib import RLlibPolicy
+
+            policies["ppo"] = RLlibPolicy.load(args.model, args.env, env_kwargs)
+        elif "ppo" in want:
             policies["ppo"] = PPOPolicy.load(run, args.env, device=args.device,
                                              env_kwargs=env_kwargs or None)
     except (FileNotFoundError, ModelEnvMismatch) as e:
         parser.error(str(e))
-    out = args.out or default_out(args.env, args.seed, run, conditions is not None)
+    out = args.out or default_out(args.env, args.seed, args.model if rllib else run,
+                                  conditions is not None)
     if holds_training_report(out) and not args.force:
         parser.error(f"{out} holds a training run's report.json; pass another --out, or --force "
                      "to replace it")
     # -- the analytic controllers, tuned gains looked up for this env only
     tuned = None
     if "baseline_tuned" in want:
-        tuned = tuned_gains(args.env, env_kwargs, run.meta if run is not None else None)
+        saved = rllib_meta if rllib else run.meta if run is not None else None
+        tuned = tuned_gains(args.env, env_kwargs, saved)
     analytic = analytic_policies(probe, tuned)
     policies.update({k: v for k, v in analytic.items() if k in want})
+    model = args.model / RLLIB_CHECKPOINT if rllib else run.model if run is not None else None
     meta = {"tuned_gains": tuned,
-            "model": portable_path(run.model, out) if run is not None else None}
+            "model": portable_path(model, out) if model is not None else None}
+    if rllib:
+        meta["library"] = "rllib"
     if conditions is None:
         return run_comparison(args.env, policies, out, episodes=args.episodes, seed=args.seed,
                               meta=meta, plots=not args.no_plots, gifs=not args.no_plots,

@@ -18,6 +18,9 @@ rollout boundary (after an update, before the next rollout):
 | ``run.json`` | the run's settings; a checkpoint of other settings is refused |
 
 A checkpoint is written to a temporary folder and renamed, so a kill never leaves half of one.
+``env.pkl`` and ``rng.pkl`` are read back by :class:`CheckpointUnpickler`, which builds only
+numpy, gymnasium, stable-baselines3, sar_gym and plain containers: a doctored checkpoint cannot
+name any other callable (``model.zip`` is SB3's loader's, as for every run).
 Resumed, ``learn`` continues with the same schedule (SB3 counts the progress from
 ``num_timesteps``) and the run's model, statistics and report equal the uninterrupted run's
 (``tests/test_resume.py``); only wall times differ.
@@ -84,13 +87,32 @@ def _set_env_state(venv: VecEnv, state: list[tuple[str, Any]]) -> None:
 
 def _rng_state() -> dict[str, Any]:
     return {"python": random.getstate(), "numpy": np.random.get_state(),  # noqa: NPY002 (SB3 draws from it)
-            "torch": torch.get_rng_state()}
+            "torch": torch.get_rng_state().numpy()}
 
 
 def _set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
     np.random.set_state(state["numpy"])  # noqa: NPY002
-    torch.set_rng_state(state["torch"])
+    torch.set_rng_state(torch.from_numpy(state["torch"]))
+
+
+class CheckpointUnpickler(pickle.Unpickler):
+    """Unpickles what :class:`ResumableCheckpoint` pickles, and refuses any other callable."""
+
+    MODULES = ("numpy", "gymnasium", "stable_baselines3", "sar_gym", "collections", "copyreg")
+    BUILTINS = frozenset({"object", "set", "frozenset", "slice", "complex", "range", "bytearray",
+                          "tuple", "list", "dict", "int", "float", "str", "bytes", "bool"})
+
+    def find_class(self, module: str, name: str) -> Any:
+        root = module.split(".")[0]
+        if root in self.MODULES or (module == "builtins" and name in self.BUILTINS):
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"a checkpoint may not hold {module}.{name}")
+
+
+def _read(path: Path) -> Any:
+    with open(path, "rb") as f:
+        return CheckpointUnpickler(f).load()
 
 
 def latest(out: Path) -> Path | None:
@@ -167,10 +189,8 @@ def resume(folder: Path, venv: VecEnv, run: dict[str, Any], device: str = "cpu"
     if differs:
         raise ValueError(f"{folder} is a checkpoint of another run (it differs in "
                          f"{', '.join(differs)}); remove it, or train into another --out")
-    with open(folder / "env.pkl", "rb") as f:
-        _set_env_state(venv, pickle.load(f))
+    _set_env_state(venv, _read(folder / "env.pkl"))
     # force_reset=False keeps the saved last observation: the next rollout goes on from it
     model = PPO.load(folder / "model.zip", env=venv, device=device, force_reset=False)
-    with open(folder / "rng.pkl", "rb") as f:
-        _set_rng_state(pickle.load(f))
+    _set_rng_state(_read(folder / "rng.pkl"))
     return model, json.loads((folder / "callbacks.json").read_text())

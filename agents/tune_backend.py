@@ -99,7 +99,8 @@ def run_trials(env_id: str, variants: Sequence[str], seeds: Sequence[int], confi
     tuner = tune.Tuner(
         tune.with_resources(trainable, {"cpu": cpus_per_trial}),
         param_space={"env_id": env_id, "config": config, "trial": tune.grid_search(grid)},
-        tune_config=tune.TuneConfig(max_concurrent_trials=jobs or None),
+        # reuse_actors: a worker that has imported torch, SB3 and sar_gym runs the next trial
+        tune_config=tune.TuneConfig(max_concurrent_trials=jobs or None, reuse_actors=True),
         run_config=tune.RunConfig(
             name=EXPERIMENT, storage_path=str((out / "ray").resolve()), verbose=1,
             failure_config=tune.FailureConfig(max_failures=MAX_FAILURES),
