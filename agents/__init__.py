@@ -12,11 +12,15 @@
 | :mod:`agents.episodes` | episodes of one policy on the raw env and their metrics |
 | :mod:`agents.tuning` | the small documented gain search behind ``baseline_tuned`` |
 | :mod:`agents.callbacks` | the evaluation during training, beside the analytic controllers |
+| :mod:`agents.resume` | checkpoints of the whole training state that resume bit for bit |
 | :mod:`agents.comparison` | the fair comparison on held-out seeds (train.py and evaluate) |
 | :mod:`agents.evaluate` | its CLI for a saved run (``python -m agents.evaluate``) |
 | :mod:`agents.report` | report.json / report.md, bootstrap CIs, plots and GIFs |
 | :mod:`agents.robustness` | error against each condition's magnitude (the robustness figure) |
 | :mod:`agents.study` | the multi-seed study (``python -m agents.study``), aggregated with rliable |
+| :mod:`agents.trials` | one trial of a study (train, then evaluate); the sequential backend |
+| :mod:`agents.tune_backend` | the study's trials as Ray Tune trials (``--backend ray``) |
+| :mod:`agents.rllib` | RLlib PPO on the native vector env, or one policy per rod |
 | :mod:`agents.rod_policy` | one network shared by every rod (``train.py --policy rod``), any tree |
 | :mod:`agents.transfer` | zero-shot transfer of the per-rod policy (``python -m agents.transfer``)|
 """

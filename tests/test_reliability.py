@@ -559,3 +559,20 @@ def test_single_and_vector_info_agree_key_for_key():
         for k in INFO_KEYS:
             np.testing.assert_array_equal(np.asarray(info[k]), vinfo[k][0], err_msg=k)
             np.testing.assert_array_equal(np.asarray(info[k]), np.asarray(sinfo[k]), err_msg=k)
+
+
+def test_a_vector_env_whose_constructor_raised_is_collected_silently():
+    """Gymnasium's VectorEnv.__del__ closes the half-built object: closing must not raise
+    (it did under gymnasium 1.2.2, the version Ray pins: an AttributeError on _renderers)."""
+    import gc
+    import sys
+
+    seen = []
+    hook, sys.unraisablehook = sys.unraisablehook, seen.append
+    try:
+        with pytest.raises(ValueError):
+            SARVectorEnv(2, task="two_link", bogus=1)
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    assert not seen, [repr(u.exc_value) for u in seen]

@@ -120,7 +120,8 @@ def test_rod_adapter_acts_as_the_module_on_the_per_rod_env(rod_run):
                                 for j, a in enumerate(par.possible_agents)})[0]
         obs, *_ = env.step(actions)
     one, _ = policy.predict(obs[1])  # a single env's observation: one action
-    np.testing.assert_array_equal(one, policy.predict(obs)[0][1])
+    # a batch of 5 rows against one of 10: torch's matmul may round the last bit differently
+    np.testing.assert_allclose(one, policy.predict(obs)[0][1], rtol=0, atol=1e-6)
     # the rods really differ: the leader's row has no upstream rod, rods 4 and 5 hang from 3
     assert not np.any(seen[0]["rod_1"][10:]) and np.array_equal(seen[0]["rod_4"][10:],
                                                                 seen[0]["rod_3"][:10])

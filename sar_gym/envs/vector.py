@@ -444,7 +444,8 @@ class SARVectorEnv(VectorEnv):
                      for i, r in enumerate(self._renderers))
 
     def close_extras(self, **kwargs: Any) -> None:
-        for r in self._renderers or []:
+        # getattr: Gymnasium's __del__ closes an env whose __init__ raised before this was set
+        for r in getattr(self, "_renderers", None) or []:
             r.close()
         self._renderers = None
 
