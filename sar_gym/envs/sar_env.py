@@ -146,7 +146,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     `env.unwrapped.state` is a copy of (Q, Qdot, t), and `env.unwrapped.set_state(Q, Qdot, t=0.0)`
     places the system, as MuJoCo envs do; the next observation is `env.unwrapped.observation()`.
-    A state off the rod constraints by more than 0.1% of a rod's length is refused.
+    A state off the rod constraints by more than 0.1% of a rod's length is refused, and so is a
+    t that is not a finite real number (an int beyond float64, 10**400, included): `ValueError`.
 
     ## Arguments
 
@@ -432,7 +433,11 @@ def check_state(system: Any, Q: Any, Qdot: Any, t: Any) -> tuple[NDArray, NDArra
             raise ValueError(f"{name} must be finite, got {A!r}")
         out.append(A.astype(np.float64))
     real = isinstance(t, int | float | np.integer | np.floating) and not isinstance(t, bool)
-    if not real or not np.isfinite(t):
+    try:  # an int beyond float64 (10**400) overflows here, as np.isfinite would refuse it
+        t_float = float(t) if real else np.nan
+    except OverflowError:
+        t_float = np.nan
+    if not np.isfinite(t_float):
         raise ValueError(f"t must be a finite real number, got {t!r}")
     system.check_on_constraints(out[0], out[1])  # eqs. (hol) and (vel_const)
-    return out[0], out[1], float(t)
+    return out[0], out[1], t_float
