@@ -107,7 +107,8 @@ class SARParallelEnv(ParallelEnv):
     # -- PettingZoo's Parallel API -------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
-        """Start an episode (the single env's reset: same seed, same start and tree)."""
+        """Start an episode (the single env's reset: same seed, same start and tree; ``seed``
+        None or an integer >= 0, a Python int or a numpy integer, not a bool)."""
         obs, info = self.env.reset(seed=seed, options=options)
         # edge j = (parents[j+1], j+1) hangs from rod parents[j+1] (0: the leader)
         self._upstream = np.asarray(self.env.system.tree.parents[1:], dtype=np.intp)

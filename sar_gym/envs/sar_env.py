@@ -124,6 +124,11 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     `initial_state="random"` (default): each rod's angle is perturbed uniformly within ±0.5 rad
     and given an angular rate uniform in ±1 rad/s, from the env's seeded generator.
 
+    `reset(seed=s)` takes None or an integer s >= 0, a Python int or a numpy integer (np.int64(5)
+    seeds as 5 does), and refuses a bool (`seed=True`), a float or anything else with one
+    `ValueError` (`sar_gym.envs.tasks.check_seed`), as every face does: sub-env i of a vector env
+    seeded s is this env seeded s + i.
+
     `leader_force`: `"paper"` (default: the task's f_l; zero for Chain and RandomTree), `"none"`,
     `"random"` (a smooth force drawn per episode: three sinusoids of random direction, amplitude
     up to 0.2 · total mass N each, 0.1-1 Hz, random phase; in space, directions uniform on the
@@ -352,8 +357,10 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Start an episode. ``options={"initial_state": "paper"}`` overrides the start once."""
-        super().reset(seed=seed)
+        """Start an episode. ``options={"initial_state": "paper"}`` overrides the start once.
+        ``seed``: None or an integer >= 0, a Python int or a numpy integer (not a bool), as on
+        every face; anything else raises ValueError (:func:`sar_gym.envs.tasks.check_seed`)."""
+        super().reset(seed=tasks.check_seed(seed))
         mode = (options or {}).get("initial_state", self.initial_state)
         tasks.check_modes(mode, self.leader_force_mode)
         tasks.reset_episode(self._batch, 0, self.config, mode, self.leader_force_mode,

@@ -220,6 +220,12 @@ class SB3VecEnv(_sb3_vec_env_base()):  # type: ignore[misc]
     def max_episode_steps(self) -> int:
         return self._core.max_episode_steps
 
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed sub-env i with ``seed + i`` at the next reset, as SB3's VecEnv (None: a random
+        seed). ``seed`` follows every face's rule (:func:`sar_gym.envs.tasks.check_seed`):
+        a Python or numpy integer >= 0, not a bool; anything else raises ValueError."""
+        return super().seed(tasks.check_seed(seed))
+
     def reset(self) -> NDArray[np.float32]:
         """Reset every sub-env with its own seed (``seed``) and options (``set_options``), used
         once, as DummyVecEnv."""

@@ -160,6 +160,25 @@ def _integer(name: str, value: Any, *, low: int = 1) -> int:
     return int(value)
 
 
+SEED_RULE = ("seed must be None or an integer >= 0 (a Python int or a numpy integer, not a bool; "
+             "a vector env also takes a list of them, one per sub-env)")
+
+
+def check_seed(seed: Any) -> int | None:
+    """``seed`` as a Python int (None stays None): the one rule of every face's ``reset`` and
+    ``seed``, so that np.int64(s) seeds as s does and ``s + i`` reproduces sub-env i.
+
+    Raises:
+        ValueError: :data:`SEED_RULE` with the bad value, on a bool (``seed=True``), a negative
+            integer, a float, a string or anything else that is not an integer.
+    """
+    if seed is None:
+        return None
+    if isinstance(seed, bool | np.bool_) or not isinstance(seed, Integral) or seed < 0:
+        raise ValueError(f"{SEED_RULE}, got {seed!r}")
+    return int(seed)
+
+
 def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")

@@ -127,27 +127,23 @@ class VectorCore:
 
     def seed_rngs(self, seed: int | Sequence[int | None] | None,
                   mask: NDArray[np.bool_] | None = None) -> None:
-        """Seed sub-env i with ``seed + i`` (an int) or ``seed[i]`` (a list), as SyncVectorEnv;
-        with a reset ``mask``, only the sub-envs it selects.
+        """Seed sub-env i with ``seed + i`` (an integer) or ``seed[i]`` (a list), as
+        SyncVectorEnv; with a reset ``mask``, only the sub-envs it selects. Every seed follows
+        the one rule of :func:`tasks.check_seed` (Python or numpy integers >= 0, not bools).
 
         Raises:
-            ValueError: on a seed that is not a non-negative integer (or None in a list), or a
+            ValueError: on a seed that :func:`tasks.check_seed` refuses (in a list too), or a
                 list of the wrong length.
         """
         if seed is None:
             return
-        if isinstance(seed, Integral) and not isinstance(seed, bool):
-            seeds: list[Any] = [int(seed) + i for i in range(self.num_envs)]
-        elif isinstance(seed, list | tuple):
-            seeds = list(seed)
+        if isinstance(seed, list | tuple):
+            seeds: list[Any] = [tasks.check_seed(s) for s in seed]
         else:
-            raise ValueError(f"seed must be an int, a list of {self.num_envs} ints (or None), or "
-                             f"None, got {seed!r}")
+            first = tasks.check_seed(seed)
+            seeds = [first + i for i in range(self.num_envs)]
         if len(seeds) != self.num_envs:
             raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}: {seed!r}")
-        for s in seeds:
-            if s is not None and (isinstance(s, bool) or not isinstance(s, Integral) or s < 0):
-                raise ValueError(f"every seed must be a non-negative int or None, got {s!r}")
         for i, s in enumerate(seeds):
             if s is not None and (mask is None or mask[i]):
                 self.rngs[i] = seeding.np_random(int(s))[0]
@@ -384,7 +380,7 @@ class SARVectorEnv(VectorEnv):
                                  f"({self.num_envs},) with a True, got {mask!r}")
             options = {k: v for k, v in options.items() if k != "reset_mask"}
         self._core.seed_rngs(seed, mask)  # only the sub-envs that reset, as SyncVectorEnv
-        if isinstance(seed, Integral) and not isinstance(seed, bool):
+        if seed is not None and not isinstance(seed, list | tuple):  # an integer: checked
             self._np_random, self._np_random_seed = seeding.np_random(int(seed))
         self._core.reset(options, mask)
         self._prev_done[slice(None) if mask is None else mask] = False
