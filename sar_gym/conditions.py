@@ -8,15 +8,19 @@ are off by default, and then the env is bitwise what it is without them.
 | ``mass_range=(lo, hi)`` | None | plant masses m_i = m̄_i · U(lo, hi) per episode (1) |
 | ``leader_feedforward`` | ``"exact"`` | f̄_1 = f_l(t), 0 or f_l(t − dt): exact, none, delayed |
 | ``obs_noise=σ`` | 0 | N(0, σ²) on the measured observation fields (2) |
-| ``action_delay=k`` | 0 | the action chosen at step t is applied at step t + k (zeros before) |
+| ``action_delay=k`` | 0 | the action chosen at step t is applied at step t + k (zeros before) (5) |
 | ``push_force=P``, ``push_prob=p`` | 0, 0 | a push of P N on a random follower (3) |
 | ``actuator_limit=s`` | 1 | weak actuators: |a_j| clipped at s, so |u_j| <= s u_max (4) |
 
-(1) The force structure, and the analytic controller, keep the nominal masses m̄_i.
+(1) The force structure, and the analytic controller, keep the nominal masses m̄_i. Every mass
+    the factors can draw, and its inverse, must be finite and positive (checked when the env is
+    built, :func:`check_mass_range`).
 (2) r_ej/ℓ_j and ṙ_ej/ℓ_j, then clipped to the bounds; the desired fields are exact.
 (3) With probability p per step, in a random direction, for one control period.
 (4) An action keeps its meaning (u_j = u_max a_j below the limit): a controller that knows u_max
     commands what it did, and the actuator saturates sooner.
+(5) k < the episode's ``max_episode_steps`` (checked when the env is built): a longer delay would
+    apply no action at all.
 
 In equations (eq. (proposed_controller) with the controller's nominal masses M̄):
 F = M̄(1 f̄_1ᵀ/m̄_1 + G + HᵀU) + e_1 (f_l − f̄_1)ᵀ + F_push, and the plant moves as
@@ -38,7 +42,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["CONDITIONS", "FEEDFORWARD", "SWEEPS", "SWEEP_UNITS", "Conditions",
-           "make_conditions"]
+           "check_mass_range", "make_conditions"]
 
 FEEDFORWARD = ("exact", "none", "delayed")
 FF_EXACT, FF_NONE, FF_DELAYED = 0, 1, 2  # the compiled step's codes, in FEEDFORWARD's order
@@ -109,6 +113,32 @@ def _number(name: str, value: Any, *, low: float = 0.0, high: float = np.inf,
         hi = f" and <= {high:g}" if np.isfinite(high) else ""
         raise ValueError(f"{name} must be a finite real number {lo}{hi}, got {value!r}")
     return x
+
+
+def check_mass_range(mass_range: tuple[float, float] | None, nominal_low: float,
+                     nominal_high: float) -> None:
+    """Check that ``mass_range`` draws only masses the step can use, from the nominal masses'
+    range [nominal_low, nominal_high] (kg): every m_i = m̄_i · U(lo, hi) positive and finite, and
+    its derived quantities, 1/m_i and the edge Laplacian's entries (up to 2/m_i), finite. A
+    factor that passes :func:`make_conditions` (lo > 0, finite) can still fail here: 5e-324 makes
+    a mass of 0 or a subnormal one, whose inverse is inf.
+
+    Raises:
+        ValueError: naming ``mass_range``, the masses it would draw and what is not finite.
+    """
+    if mass_range is None:
+        return
+    lo, hi = mass_range
+    with np.errstate(all="ignore"):
+        m_lo, m_hi = np.float64(nominal_low) * lo, np.float64(nominal_high) * hi
+        inv = np.float64(2.0) / m_lo  # the edge Laplacian's largest entry, 1/m_i + 1/m_k
+        ok = m_lo > 0 and np.isfinite(m_hi) and np.isfinite(inv)
+    if not ok:
+        raise ValueError(
+            f"mass_range={mass_range!r} would draw masses m_i = m̄_i · U(lo, hi) from {m_lo:g} to "
+            f"{m_hi:g} kg (the nominal m̄_i are {nominal_low:g} to {nominal_high:g} kg), where m "
+            f"or 1/m is not a finite positive number (1/m up to {inv / 2:g}); choose factors "
+            "that keep both finite, e.g. (0.7, 1.3)")
 
 
 def make_conditions(*, mass_range: Any = None, leader_feedforward: str = "exact",

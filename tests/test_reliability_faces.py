@@ -99,6 +99,56 @@ def test_bad_seeds_are_refused_with_one_text_on_every_face(seed):
     assert repr(seed) in next(iter(texts.values()))
 
 
+# -- 6: action_delay is bounded by the episode ----------------------------------------------------
+# Before: any delay was accepted (10**6 at 1024 sub-envs allocates a 40 GB delay line).
+def test_action_delay_must_be_shorter_than_the_episode():
+    """A delay of max_episode_steps or more (no action would ever act) is refused at
+    construction, on every face, naming action_delay; one step less is accepted."""
+    for delay in (500, 10**6, 10**12):
+        for make in (lambda d: SAREnv("two_link", action_delay=d),
+                     lambda d: gym.make(TWO, action_delay=d),
+                     lambda d: sar_gym.parallel_env(TWO, action_delay=d),
+                     lambda d: SARVectorEnv(1024, task="two_link", action_delay=d),
+                     lambda d: SB3VecEnv(TWO, num_envs=1024, action_delay=d)):
+            with pytest.raises(ValueError, match=r"action_delay .*< max_episode_steps = 500"):
+                make(delay)
+    assert SAREnv("two_link", action_delay=499).config.conditions.action_delay == 499
+    # it follows the episode: 1 s at dt = 0.02 s is 50 steps, and so does a vector override
+    with pytest.raises(ValueError, match="action_delay"):
+        SAREnv("two_link", episode_seconds=1.0, action_delay=50)
+    SAREnv("two_link", episode_seconds=1.0, action_delay=49)
+    with pytest.raises(ValueError, match=r"action_delay .*< max_episode_steps = 3"):
+        SARVectorEnv(2, max_episode_steps=3, task="two_link", action_delay=3)
+    with pytest.raises(ValueError, match=r"action_delay .*< max_episode_steps = 3"):
+        SB3VecEnv(TWO, num_envs=2, max_episode_steps=3, action_delay=3)
+    SARVectorEnv(2, max_episode_steps=3, task="two_link", action_delay=2).reset(seed=0)
+
+
+# -- 7: mass_range is checked at construction -----------------------------------------------------
+# Before: (5e-324, 5e-324) passed the constructor; reset() then said "node weights must be finite".
+@pytest.mark.parametrize("mass_range", [(5e-324, 5e-324), (1e-320, 1.0), (1e-308, 1e-308)])
+@pytest.mark.parametrize("task, kwargs", [("two_link", {}), ("random_tree", {"tree_seed": None})])
+def test_mass_range_whose_masses_are_not_representable_is_refused_at_construction(
+        mass_range, task, kwargs):
+    """Factors that draw a subnormal mass (whose 1/m is inf) are refused by the constructor,
+    naming mass_range, on every face; before, reset() said "node weights must be finite"."""
+    makers = (lambda: SAREnv(task, mass_range=mass_range, **kwargs),
+              lambda: SARVectorEnv(2, task=task, mass_range=mass_range, **kwargs),
+              lambda: SB3VecEnv(None, num_envs=2, task=task, mass_range=mass_range, **kwargs))
+    for make in makers:
+        with pytest.raises(ValueError, match=r"mass_range=.*1/m"):
+            make()
+
+
+def test_mass_range_of_representable_masses_still_works():
+    """Tiny and huge but representable masses pass; the physics then reports its own failure
+    as a termination, as for any extreme input."""
+    env = SAREnv("two_link", mass_range=(1e-300, 1e-300))
+    env.reset(seed=0)
+    assert np.all(env.masses > 0) and np.all(np.isfinite(1.0 / env.masses))
+    SAREnv("two_link", mass_range=(0.7, 1.3)).reset(seed=0)
+
+
 # -- 8: set_state's time ---------------------------------------------------------------------------
 # Before: t=10**400 raised numpy's TypeError (np.isfinite of an int beyond float64).
 @pytest.mark.parametrize("t", [10**400, -(10**400), 2**1024], ids=["1e400", "-1e400", "2^1024"])

@@ -177,10 +177,10 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `reward_weights` | (1.0, 0.05, 0.01) | (tracking, velocity, effort) |
     | `omega_max` | 50.0 | angular-speed limit, rad/s (at most 1e6) |
     | `episode_seconds` | 10.0 | episode length, s (`max_episode_steps` = its round(·/dt)) |
-    | `mass_range` | None | (lo, hi): true masses m_i = m̄_i · U(lo, hi) per episode |
+    | `mass_range` | None | (lo, hi): true masses m_i = m̄_i · U(lo, hi) per episode (1) |
     | `leader_feedforward` | `"exact"` | the f̄_1 followers use: `"exact"`, `"none"`, `"delayed"` |
     | `obs_noise` | 0.0 | std of Gaussian noise on r_ej/ℓ_j and ṙ_ej/ℓ_j |
-    | `action_delay` | 0 | control periods between choosing an action and applying it |
+    | `action_delay` | 0 | control periods between choosing an action and applying it (2) |
     | `push_force`, `push_prob` | 0.0, 0.0 | push a random follower, N, with probability per step |
     | `actuator_limit` | 1.0 | weak actuators: a_j clipped to ±this (≤ 1), not ±1 |
     | `observe_tree` | None | add the tree's fields to every rod's row (None: iff the tree varies) |
@@ -188,6 +188,10 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `root` | the task's | `"free"`, `"pinned"` or `"rail"` (along x; the cart's) |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |
+
+    (1) Checked at construction: every mass it can draw, m_i and 1/m_i, must be finite and
+    positive (`mass_range=(5e-324, 5e-324)` draws 0 kg: a `ValueError` naming `mass_range`).
+    (2) At most `max_episode_steps` - 1: a longer delay would apply no action in an episode.
 
     `u_max` is sized so that the paper's controller never saturates on TwoLink and FiveLink from
     the paper's start (its peak |u_j| there is 1.0 and 3.36 m/s²). From random starts it
@@ -274,6 +278,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             leader_feedforward=leader_feedforward, obs_noise=obs_noise, action_delay=action_delay,
             push_force=push_force, push_prob=push_prob, actuator_limit=actuator_limit,
             observe_tree=observe_tree, dim=dim, root=root)
+        tasks.check_action_delay(self.config.conditions.action_delay,
+                                 self.config.max_episode_steps)
         tasks.check_modes(initial_state, leader_force)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, "

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sar_gym import scenarios
-from sar_gym.conditions import Conditions, make_conditions
+from sar_gym.conditions import Conditions, check_mass_range, make_conditions
 from sar_gym.dynamics import SARSystem
 from sar_gym.envs.batch import FORCE_COMPONENTS, SARBatch
 from sar_gym.envs.spec import ObsLayout, SARSpec
@@ -179,6 +179,21 @@ def check_seed(seed: Any) -> int | None:
     return int(seed)
 
 
+def check_action_delay(action_delay: int, max_episode_steps: int) -> None:
+    """A delay of ``max_episode_steps`` or more would apply no chosen action in an episode (and
+    its delay line, ``action_delay`` actions per sub-env, grows with it), so it is refused. Every
+    face calls it at construction with its own episode length, before allocating the line.
+
+    Raises:
+        ValueError: naming ``action_delay`` and the episode's length.
+    """
+    if action_delay >= max_episode_steps:
+        raise ValueError(
+            f"action_delay must be < max_episode_steps = {max_episode_steps} (the episode's "
+            f"control periods): with a delay of {action_delay!r} no chosen action would ever "
+            "act")
+
+
 def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")
@@ -277,6 +292,9 @@ def make_config(
         substeps = default_substeps(dt, depth)
     if u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
         u_max = 2.0 * scenario.kc * longest
+    masses = (scenarios.RANDOM_MASSES if tree_varies
+              else (float(np.min(scenario.system.masses)), float(np.max(scenario.system.masses))))
+    check_mass_range(conditions.mass_range, *masses)  # the masses each episode may draw
     return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
                      float(w[2]), omega_max, episode_seconds, conditions, bool(tree_varies),
                      bool(observe_tree))

@@ -109,6 +109,7 @@ class VectorCore:
             spec = dataclasses.replace(
                 spec, max_episode_steps=_count("max_episode_steps", max_episode_steps))
         self.spec: SARSpec = spec
+        tasks.check_action_delay(self.config.conditions.action_delay, spec.max_episode_steps)
         tasks.check_modes(initial_state, leader_force)
         self.initial_state = initial_state
         self.leader_force_mode = leader_force
