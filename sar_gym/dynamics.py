@@ -213,7 +213,8 @@ class SARSystem:
             return
         held = np.abs(np.asarray(Qdot, dtype=float)[..., 0, ~self.free_axes])
         if np.any(held > 0.0):
-            raise ValueError(f"the root is {self.root}: its velocity along the held axes "
+            held_as = "on a rail" if self.root == "rail" else self.root
+            raise ValueError(f"the root is {held_as}: its velocity along the held axes "
                              f"must be 0, got {held.max():.3g} m/s")
 
     def accelerations(

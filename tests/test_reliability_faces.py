@@ -18,6 +18,38 @@ pytest.importorskip("pettingzoo")
 TWO, FIVE, FIVE3D = "sar_gym/TwoLink-v0", "sar_gym/FiveLink-v0", "sar_gym/FiveLink3D-v0"
 
 
+# -- 4: the per-rod env keeps float64 actions ------------------------------------------------------
+# Before: it cast them to float32, so its transitions differed from the single env's in the last
+# bits, and 1e300 became inf ("actions must be finite") where the single env clips it.
+@pytest.mark.parametrize("env_id, kwargs", [
+    (FIVE, {}),
+    (FIVE3D, {"action_mode": "projected"}),
+    (FIVE, {"action_delay": 2, "mass_range": (0.8, 1.2)}),
+])
+def test_parallel_env_steps_float64_actions_as_the_single_env_does(env_id, kwargs):
+    """The same float64 actions (not representable in float32, and ±1e300, which the single env
+    clips) through the per-rod env and the single env give bitwise the same Q, Q̇ and
+    observation at every step."""
+    par = sar_gym.parallel_env(env_id, **kwargs)
+    single = gym.make(env_id, **kwargs)
+    par.reset(seed=3)
+    single.reset(seed=3)
+    agents = par.possible_agents
+    k = par.action_space(agents[0]).shape[0]
+    rng = np.random.default_rng(0)
+    for step in range(6):
+        a = rng.uniform(-1.1, 1.1, (len(agents), k))  # float64
+        if step in (1, 4):
+            a[0, 0], a[-1, -1] = 1e300, -1e300
+        par.step({name: a[j] for j, name in enumerate(agents)})
+        o1, *_ = single.step(a.reshape(-1))
+        s, s1 = par.env.state, single.unwrapped.state
+        np.testing.assert_array_equal(s.Q, s1.Q)
+        np.testing.assert_array_equal(s.Qdot, s1.Qdot)
+        np.testing.assert_array_equal(par.state(), o1)
+        assert np.all(np.isfinite(s.Q))
+
+
 # -- 5: seeds, one rule on every face --------------------------------------------------------------
 # Before: np.int64(5) was refused by SAREnv and the per-rod env (gymnasium's "Seed must be a python
 # integer"), seed=True accepted by three faces, and the faces' error texts differed.
@@ -170,3 +202,88 @@ def test_set_state_with_a_time_beyond_float64_raises_value_error_on_every_face(t
         with pytest.raises(ValueError, match="t must be a finite real number"):
             call()
     np.testing.assert_array_equal(venv.state.t, [0.0, 0.0])  # nothing was placed
+
+
+# -- 11: the smaller inconsistencies ---------------------------------------------------------------
+# Before: the per-rod step(None) raised TypeError; its step before any reset said "the episode has
+# ended"; a moving rail root was "the root is rail"; the single env stepped on after its episode
+# had ended (t advanced) while the per-rod env raised ResetNeeded.
+@pytest.mark.parametrize("actions", [None, [0.0, 0.0], 0.0, "rod_1"])
+def test_parallel_step_with_no_dict_raises_value_error(actions):
+    par = sar_gym.parallel_env(TWO)
+    par.reset(seed=0)
+    with pytest.raises(ValueError, match="actions must be a dict"):
+        par.step(actions)
+    par.step({"rod_1": [0.0], "rod_2": [0.0]})  # nothing was changed: it still steps
+
+
+def test_parallel_step_before_reset_says_reset_was_not_called():
+    par = sar_gym.parallel_env(TWO)
+    with pytest.raises(gym.error.ResetNeeded, match=r"reset\(\) has not been called") as e:
+        par.step({"rod_1": [0.0], "rod_2": [0.0]})
+    assert "ended" not in str(e.value)
+    with pytest.raises(gym.error.ResetNeeded, match=r"reset\(\) has not been called"):
+        SAREnv("two_link").step(np.zeros(2))
+
+
+def test_held_root_messages_read_as_english():
+    """A moving held root is refused with "the root is on a rail" / "the root is pinned"."""
+    for env_id, kwargs, axis, text in ((
+            "sar_gym/CartPendulums-v0", {}, 1, "the root is on a rail"),
+            (TWO, {"root": "pinned"}, 0, "the root is pinned")):
+        env = gym.make(env_id, **kwargs)
+        env.reset(seed=0)
+        Q, Qdot, _ = env.unwrapped.state
+        Qdot = Qdot.copy()
+        Qdot[:, axis] += 1.0  # the whole robot moves along a held axis: on the rods' constraints
+        with pytest.raises(ValueError, match=text):
+            env.unwrapped.set_state(Q, Qdot)
+
+
+def _single_and_parallel(**kwargs):
+    single = gym.make(TWO, **kwargs)
+    par = sar_gym.parallel_env(TWO, **kwargs)
+    return single, par
+
+
+def _run_to_the_end(single, par):
+    """Step both faces with zero actions until their episodes end; the last infos."""
+    single.reset(seed=0)
+    par.reset(seed=0)
+    for _ in range(600):
+        _, _, term, trunc, info = single.step(np.zeros(2))
+        _, _, terms, truncs, _ = par.step({"rod_1": [0.0], "rod_2": [0.0]})
+        assert (term, trunc) == (terms["rod_1"], truncs["rod_1"])
+        if term or trunc:
+            return term, info
+    raise AssertionError("the episode did not end")
+
+
+@pytest.mark.parametrize("kwargs, why", [
+    ({"episode_seconds": 0.1}, r"truncated after 5 steps"),
+    ({"omega_max": 0.5}, r"terminated \(angular_speed: a link spun faster than omega_max\)"),
+])
+def test_stepping_after_the_episode_ended_raises_reset_needed_on_both_faces(kwargs, why):
+    """After a termination or a truncation the single env and the per-rod env alike raise
+    ResetNeeded, saying why the episode ended and to call reset(); the state does not move.
+    reset() (or set_state) starts a new episode that steps again."""
+    single, par = _single_and_parallel(**kwargs)
+    _run_to_the_end(single, par)
+    before = single.unwrapped.state
+    for step in (lambda: single.step(np.zeros(2)), lambda: single.unwrapped.step(np.zeros(2)),
+                 lambda: par.step({"rod_1": [0.0], "rod_2": [0.0]})):
+        with pytest.raises(gym.error.ResetNeeded, match=why) as e:
+            step()
+        assert "call reset()" in str(e.value)
+    after = single.unwrapped.state
+    assert after.t == before.t
+    np.testing.assert_array_equal(after.Q, before.Q)
+    single.reset(seed=1)
+    single.step(np.zeros(2))
+    par.reset(seed=1)
+    par.step({"rod_1": [0.0], "rod_2": [0.0]})
+    # set_state starts an episode too
+    _run_to_the_end(single, par)
+    Q, Qdot, _ = single.unwrapped.state
+    single.unwrapped.set_state(Q, np.zeros_like(Qdot), 0.0)
+    single.step(np.zeros(2))

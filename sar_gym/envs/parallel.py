@@ -19,11 +19,14 @@ there is no second copy of anything and its transitions are the single env's, bi
 | ``state()`` | the env's whole observation, for a centralized critic (``state_space``) |
 
 Every agent is present for the whole episode: the rods neither die nor join, so SuperSuit's
-``pettingzoo_env_to_vec_env_v1`` needs no ``black_death``.
+``pettingzoo_env_to_vec_env_v1`` needs no ``black_death``. Once the episode has ended, ``step``
+raises ``gymnasium.error.ResetNeeded`` saying why, as the single env does; seeds and actions
+follow the single env's rules (an action keeps its dtype: float64 is not rounded to float32).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -70,7 +73,10 @@ class SARParallelEnv(ParallelEnv):
         self._obs_space = spaces.Box(np.r_[low, low], np.r_[high, high], dtype=np.float32)
         k = spec.action_shape[0] // n_edges
         self._act_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
-        self._actions = np.zeros((n_edges, k), dtype=np.float32)
+        # float64, the dtype the single env's action buffer holds: an action reaches the step as
+        # it would through the single env (a float64 action is not rounded to float32, and 1e300
+        # is clipped, not made inf)
+        self._actions = np.zeros((n_edges, k), dtype=np.float64)
         self.state_space = env.observation_space
         w = env.config
         self._weights = np.array([w.w_tracking, w.w_velocity, w.w_effort])
@@ -116,14 +122,26 @@ class SARParallelEnv(ParallelEnv):
         return self._observations(obs), self._infos(info)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        """Apply every live rod's action at once and advance one control period.
+        """Apply every live rod's action at once and advance one control period. Actions keep
+        their dtype up to the step, as on the single env (float64 ones are not rounded to
+        float32; entries outside [-1, 1] are clipped).
 
         Raises:
-            ValueError: if a live agent has no action, an unknown agent is named, or an action
-                has the wrong shape or is not finite (nothing is changed then).
+            gymnasium.error.ResetNeeded: before the first reset, or once the episode has ended,
+                as the single env: the message says why it ended (terminated, with its
+                termination reason, or truncated) and to call reset().
+            ValueError: if ``actions`` is not a dict, a live agent has no action, an unknown
+                agent is named, or an action has the wrong shape or is not finite (nothing is
+                changed then).
         """
-        if not self.agents:
-            raise gym.error.ResetNeeded("call reset() before step(): the episode has ended")
+        env = self.env
+        if not env._reset_done or env._ended is not None:
+            env._refuse_step()  # the single env's ResetNeeded, with why the episode ended
+        if not self.agents:  # its single env was reset or placed directly, not through here
+            raise gym.error.ResetNeeded("call reset() of this parallel env before step()")
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions must be a dict {{agent: action}} with one action per agent "
+                             f"{self.agents}, got {actions!r}")
         missing = [a for a in self.agents if a not in actions]
         unknown = [a for a in actions if a not in self.possible_agents]
         if missing or unknown:

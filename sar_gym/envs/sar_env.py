@@ -77,7 +77,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ±y), so that for a rod in the x-z plane b_j = y and a_j2 is the plane's tangential input.
 
     Actions are held over the control period `dt`. Entries outside [-1, 1] are clipped; a wrong
-    shape, a complex or non-numeric dtype, or a NaN raises `ValueError`.
+    shape, a complex or non-numeric dtype, or a NaN raises `ValueError`. An action keeps its dtype
+    up to the step (the step's buffer is float64, so a float64 action is not rounded to float32),
+    on every face, the per-rod PettingZoo env's included.
 
     ## Observation Space
 
@@ -146,6 +148,14 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     `env.unwrapped.sar_spec.max_episode_steps` say it). For longer or shorter episodes pass
     `episode_seconds`; `gym.make(..., max_episode_steps=N)` adds Gymnasium's `TimeLimit`, which
     can only end an episode sooner.
+
+    After the episode has ended (a step returned terminated or truncated), `step()` raises
+    `gymnasium.error.ResetNeeded`, saying why it ended ("terminated (angular_speed: ...)" or
+    "truncated after 500 steps") and to call `reset()`, which (or `set_state`) starts the next;
+    nothing moves. The per-rod PettingZoo env does the same; the vector envs restart finished
+    sub-envs themselves (autoreset). Gymnasium leaves stepping past the end undefined (CartPole
+    warns and steps on); here it would step a failed state held at its last finite value, or
+    run t past the episode, so it is refused.
 
     ## State
 
@@ -299,6 +309,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._renderer: Any = None
         self._steps = 0
         self._reset_done = False
+        self._ended = None
 
     @property
     def dt(self) -> float:
@@ -354,6 +365,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._batch.place(0, Q, Qdot, t, self._batch.force_samples(self._force, t))
         self._steps = 0
         self._reset_done = True
+        self._ended = None
 
     def observation(self) -> NDArray[np.float32]:
         """The observation of the current state."""
@@ -373,6 +385,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                             self.np_random)
         self._steps = 0
         self._reset_done = True
+        self._ended = None
         if self.render_mode == "human":
             self.render()
         return self._batch.out.obs[0].copy(), info_one(self._batch, 0)
@@ -380,19 +393,44 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def step(
         self, action: NDArray
     ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        if not self._reset_done:
-            raise gym.error.ResetNeeded("call reset() before step()")
+        """Advance one control period under ``action``.
+
+        Raises:
+            gymnasium.error.ResetNeeded: before the first reset, or once the episode has ended
+                (terminated or truncated) until reset() or set_state() starts another; the
+                message says why it ended.
+            ValueError: on an action of a wrong shape or dtype, or not finite (nothing changes).
+        """
+        if self._ended is not None or not self._reset_done:
+            self._refuse_step()
         batch = self._batch
         batch.set_actions(action, self.action_space.shape)
         batch.step(self._force)
         self._steps += 1
         status = batch.state.status.item(0)
         info = info_one(batch, 0)  # with the termination reason, if any
+        truncated = self._steps >= self.sar_spec.max_episode_steps
+        if status != 0:
+            self._ended = f"terminated ({info['termination_reason']})"
+        elif truncated:
+            self._ended = (f"was truncated after {self._steps} steps "
+                           f"({self._steps * self.dt:g} s, max_episode_steps)")
         if self.render_mode == "human":
             self.render()
-        truncated = self._steps >= self.sar_spec.max_episode_steps
         return (batch.out.obs[0].copy(), batch.out.stat.item(0, REWARD), status != 0, truncated,
                 info)
+
+    def _refuse_step(self) -> None:
+        """Raise the ResetNeeded that says why no step can be taken now."""
+        if not self._reset_done:
+            raise gym.error.ResetNeeded("reset() has not been called: call reset() before step()")
+        raise gym.error.ResetNeeded(
+            f"the episode has ended: it {self._ended}; call reset() (or set_state()) to start "
+            "another before step()")
+
+    # Why the episode ended ("terminated (reason)" / "was truncated after N steps"), None while it
+    # runs; a class default, so that an env pickled before it existed unpickles running.
+    _ended: str | None = None
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode is None:
