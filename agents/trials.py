@@ -8,17 +8,26 @@ config's conditions on the same held-out episodes (seeds ``EVAL_SEED + i``) and 
 reused; a trial killed mid-training goes on from its newest checkpoint, bit for bit
 (:mod:`agents.resume`). :func:`run_trials` runs trials in a pool of processes (the
 ``sequential`` backend; :mod:`agents.tune_backend` runs the same :func:`run_trial` on Ray Tune).
+
+Every trial runs under the same thread settings, whatever process hosts it (:data:`THREAD_ENV`
+for train.py, :data:`THREADS` torch threads for the evaluation, recorded as the record's
+``threads``): a host's own count would otherwise decide the summation order of torch's CPU
+matmul for some batch sizes (the episodes are one batch), hence the last digits of the scores.
+Ray sets ``OMP_NUM_THREADS`` to a trial's CPUs in its workers, and torch takes its threads from
+it; a plain process takes one per core.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -38,6 +47,11 @@ TRIAL_FILE = "conditions.json"
 STARTED_FILE = "started.json"  # the trial whose training the folder's checkpoints belong to
 PID_FILE = "train.pid"  # while train.py runs: its process id
 POLL_S = 1.0  # how often a running trial looks for a new checkpoint
+THREADS = 1  # every thread pool of a trial: one core per trial, on every backend
+# train.py's environment, over the host's: the OpenMP, MKL and OpenBLAS pools (train.py sets
+# torch's intra-op threads itself, to 1)
+THREAD_ENV = {"OMP_NUM_THREADS": str(THREADS), "MKL_NUM_THREADS": str(THREADS),
+              "OPENBLAS_NUM_THREADS": str(THREADS)}
 
 
 @dataclass(frozen=True)
@@ -106,6 +120,26 @@ def _shown(folder: Path) -> str:
     return folder.relative_to(REPO).as_posix() if folder.is_relative_to(REPO) else str(folder)
 
 
+def thread_settings(eval_torch_threads: int = THREADS) -> dict[str, Any]:
+    """What a trial's record holds as ``threads``: the environment train.py ran under and
+    the torch threads the evaluation ran with."""
+    return {"train_env": dict(THREAD_ENV), "eval_torch_threads": eval_torch_threads}
+
+
+@contextmanager
+def pinned_threads() -> Iterator[dict[str, Any]]:
+    """torch at :data:`THREADS` intra-op threads inside (its MKL and OpenMP pools), as the
+    caller had it after; yields :func:`thread_settings` as found inside."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(THREADS)
+    try:
+        yield thread_settings(torch.get_num_threads())
+    finally:
+        torch.set_num_threads(before)
+
+
 def _trained(folder: Path, spec: dict[str, Any]) -> bool:
     marker = folder / "trial.json"
     return ((folder / "model.zip").is_file() and (folder / "report.json").is_file()
@@ -117,7 +151,8 @@ def _train(cmd: list[str], folder: Path, on_checkpoint: Callable[[Path], None] |
     report). Returns its exit status."""
     seen = latest(folder)
     with open(folder / "train.log", "a") as log:
-        proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                env={**os.environ, **THREAD_ENV})
         pid = folder / PID_FILE  # for whoever must stop this trial's training
         pid.write_text(str(proc.pid))
         try:
@@ -141,7 +176,8 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
     ``config.conditions``; returns what ``conditions.json`` holds (reused when it is there).
 
     Training goes on from the folder's newest checkpoint of the same trial (a trial killed
-    mid-run); ``on_checkpoint(folder)`` is called with each new one."""
+    mid-run); ``on_checkpoint(folder)`` is called with each new one. Both run under
+    :func:`thread_settings` (a record of other settings, or of none, is evaluated again)."""
     from agents.policies import PPOPolicy
 
     spec = trial_spec(env_id, variant, seed, config)
@@ -149,7 +185,7 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
     done = folder / TRIAL_FILE
     if done.is_file():
         record = json.loads(done.read_text())
-        if record.get("trial") == spec:
+        if record.get("trial") == spec and record.get("threads") == thread_settings():
             return record
     if not _trained(folder, spec):
         folder.mkdir(parents=True, exist_ok=True)
@@ -166,16 +202,18 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
                                f"its log ends:\n{tail}")
         (folder / "trial.json").write_text(json.dumps(spec, indent=2))
     train_meta = json.loads((folder / "report.json").read_text()).get("meta", {})
-    policy = PPOPolicy.load(folder, env_id, device="cpu", env_kwargs=config.env_kwargs or None)
-    _, runs = compare_conditions(env_id, {variant: policy}, config.presets(), config.episodes,
-                                 config.eval_seed, config.env_kwargs or None)
+    with pinned_threads() as threads:
+        policy = PPOPolicy.load(folder, env_id, device="cpu",
+                                env_kwargs=config.env_kwargs or None)
+        _, runs = compare_conditions(env_id, {variant: policy}, config.presets(),
+                                     config.episodes, config.eval_seed, config.env_kwargs or None)
     training = train_meta.get("training", {})
     curve = train_meta.get("learning_curve", {})
     record = {"trial": spec, "folder": f"trials/{trial_name(variant, seed)}",
               "conditions": {c: by[variant] for c, by in per_episode(runs).items()},
               "training": training, "learning_curve": curve,
               "time_to_beat_paper": time_to_beat(curve, training),
-              "tuned_gains": train_meta.get("tuned_gains")}
+              "tuned_gains": train_meta.get("tuned_gains"), "threads": threads}
     done.write_text(json.dumps(record, indent=2))
     return record
 
@@ -183,7 +221,7 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
 def _init_worker() -> None:
     import torch
 
-    torch.set_num_threads(1)  # one core per trial
+    torch.set_num_threads(THREADS)  # one core per trial (run_trial pins its own part anyway)
 
 
 def _run(job: tuple[str, str, int, TrialConfig]) -> dict[str, Any]:

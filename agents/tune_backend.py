@@ -20,6 +20,11 @@ function of env, variant, seed and config). Without ``--address`` Ray starts in 
 | | and goes on bit for bit |
 | results | each trial writes ``DIR/trials/<variant>-s<seed>/`` as in the sequential backend; the |
 | | study then reads them. ``DIR`` must be on a filesystem every node sees |
+| threads | one per trial (:data:`agents.trials.THREAD_ENV`), whatever ``--cpus-per-trial`` |
+| | reserves: Ray would set ``OMP_NUM_THREADS`` to it, and the last digits with it |
+| ``--address`` | probed first (:func:`check_address`): no Ray head answering there within |
+| | :data:`CONNECT_S` is a :class:`ClusterUnreachable` naming it, not ``ray.init``'s |
+| | silent retries (20 of ~40 s each) |
 
 Ray is the ``[distributed]`` extra: ``pip install -e ".[distributed]"``.
 """
@@ -28,6 +33,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import socket
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,6 +46,63 @@ CPUS_PER_TRIAL = 1  # train.py runs one torch thread and one compiled step
 MAX_FAILURES = 2
 KEEP = 2
 EXPERIMENT = "trials"  # DIR/ray/trials/: Tune's experiment state and checkpoints
+CONNECT_S = 5.0  # how long --address has to accept a connection
+RETRY_S = 0.5  # between two tries, while a head may be starting
+
+
+class ClusterUnreachable(ConnectionError):
+    """No Ray cluster answers at the ``--address`` given."""
+
+
+def _gcs_endpoint(address: str) -> tuple[str, int] | None:
+    """The (host, port) ``ray.init(address)`` connects to, or None where it starts a local
+    Ray (``"local"``; ``"auto"`` with no cluster recorded). A local host name becomes this
+    node's IP, as Ray itself does (``ray._private.services.canonicalize_bootstrap_address``,
+    Ray 2.x); ``ray://`` (Ray Client) is taken as written."""
+    from ray._common.network_utils import parse_address
+    from ray._private.services import canonicalize_bootstrap_address
+
+    if address.startswith("ray://"):
+        target: str | None = address[len("ray://"):]
+    else:
+        try:
+            target = canonicalize_bootstrap_address(address)
+        except ConnectionError as e:  # "auto" with nothing to find
+            raise ClusterUnreachable(f"no Ray cluster found for --address {address}: {e}; "
+                                     "start one with `ray start --head`") from e
+        except ValueError as e:  # not HOST:PORT
+            raise ValueError(f"--address {address}: {e}") from e
+    if target is None:
+        return None
+    parsed = parse_address(target)
+    if parsed is None or not parsed[1].isdigit():
+        raise ValueError(f"--address {address} is not HOST:PORT")
+    return parsed[0], int(parsed[1])
+
+
+def check_address(address: str, timeout: float = CONNECT_S) -> None:
+    """Raise :class:`ClusterUnreachable` (one line, naming ``address`` and how to start a
+    head) unless a TCP connection to its Ray head opens within ``timeout`` s. ``ray.init``
+    itself retries 20 times, ~40 s each, printing nothing to the study's user."""
+    endpoint = _gcs_endpoint(address)
+    if endpoint is None:
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection(endpoint, timeout=max(0.1, deadline - time.monotonic())):
+                return
+        except OSError as e:
+            if time.monotonic() + RETRY_S >= deadline:
+                host, port = endpoint
+                shown = address if address == f"{host}:{port}" else f"{address} ({host}:{port})"
+                start = ("ray start --head" if address.startswith("ray://")
+                         else f"ray start --head --port={port}")
+                raise ClusterUnreachable(
+                    f"no Ray cluster answers at --address {shown} after {timeout:g} s "
+                    f"({e.strerror or e}); start its head there with `{start}`, or leave "
+                    "--address out for a local Ray") from e
+            time.sleep(RETRY_S)
 
 
 def _restore(checkpoint: Any, folder: Path) -> None:
@@ -82,6 +146,7 @@ def run_trials(env_id: str, variants: Sequence[str], seeds: Sequence[int], confi
 
     Raises:
         ImportError: without Ray (the ``[distributed]`` extra).
+        ClusterUnreachable: no Ray cluster answers at ``address`` (:func:`check_address`).
         RuntimeError: naming the trials that failed after their retries.
     """
     try:
@@ -92,8 +157,13 @@ def run_trials(env_id: str, variants: Sequence[str], seeds: Sequence[int], confi
 
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, include_dashboard=False, configure_logging=False,
-                 log_to_driver=False)
+        if address is not None:
+            check_address(address)
+        try:
+            ray.init(address=address, include_dashboard=False, configure_logging=False,
+                     log_to_driver=False)
+        except ConnectionError as e:  # it answered, but is no Ray head we may join
+            raise ClusterUnreachable(f"--address {address}: {e}") from e
     out = Path(config.out)
     grid = [[v, int(s)] for v in variants for s in seeds]
     tuner = tune.Tuner(

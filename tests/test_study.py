@@ -1,13 +1,20 @@
 """Issue 9, the study (``python -m agents.study``): the rliable aggregation on synthetic scores
 (hand-checked IQM, probability of improvement of dominated/dominating policies, the schema), the
 time to beat the paper gains, the CLI's input checks, and one end-to-end study on a tiny budget
-(one seed of plain PPO, 1024 steps, 2 episodes, two presets): its files and schema, resume, and a
+(one seed of plain PPO, 1024 steps, 5 episodes, two presets): its files and schema, resume, and a
 trial that repeats exactly from its seed.
 
 Issue 12: where Ray is installed, the twin study runs on Ray Tune (``--backend ray``, a local
 Ray in a child process), and its trial's training is killed (SIGKILL) after its first
 checkpoint: Tune retries it from there, the study completes, and every number equals the
-sequential backend's, the resumed trial's weights included, bit for bit."""
+sequential backend's, the resumed trial's weights included, bit for bit.
+
+Issue 23, item 12: the two studies run under other thread settings (the sequential one here
+with 2 torch threads and OMP/MKL/OpenBLAS at 2, Ray's workers with the OMP_NUM_THREADS=1 Ray
+gives a 1-CPU trial), yet their trials run under the same pinned ones
+(:data:`agents.trials.THREAD_ENV`), recorded, and give the same numbers. 5 episodes, a batch
+of 5 observations: torch's CPU matmul sums it in another order at 2 threads than at 1 (2
+episodes do not show it), which moved the ninth digit before the pin."""
 
 from __future__ import annotations
 
@@ -26,7 +33,7 @@ import numpy as np
 import pytest
 
 import sar_gym  # noqa: F401  (registers the envs)
-from agents import study
+from agents import study, trials
 from agents.artifacts import REPO
 from agents.comparison import compare
 from agents.episodes import make_eval_env
@@ -37,9 +44,10 @@ from sar_gym.conditions import CONDITIONS
 
 ENV = "sar_gym/TwoLink-v0"
 REPS = 200
+EPISODES = 5  # a batch size whose matmul depends on the thread count (see above)
 RAY = importlib.util.find_spec("ray") is not None
 TINY = ["--env", ENV, "--seeds", "1", "--variants", "ppo", "--total-timesteps", "1024",
-        "--episodes", "2", "--conditions", "nominal,noise", "--n-envs", "4",
+        "--episodes", str(EPISODES), "--conditions", "nominal,noise", "--n-envs", "4",
         "--eval-freq", "512", "--reps", str(REPS)]
 
 
@@ -162,6 +170,29 @@ def test_study_bad_input_is_a_usage_error(argv, says, tmp_path, capsys):
     assert not (tmp_path / "s").exists()
 
 
+def test_a_trial_pins_its_threads(tmp_path, monkeypatch):
+    """train.py's process gets :data:`agents.trials.THREAD_ENV` over the host's variables, and
+    the evaluation runs at :data:`agents.trials.THREADS` torch threads, the caller's again
+    after (issue 23, item 12)."""
+    import torch
+
+    for name in trials.THREAD_ENV:
+        monkeypatch.setenv(name, "7")
+    names = list(trials.THREAD_ENV)
+    probe = f"import json, os; print(json.dumps({{k: os.environ[k] for k in {names}}}))"
+    assert trials._train([sys.executable, "-c", probe], tmp_path, None) == 0
+    assert json.loads((tmp_path / "train.log").read_text()) == trials.THREAD_ENV
+    before = torch.get_num_threads()
+    torch.set_num_threads(3)
+    try:
+        with trials.pinned_threads() as threads:
+            assert torch.get_num_threads() == trials.THREADS
+        assert threads == trials.thread_settings()
+        assert torch.get_num_threads() == 3
+    finally:
+        torch.set_num_threads(before)
+
+
 # -- one tiny study, end to end --------------------------------------------------------------------
 
 
@@ -183,22 +214,32 @@ def _kill_after_first_checkpoint(folder: Path, killed: dict, stop: threading.Eve
 @pytest.fixture(scope="module")
 def twins(tmp_path_factory):
     """The same tiny study twice at once, to save time on 2 cores: ``python -m agents.study``
-    in a child process (on Ray, its trial killed once, where Ray is installed) and
-    ``study.main`` here, into two folders. Returns (folder, study.main's result, the child's
-    folder, what was killed)."""
+    in a child process (on Ray, its trial killed once, where Ray is installed; no thread
+    variable set, so Ray sets OMP_NUM_THREADS=1 in its workers) and ``study.main`` here, with
+    2 torch threads and the thread variables at 2 for what it starts, into two folders.
+    Returns (folder, study.main's result, the child's folder, what was killed)."""
+    import torch
+
     out, other = tmp_path_factory.mktemp("study"), tmp_path_factory.mktemp("twin")
     backend = ["--backend", "ray", "--no-sweeps"] if RAY else []
+    plain = {k: v for k, v in os.environ.items() if k not in trials.THREAD_ENV}
     child = subprocess.Popen([sys.executable, "-m", "agents.study", *TINY, "--out", str(other),
                               "--no-plots", *backend], cwd=REPO, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True)
+                             stderr=subprocess.PIPE, text=True, env=plain)
     killed: dict = {}
     stop = threading.Event()
     if RAY:
         threading.Thread(target=_kill_after_first_checkpoint, daemon=True,
                          args=(other / "trials/ppo-s0", killed, stop)).start()
+    threads = torch.get_num_threads()
     try:
-        result = study.main([*TINY, "--out", str(out)])
+        with pytest.MonkeyPatch.context() as mp:
+            for name in trials.THREAD_ENV:
+                mp.setenv(name, "2")
+            torch.set_num_threads(2)
+            result = study.main([*TINY, "--out", str(out)])
     finally:
+        torch.set_num_threads(threads)
         _, err = child.communicate(timeout=600)
         stop.set()
     assert child.returncode == 0, err[-3000:]
@@ -230,7 +271,7 @@ def test_study_writes_its_files_and_schema(tiny):
     t = data["variants"]["ppo"]["time_to_beat_paper"]
     assert t["seeds"] == 1 and t["per_seed"][0]["seed"] == 0
     meta = data["meta"]
-    assert meta["budgets"]["total_timesteps"] == 1024 and meta["budgets"]["episodes"] == 2
+    assert meta["budgets"]["total_timesteps"] == 1024 and meta["budgets"]["episodes"] == EPISODES
     assert meta["backend"] == "sequential" and meta["cluster"] is False
     assert meta["conditions"] == json.loads(json.dumps(
         {"nominal": CONDITIONS["nominal"], "noise": CONDITIONS["noise"]}))
@@ -245,20 +286,24 @@ def test_study_writes_its_files_and_schema(tiny):
 
 def test_study_scores_are_the_trial_and_analytic_episodes(tiny):
     """The aggregated numbers are those of the episodes: the trial's conditions.json for PPO,
-    and a fresh comparison of the analytic policies on the same seeds (2 episodes: the IQM is
-    their mean)."""
+    and a fresh comparison of the analytic policies on the same seeds (5 episodes: the IQM,
+    the 25% trimmed mean, is the mean of the middle three)."""
     out, data = tiny
+
+    def iqm(x):
+        return np.sort(x)[1:4].mean()
+
     trial = json.loads((out / "trials/ppo-s0/conditions.json").read_text())
     for c in ("nominal", "noise"):
         rms = trial["conditions"][c]["rms_edge_error"]
-        assert len(rms) == 2
-        assert data["variants"]["ppo"]["conditions"][c]["iqm"] == pytest.approx(np.mean(rms))
+        assert len(rms) == EPISODES
+        assert data["variants"]["ppo"]["conditions"][c]["iqm"] == pytest.approx(iqm(rms))
     tuned = json.loads((out / "trials/ppo-s0/policy.json").read_text())["tuned_gains"]
     pols = analytic_policies(make_eval_env(ENV, 1), tuned)
-    _, runs = compare(ENV, pols, 2, env_kwargs=CONDITIONS["noise"])
+    _, runs = compare(ENV, pols, EPISODES, env_kwargs=CONDITIONS["noise"])
     for name in ("baseline", "baseline_tuned"):
         e = data["variants"][name]["conditions"]["noise"]
-        assert e["iqm"] == pytest.approx(runs[name].metrics["rms_edge_error"].mean())
+        assert e["iqm"] == pytest.approx(iqm(runs[name].metrics["rms_edge_error"]))
 
 
 def test_study_resumes_without_retraining(tiny, capsys):
@@ -281,17 +326,19 @@ def test_study_refuses_a_trial_of_other_settings(tiny, capsys):
 
 def test_trial_is_deterministic_in_its_seed(twins):
     """The same (env, variant, seed, config), trained and evaluated in another process into
-    another folder, gives the very same episodes and learning curve."""
+    another folder, under other inherited thread settings, gives the very same episodes and
+    learning curve, under the same recorded thread settings."""
     out, _, other, _ = twins
     first, again = (json.loads((d / "trials/ppo-s0/conditions.json").read_text())
                     for d in (out, other))
     assert again["trial"] == first["trial"]
+    assert first["threads"] == again["threads"] == trials.thread_settings()
     assert again["conditions"] == first["conditions"]
     strip = [{k: v for k, v in p.items() if k != "wall_time_s"}
              for p in first["learning_curve"]["points"]]
     assert strip == [{k: v for k, v in p.items() if k != "wall_time_s"}
                      for p in again["learning_curve"]["points"]]
-    config = study.TrialConfig(str(other), 1024, 2, ("nominal", "noise"), {}, 4, 512,
+    config = study.TrialConfig(str(other), 1024, EPISODES, ("nominal", "noise"), {}, 4, 512,
                                tuned_gains=again["trial"]["tuned_gains"])
     assert study.run_trial(ENV, "ppo", 0, config) == again  # a pure function: reused as is
     assert not (other / "study.md").read_text() == ""
