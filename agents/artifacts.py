@@ -10,11 +10,14 @@
 
 ``policy.json`` holds ``env_id``, the residual settings (``residual_scale``, ``residual_gains``,
 ``residual_gate``: :meth:`ResidualSettings.to_meta`), ``tuned_gains``, ``config``, ``seed`` and
-``policy`` (``"mlp"``, or ``"rod"``: a per-rod model, which acts on any tree).
+``policy`` (``"mlp"``, or ``"rod"``: a per-rod model, which acts on any tree). A run whose
+``config`` normalised the observations (``norm_obs``) cannot be evaluated without its
+``vecnormalize.pkl`` (:attr:`SavedRun.norm_obs`).
 """
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 from dataclasses import dataclass
@@ -68,6 +71,24 @@ class SavedRun:
         return kwargs
 
     @property
+    def norm_obs(self) -> bool:
+        """Whether the model saw normalised observations: its config's ``normalize`` (rl-zoo3's
+        forms, as :func:`agents.ppo.load_config` reads them) has ``norm_obs`` on, VecNormalize's
+        default. A per-rod model never does (:func:`agents.ppo.with_policy`)."""
+        if self.per_rod:
+            return False
+        config = self.meta.get("config")
+        value = config.get("normalize", False) if isinstance(config, dict) else False
+        try:
+            value = ast.literal_eval(value) if isinstance(value, str) else value
+        except (ValueError, SyntaxError) as e:
+            raise ValueError(f"{self.folder / META_FILE}: config.normalize {value!r} is not a "
+                             f"literal ({e})") from e
+        if isinstance(value, dict):
+            return bool(value.get("norm_obs", True))
+        return value is True
+
+    @property
     def vecnormalize(self) -> Path | None:
         path = self.folder / VECNORMALIZE_FILE
         return path if path.is_file() else None
@@ -99,8 +120,18 @@ def find_run(path: str | Path) -> SavedRun:
         raise FileNotFoundError(f"no model at {path}; expected a train.py output folder DIR, "
                                 f"DIR/{MODEL_FILE} or DIR/model")
     meta_path = model.parent / META_FILE
-    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-    return SavedRun(model, meta)
+    return SavedRun(model, read_json(meta_path) if meta_path.is_file() else {})
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """The JSON object in ``path``; ValueError naming the file otherwise."""
+    try:
+        value = json.loads(Path(path).read_text())
+    except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
+        raise ValueError(f"{path} is not valid JSON ({' '.join(str(e).split())})") from e
+    if not isinstance(value, dict):
+        raise ValueError(f"{path} must hold a JSON object, not {type(value).__name__}")
+    return value
 
 
 def is_rllib_run(path: str | Path) -> bool:

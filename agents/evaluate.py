@@ -16,7 +16,10 @@ Metrics (:mod:`agents.episodes`): ``effort`` is the mean ‖u_j‖ the policy ch
 
 Everything is checked before anything runs: the model exists, was trained on ``--env`` (its
 ``policy.json``'s ``env_id``, and its spaces), the conditions and env kwargs parse, and the
-report would not replace train.py's. Without ``--out`` the report goes to
+report would not replace train.py's; a bad input or file (an unknown ``--env``, a negative
+``--seed``, a file that is not a model, a malformed ``policy.json``, a run without the
+``vecnormalize.pkl`` its model needs) is a one-line usage error naming it (:mod:`agents.cli`).
+Without ``--out`` the report goes to
 ``DIR/evaluate-<env>-<seed>/`` beside the model (``...-conditions/`` with ``--conditions``), or
 to ``out/...`` without one. ``baseline_tuned`` reuses the tuned gains of the model's run only
 when that run had the same env and env kwargs; otherwise it searches afresh.
@@ -32,12 +35,13 @@ from typing import Any
 from agents.artifacts import (
     RLLIB_CHECKPOINT,
     RLLIB_META_FILE,
-    ModelEnvMismatch,
     SavedRun,
     find_run,
     is_rllib_run,
     portable_path,
+    read_json,
 )
+from agents.cli import ENV_ERRORS, user_errors
 from agents.comparison import (
     parse_conditions,
     parse_env_kwargs,
@@ -51,7 +55,8 @@ from agents.tuning import tune_gains, tuned_gains_for
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
-    p = argparse.ArgumentParser(description="Compare PPO with the paper's controller.")
+    p = argparse.ArgumentParser(prog="python -m agents.evaluate",
+                                description="Compare PPO with the paper's controller.")
     p.add_argument("--env", default="sar_gym/TwoLink-v0", help="registered sar_gym id")
     p.add_argument("--model", type=Path, default=None,
                    help="a train.py output folder DIR, DIR/model.zip or DIR/model, or an "
@@ -59,7 +64,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     p.add_argument("--policy", choices=["all", *POLICY_NAMES], default="all",
                    help="which policies to evaluate")
     p.add_argument("--episodes", type=int, default=50, help="held-out episodes per policy")
-    p.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed")
+    p.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed (>= 0)")
     p.add_argument("--conditions", default=None,
                    help="'all' or a comma list of sar_gym.conditions presets (default: the plain "
                         "comparison on the env as given)")
@@ -113,11 +118,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     torch.set_num_threads(1)  # small networks: threads cost more than they give on few cores
     if args.episodes < 1:
         parser.error(f"--episodes must be a positive integer, got {args.episodes}")
-    try:
+    if args.seed < 0:
+        parser.error(f"--seed must be a non-negative integer, got {args.seed}")
+    with user_errors(parser):
         env_kwargs = parse_env_kwargs(args.env_kwargs)
         conditions = parse_conditions(args.conditions) if args.conditions is not None else None
-    except ValueError as e:
-        parser.error(str(e))
     want = POLICY_NAMES if args.policy == "all" else (args.policy,)
     if "ppo" in want and args.model is None:
         parser.error("--model is needed to evaluate PPO (or use --policy baseline)")
@@ -126,20 +131,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     run = None
     rllib = args.model is not None and is_rllib_run(args.model)  # agents.rllib's folder
     rllib_meta: dict[str, Any] = {}
-    try:
+    with user_errors(parser):  # a missing or malformed file, a model of another env
         if rllib:
-            rllib_meta = json.loads((args.model / RLLIB_META_FILE).read_text())
+            rllib_meta = read_json(args.model / RLLIB_META_FILE)
         elif args.model is not None:
             run = find_run(args.model)
             run.check_env(args.env)  # a per-rod model fits every env
             env_kwargs = run.env_kwargs(env_kwargs)  # the tree in the observation, for one
-    except (FileNotFoundError, ModelEnvMismatch) as e:
-        parser.error(str(e))
-    try:
+    # an unknown id (gymnasium's NameNotFound), a bad kwarg (ValueError, TypeError)
+    with user_errors(parser, f"--env {args.env} with --env-kwargs {json.dumps(env_kwargs)}: ",
+                     ENV_ERRORS):
         probe = make_eval_env(args.env, 1, env_kwargs)
-    except (ValueError, TypeError) as e:
-        parser.error(f"--env {args.env} with --env-kwargs {json.dumps(env_kwargs)}: {e}")
-    try:
+    with user_errors(parser):  # ModelEnvMismatch, a missing file, a file that is no model
         if "ppo" in want and rllib:
             from agents.rllib import RLlibPolicy
 
@@ -147,8 +150,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         elif "ppo" in want:
             policies["ppo"] = PPOPolicy.load(run, args.env, device=args.device,
                                              env_kwargs=env_kwargs or None)
-    except (FileNotFoundError, ModelEnvMismatch) as e:
-        parser.error(str(e))
     out = args.out or default_out(args.env, args.seed, args.model if rllib else run,
                                   conditions is not None)
     if holds_training_report(out) and not args.force:

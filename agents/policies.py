@@ -8,6 +8,8 @@ to the paper's controller).
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +19,7 @@ from numpy.typing import NDArray
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from agents.artifacts import ModelEnvMismatch, SavedRun, find_run
+from agents.artifacts import META_FILE, VECNORMALIZE_FILE, ModelEnvMismatch, SavedRun, find_run
 from agents.residual import Residual
 from sar_gym.baselines import DecentralizedController
 
@@ -58,8 +60,10 @@ class PPOPolicy:
         """The run at ``path`` (``DIR``, ``DIR/model.zip`` or ``DIR/model``) for ``env_id``:
         ``model.zip`` with the ``vecnormalize.pkl`` and ``policy.json`` beside it.
 
-        Raises FileNotFoundError for a missing model and ModelEnvMismatch for a model of
-        another env (by ``policy.json``'s ``env_id``, or by the spaces where it has none).
+        Raises FileNotFoundError for a missing model (or a missing ``vecnormalize.pkl`` of a
+        run that normalised its observations), ModelEnvMismatch for a model of another env (by
+        ``policy.json``'s ``env_id``, or by the spaces where it has none) and ValueError, naming
+        the file, for a file that is not a saved model.
         """
         run = path if isinstance(path, SavedRun) else find_run(path)
         run.check_env(env_id)
@@ -73,7 +77,17 @@ class PPOPolicy:
                 raise ModelEnvMismatch(str(e)) from e
             residual = Residual(probe, run.residual) if run.residual is not None else None
             return cls(model, None, residual)
-        model = PPO.load(run.model, device=device)
+        if run.vecnormalize is None and run.norm_obs:  # raw observations would be silently wrong
+            raise FileNotFoundError(
+                f"{run.folder / VECNORMALIZE_FILE} is missing: the model was trained on "
+                f"normalised observations (norm_obs in its {META_FILE}), so it cannot be "
+                f"evaluated without them; copy {VECNORMALIZE_FILE} from its training run")
+        try:
+            model = PPO.load(run.model, device=device)
+        except (ValueError, KeyError, AssertionError, RuntimeError, EOFError,
+                pickle.UnpicklingError, zipfile.BadZipFile) as e:  # what SB3's loader raises
+            raise ValueError(f"{run.model} is not a model saved by SB3's PPO.save "
+                             f"({type(e).__name__}: {' '.join(str(e).split())})") from e
         _check_fits(run, env_id, model, probe)
         vn = None
         if run.vecnormalize is not None:
@@ -81,6 +95,9 @@ class PPOPolicy:
                 vn = VecNormalize.load(str(run.vecnormalize), DummyVecEnv([lambda: probe]))
             except AssertionError as e:
                 raise ModelEnvMismatch(f"{run.vecnormalize} does not fit {env_id}: {e}") from e
+            except (pickle.UnpicklingError, EOFError, ValueError) as e:
+                raise ValueError(f"{run.vecnormalize} is not VecNormalize's save "
+                                 f"({type(e).__name__}: {e})") from e
             vn.training = False
         residual = Residual(probe, run.residual) if run.residual is not None else None
         return cls(model, vn, residual)

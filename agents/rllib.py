@@ -106,6 +106,7 @@ from agents.artifacts import (
     is_rllib_run,
     portable_path,
 )
+from agents.cli import ENV_ERRORS, user_errors
 from agents.comparison import parse_json_object
 from agents.seeds import EVAL_SEED, TRAINING_SEED, VALIDATION_SEED, check_training_seed
 
@@ -488,27 +489,23 @@ def parse_args(argv: list[str] | None = None) -> Args:
             p.error(f"{flag} must be an integer >= {least}, got {value}")
     if a.reward == "local" and not a.multi_agent:
         p.error("--reward local needs --multi-agent (the single-agent env has one reward)")
-    try:
+    with user_errors(p):
         env_kwargs = parse_json_object(a.env_kwargs, "--env-kwargs")
         tuned = parse_json_object(a.tuned_gains, "--tuned-gains") if a.tuned_gains else None
         overrides = parse_json_object(a.hparams, "--hparams")
         hyperparams(a.multi_agent, overrides)
-    except ValueError as e:
-        p.error(str(e))
     if tuned is not None:
         for key in ("kc", "kv"):
             value = tuned.get(key)
             if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
                 p.error(f"--tuned-gains needs positive numbers kc and kv, got {a.tuned_gains!r}")
-    try:  # a sar_gym id whose env takes these kwargs (ValueError otherwise)
+    # a sar_gym id (gymnasium's NameNotFound, or ValueError) whose env takes these kwargs
+    with user_errors(p, f"--env {a.env} with --env-kwargs {json.dumps(env_kwargs)}: ",
+                     ENV_ERRORS):
         sar_gym.parallel_env(a.env, **env_kwargs).close()
-    except (ValueError, TypeError) as e:
-        p.error(f"--env {a.env} with --env-kwargs {json.dumps(env_kwargs)}: {e}")
-    try:
+    with user_errors(p, "--seed: "):
         envs = a.num_envs_per_env_runner or hyperparams(a.multi_agent)["num_envs_per_env_runner"]
         check_training_seed(a.seed, a.num_env_runners + envs)
-    except ValueError as e:
-        p.error(f"--seed: {e}")
     return Args(a.env, a.num_env_runners, a.multi_agent, a.seed, a.total_timesteps, a.out,
                 a.num_envs_per_env_runner, a.episodes, a.address, a.reward, env_kwargs, tuned,
                 overrides, a.eval_every, a.val_episodes, a.gifs)

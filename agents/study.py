@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 
 from agents.aggregate import REFERENCE, REPS, SCORE, aggregate, summarize_times, time_to_beat
 from agents.artifacts import portable_path
+from agents.cli import ENV_ERRORS, user_errors
 from agents.comparison import (
     compare_conditions,
     parse_conditions,
@@ -92,7 +93,8 @@ def parse_variants(text: str) -> list[str]:
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
-    p = argparse.ArgumentParser(description="A multi-seed study of PPO variants under conditions.")
+    p = argparse.ArgumentParser(prog="python -m agents.study",
+                                description="A multi-seed study of PPO variants under conditions.")
     p.add_argument("--env", default="sar_gym/TwoLink-v0", help="registered sar_gym id")
     p.add_argument("--seeds", default="5", help="K (seeds 0..K-1) or a comma list (0,3,7)")
     p.add_argument("--variants", default="ppo,ppo_residual,ppo_robust",
@@ -139,28 +141,29 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
             import ray  # noqa: F401
         except ImportError:
             parser.error('--backend ray needs Ray: pip install -e ".[distributed]"')
-    try:
+        if args.address is not None:  # no head there: one line in seconds, not ray.init's wait
+            from agents.tune_backend import check_address
+
+            with user_errors(parser):
+                check_address(args.address)
+    with user_errors(parser):
         seeds = parse_seeds(args.seeds)
         variants = parse_variants(args.variants)
         conditions = parse_conditions(args.conditions)
         env_kwargs = parse_env_kwargs(args.env_kwargs)
-    except ValueError as e:
-        parser.error(str(e))
-    try:
+    # gymnasium's unknown id, a bad kwarg (TypeError), a missing config file or entry
+    with user_errors(parser, f"--env {args.env} (env kwargs {json.dumps(env_kwargs)}): ",
+                     ENV_ERRORS):
         make_eval_env(args.env, 1, env_kwargs).close()
         cfg = load_config(args.env, args.config)
-    except Exception as e:  # gymnasium's unknown id, a bad kwarg, a missing config entry
-        parser.error(f"--env {args.env} (env kwargs {json.dumps(env_kwargs)}): {e}")
     total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
     for flag, value in (("--total-timesteps", total), ("--n-envs", args.n_envs),
                         ("--eval-freq", args.eval_freq)):
         if value is not None and value < 1:
             parser.error(f"{flag} must be a positive integer, got {value}")
-    try:
+    with user_errors(parser):
         for s in seeds:
             check_training_seed(s, args.n_envs or cfg.n_envs)
-    except ValueError as e:
-        parser.error(str(e))
     return {"seeds": seeds, "variants": variants, "conditions": conditions,
             "env_kwargs": env_kwargs, "total": total}
 

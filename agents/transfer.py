@@ -34,6 +34,7 @@ import numpy as np
 
 from agents.aggregate import aggregate
 from agents.artifacts import REPO, portable_path
+from agents.cli import ENV_ERRORS, user_errors
 from agents.comparison import compare
 from agents.seeds import EVAL_SEED
 
@@ -223,7 +224,8 @@ def plot(study: dict[str, Any], path: Path) -> None:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m agents.transfer",
+                                description=__doc__.splitlines()[0])
     p.add_argument("--env", default=FIVE, help="the fixed-tree source (the other: random 5-rod)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per source: 0 .. N-1")
     p.add_argument("--total-timesteps", type=int, default=150_000, help="steps per trial")
@@ -242,8 +244,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=Path("results/transfer"), help="output folder")
     a = p.parse_args(argv)
     unknown = [t for t in a.targets.split(",") if t not in TARGETS]
-    if unknown or a.seeds < 1 or a.total_timesteps < 1 or a.episodes < 1:
-        p.error(f"bad arguments: unknown targets {unknown}, or a count below 1")
+    if unknown:
+        p.error(f"--targets: unknown {', '.join(unknown)}; expected a comma list of "
+                f"{', '.join(TARGETS)}")
+    for flag in ("seeds", "total_timesteps", "episodes", "jobs", "tune_episodes"):
+        if getattr(a, flag) < 1:
+            p.error(f"--{flag.replace('_', '-')} must be a positive integer, got "
+                    f"{getattr(a, flag)}")
+    if a.seed < 0:
+        p.error(f"--seed must be a non-negative integer, got {a.seed}")
+    from agents.episodes import make_eval_env
+
+    # the fixed source: a sar_gym id (gymnasium's NameNotFound otherwise) that observes its tree
+    with user_errors(p, f"--env {a.env}: ", ENV_ERRORS):
+        make_eval_env(a.env, 1, {"observe_tree": True}).close()
     return a
 
 
