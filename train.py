@@ -12,7 +12,8 @@ What happens, in order:
 3. train SB3 PPO on the native batched env (VecNormalize, TensorBoard, and a periodic evaluation
    that logs PPO beside both analytic controllers on the same episodes), writing a checkpoint of
    the whole training state to DIR/checkpoints/step-<N>/ every ``--checkpoint-freq`` steps;
-   ``--resume`` goes on from the newest one bit for bit (agents/resume.py);
+   ``--resume`` goes on from the newest one bit for bit (agents/resume.py), and refuses an
+   incomplete or damaged one unless ``--resume-fallback`` lets it go on from an older one;
 4. save DIR/model.zip, DIR/vecnormalize.pkl and DIR/policy.json;
 5. compare PPO, ``baseline`` (paper gains) and ``baseline_tuned`` on 50 held-out episodes of the
    raw env (agents/comparison.py, the pipeline ``python -m agents.evaluate`` runs too), and write
@@ -41,6 +42,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from agents import report
 from agents.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
 from agents.callbacks import CompareCallback
+from agents.cli import ENV_ERRORS, fail, user_errors
 from agents.comparison import parse_json_object, run_comparison
 from agents.episodes import make_eval_env
 from agents.policies import PPOPolicy, analytic_policies
@@ -52,7 +54,7 @@ from agents.ppo import (
     make_vec_env,
     with_policy,
 )
-from agents.resume import ResumableCheckpoint, latest, resume
+from agents.resume import ResumableCheckpoint, resume
 from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
 from agents.tuning import tune_gains
 from agents.variants import LEARNED, variant_name, variant_setup
@@ -77,10 +79,14 @@ class Args:
     policy: str = "mlp"  # the network: the config's MLP, or "rod" (agents/rod_policy.py)
     resume: bool = False  # go on from DIR/checkpoints' newest checkpoint, if there is one
     checkpoint_freq: int | None = None  # default: eval_freq
+    resume_fallback: bool = False  # --resume past incomplete or damaged checkpoints
+
+
+PROG = "train.py"
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--env", default=Args.env, help="registered sar_gym id")
     p.add_argument("--total-timesteps", type=int, default=None, help="training steps")
     p.add_argument("--n-envs", type=int, default=None, help="parallel training envs")
@@ -108,10 +114,16 @@ def parse_args(argv: list[str] | None = None) -> Args:
                         "study tunes once for all its trials); default: searched afresh")
     p.add_argument("--resume", action="store_true",
                    help="go on from the newest checkpoint in DIR/checkpoints (bit for bit; a "
-                        "checkpoint of other settings is refused); none there: start afresh")
+                        "checkpoint of other settings, or an incomplete or damaged newest one, "
+                        "is refused); none there: start afresh")
+    p.add_argument("--resume-fallback", action="store_true",
+                   help="with --resume: go on from the newest complete, valid checkpoint, "
+                        "skipping (and naming) newer incomplete or damaged ones, which are kept")
     p.add_argument("--checkpoint-freq", type=int, default=None,
                    help="steps between checkpoints (default: --eval-freq's)")
     a = p.parse_args(argv)
+    if a.resume_fallback and not a.resume:
+        p.error("--resume-fallback needs --resume")
     if a.checkpoint_freq is not None and a.checkpoint_freq < 1:
         p.error(f"--checkpoint-freq must be a positive integer, got {a.checkpoint_freq}")
     env_kwargs, tuned = (_json_object(p, flag, text) for flag, text in
@@ -123,17 +135,15 @@ def parse_args(argv: list[str] | None = None) -> Args:
                 p.error(f"--tuned-gains needs positive numbers kc and kv, got {a.tuned_gains!r}")
     return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
                 a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs,
-                tuned, a.policy, a.resume, a.checkpoint_freq)
+                tuned, a.policy, a.resume, a.checkpoint_freq, a.resume_fallback)
 
 
 def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -> dict | None:
     """``text`` as a JSON object (None for None), or a parser error naming ``flag``."""
     if text is None:
         return None
-    try:
+    with user_errors(parser):
         return parse_json_object(text, flag)
-    except ValueError as e:
-        parser.error(str(e))
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -141,17 +151,19 @@ def main(argv: list[str] | None = None) -> dict:
     env_kwargs = dict(args.env_kwargs or {})
     if args.policy == "rod":  # the per-rod network reads the tree from the observation
         env_kwargs = {"observe_tree": True, **env_kwargs}
-    cfg, train_kwargs = variant_setup(load_config(args.env, args.config), args.variant,
-                                      env_kwargs)
-    cfg = with_policy(cfg, args.policy, make_eval_env(args.env, 1, env_kwargs).sar_spec.dim)
+    with user_errors(PROG, f"--env {args.env}: ", ENV_ERRORS):
+        cfg, train_kwargs = variant_setup(load_config(args.env, args.config), args.variant,
+                                          env_kwargs)
+        cfg = with_policy(cfg, args.policy, make_eval_env(args.env, 1, env_kwargs).sar_spec.dim)
     variant = args.variant or variant_name(cfg)
     eval_kwargs = env_kwargs  # every variant is compared on the nominal task
     total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
     n_envs = cfg.n_envs if args.n_envs is None else args.n_envs
     for name, value in (("--total-timesteps", total), ("--n-envs", n_envs)):
         if value < 1:
-            raise SystemExit(f"train.py: {name} must be a positive integer, got {value}")
-    check_training_seed(args.seed, n_envs)
+            fail(PROG, f"{name} must be a positive integer, got {value}")
+    with user_errors(PROG, "--seed: "):
+        check_training_seed(args.seed, n_envs)
     out = args.out or Path("runs") / f"{args.env.split('/')[-1]}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # small MLPs: threads cost more than they give on 2 cores
@@ -182,24 +194,27 @@ def main(argv: list[str] | None = None) -> dict:
         {"env_id": args.env, "variant": variant, "policy": args.policy, "seed": args.seed,
          "total_timesteps": total, "n_envs": n_envs, "eval_freq": eval_freq,
          "env_kwargs": train_kwargs, "hyperparams": cfg.raw}, default=str))
-    start = latest(out) if args.resume else None
-    if start is None:
+
+    def warn(message: str) -> None:
+        print(f"{PROG}: warning: {message}", file=sys.stderr)
+
+    compare_cb = compare()  # draws from no global generator, so before the model either way
+    resumed = None
+    if args.resume:  # the generators are restored last, after everything built afresh
+        with user_errors(PROG, "--resume: "):
+            resumed = resume(out, venv, run, {"compare": compare_cb}, args.device,
+                             args.resume_fallback, warn)
+    if resumed is None:
         model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
-        compare_cb = compare()
-    else:  # the generators are restored last, after everything that is built afresh
-        compare_cb = compare()
-        try:
-            model, states = resume(start, venv, run, args.device)
-        except ValueError as e:
-            raise SystemExit(f"train.py --resume: {e}") from None
-        compare_cb.restore(states["compare"])
+    else:
+        model, start = resumed
         print(f"resumed from {start.name} ({model.num_timesteps} of {total} steps)")
     checkpoints = ResumableCheckpoint(out, args.checkpoint_freq or eval_freq, run,
-                                      {"compare": compare_cb})
+                                      {"compare": compare_cb}, warn)
     t0 = time.perf_counter()
     model.learn(total - model.num_timesteps, callback=[compare_cb, checkpoints],
                 progress_bar=args.progress_bar, tb_log_name="ppo",
-                reset_num_timesteps=start is None)
+                reset_num_timesteps=resumed is None)
     train_seconds = time.perf_counter() - t0
 
     # -- 3. save what evaluation needs: model.zip, vecnormalize.pkl, policy.json
