@@ -30,7 +30,7 @@ from typing import Any
 
 OTHERS_LIMIT = 0.1  # CPUs busy with other processes above which the timings are flagged
 SCHEMA = "sar_gym.benchmarks/1"
-DISTRIBUTIONS = ("sar-gym", "numpy", "numba", "scipy", "gymnasium", "mujoco",
+DISTRIBUTIONS = ("sar-gym", "numpy", "scipy", "gymnasium", "mujoco",
                  "stable-baselines3", "torch")
 
 
@@ -111,7 +111,7 @@ Benchmark = Callable[[bool], list[Row]]
 def timings(fn: Callable[[], Any], repeat: int, number: int = 1,
             warmup: int = 1) -> tuple[list[float], Any]:
     """Seconds per call of ``fn`` in each of ``repeat`` windows of ``number`` calls, after
-    ``warmup`` untimed calls (numba compilation, first-call caches); and the last result."""
+    ``warmup`` untimed calls (first-call caches, lazy imports); and the last result."""
     result = None
     for _ in range(warmup):
         result = fn()
@@ -177,7 +177,8 @@ def _loadavg() -> list[float] | None:
 
 
 def machine_info() -> dict[str, Any]:
-    """Platform, CPU model and counts, numba's thread count and Python."""
+    """Platform, CPU model and counts, the threads a parallel batch steps on
+    (:func:`sar_gym.envs.batch.threads`) and Python."""
     cpu = platform.processor() or platform.machine()
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -187,9 +188,9 @@ def machine_info() -> dict[str, Any]:
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     threads = None
     with contextlib.suppress(ImportError):
-        threads = importlib.import_module("numba").get_num_threads()
+        threads = importlib.import_module("sar_gym.envs.batch").threads()
     return {"platform": platform.platform(), "cpu": cpu, "logical_cpus": os.cpu_count(),
-            "usable_cpus": usable, "numba_threads": threads,
+            "usable_cpus": usable, "step_threads": threads,
             "python": f"{platform.python_version()} ({platform.python_implementation()})"}
 
 
@@ -364,8 +365,8 @@ def finish(result: dict[str, Any], out: str | Path | None) -> int:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps(result, indent=1, allow_nan=True) + "\n")
     m, v = result["machine"], result["versions"]
-    print(f"{m['cpu']}, {m['usable_cpus']}/{m['logical_cpus']} CPUs, numba threads "
-          f"{m['numba_threads']}; python {m['python']}; "
+    print(f"{m['cpu']}, {m['usable_cpus']}/{m['logical_cpus']} CPUs, step threads "
+          f"{m['step_threads']}; python {m['python']}; "
           + ", ".join(f"{k} {x or 'not installed'}" for k, x in v.items()))
     others = [result["load"]["others_cpus_before"], *(r["others_cpus"] for r in result["runs"])]
     if any(x is not None and x > OTHERS_LIMIT for x in others):

@@ -1,6 +1,6 @@
 """``sar_gym.simulate`` against the authors' way of simulating the paper.
 
-Times ``sar_gym.simulate(five_link(), 10.0, 0.01)`` (warm: numba compilation excluded) against
+Times ``sar_gym.simulate(five_link(), 10.0, 0.01)`` (warm: first-call costs excluded) against
 :func:`benchmarks.authors_method.simulate_authors` (a numpy right-hand side of Theorem 1 with lambda
 from a dense ``np.linalg.inv`` of J, integrated by scipy's DOP853 at ``rtol = atol = 1e-10``) and
 checks both answers:

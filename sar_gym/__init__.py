@@ -9,16 +9,13 @@ The core is pure and array-in/array-out: :class:`Tree` (Section II) -> :class:`S
 
 from typing import Any
 
-from sar_gym import _cache
-
-_cache.configure()  # before any jitted module is imported
-
-from sar_gym import baselines, control, scenarios, trajectories  # noqa: E402
-from sar_gym.dynamics import SARSystem  # noqa: E402
-from sar_gym.envs import SAREnv, SARVectorEnv, register_envs  # noqa: E402
-from sar_gym.graph import Tree  # noqa: E402
-from sar_gym.scenarios import Scenario  # noqa: E402
-from sar_gym.simulate import SimulationError, Trajectory, simulate  # noqa: E402
+# kernel raises an ImportError that says how to build sar_gym._core when it is missing
+from sar_gym import baselines, control, kernel, scenarios, trajectories
+from sar_gym.dynamics import SARSystem
+from sar_gym.envs import SAREnv, SARVectorEnv, register_envs
+from sar_gym.graph import Tree
+from sar_gym.scenarios import Scenario
+from sar_gym.simulate import SimulationError, Trajectory, simulate
 
 __version__ = "0.1.0"
 
@@ -43,6 +40,7 @@ __all__ = [
     "Tree",
     "baselines",
     "control",
+    "kernel",
     "parallel_env",
     "scenarios",
     "simulate",

@@ -1,10 +1,10 @@
 """The records the kernel reads: a system's :class:`Model` and its :class:`EdgeInputs`.
 
-Both are immutable named tuples of arrays and scalars, so numba compiles against them and the
-kernel takes a whole record instead of a run of positional constants. A record is built once
-(:attr:`sar_gym.SARSystem.model`) and passed whole; the plant and the controller each take one, so a
-controller whose model differs from the plant's is one more argument, not a second copy of
-anything.
+Both are immutable named tuples of arrays and scalars, so the compiled kernel (sar_gym._core)
+checks a record once and takes it whole instead of a run of positional constants. A record is
+built once (:attr:`sar_gym.SARSystem.model`) and passed whole; the plant and the controller each
+take one, so a controller whose model differs from the plant's is one more argument, not a second
+copy of anything.
 """
 
 from __future__ import annotations
@@ -69,8 +69,8 @@ class Model(NamedTuple):
     L_e: Array
     root: int = ROOT_FREE
 
-    # Copies and unpickled records stay read-only: numba compiles read-only arrays to another
-    # type, so a writeable copy would run other machine code (and differ in the last bits).
+    # Copies and unpickled records stay read-only, as the kernel reads them: nothing writes a
+    # model's arrays by accident (batch.py's _set_row unlocks them on purpose).
     def __reduce__(self) -> tuple[object, tuple[object, ...]]:
         return _frozen, tuple(self)
 

@@ -1,8 +1,8 @@
 """The state and buffers of B environments of one task: :class:`SARBatch`. No Gymnasium logic.
 
-It owns the records of :mod:`sar_gym.envs.step` and calls the compiled step, bound once to their
-types (:func:`sar_gym.kernel.bind`) so that a call pays no type dispatch. Every array is its own
-object (no views between buffers), so ``copy.deepcopy`` and ``pickle`` give a batch that
+It owns the records of :mod:`sar_gym.envs.step` and calls the compiled step, bound once to them
+(:func:`sar_gym.kernel.bind`) so that a call checks nothing and passes only scalars. Every array
+is its own object (no views between buffers), so ``copy.deepcopy`` and ``pickle`` give a batch that
 continues exactly like the original.
 """
 
@@ -41,13 +41,18 @@ class SARState(NamedTuple):
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 
+def threads() -> int:
+    """The threads a parallel batch steps on: one per core (os.cpu_count())."""
+    return os.cpu_count() or 1
+
+
 def _pool() -> ThreadPoolExecutor:
     """The threads that step a parallel batch, one per core, shared by every batch of this
     process (keyed by pid: a forked child gets its own, since the parent's threads are not
     there)."""
     pool = _POOLS.get(os.getpid())
     if pool is None:
-        pool = _POOLS[os.getpid()] = ThreadPoolExecutor(max_workers=os.cpu_count() or 1,
+        pool = _POOLS[os.getpid()] = ThreadPoolExecutor(max_workers=threads(),
                                                          thread_name_prefix="sar_gym")
     return pool
 
@@ -110,8 +115,8 @@ class SARBatch:
 
     def _bind(self) -> None:
         records = self._records()
-        self._step = kernel.bind(S.step_batch, *records, 0, 0)
-        self._place = kernel.bind(S.place, *records, 0)
+        self._step = kernel.bind(S.step_batch, *records)
+        self._place = kernel.bind(S.place, *records)
         # Views of the action buffer for the shapes the faces pass: rebuilt here, never copied
         # (a copied view would be a separate array that the step no longer reads).
         acts = self.buf.actions
@@ -120,11 +125,11 @@ class SARBatch:
         if self.num == 1:
             self._action_views[(acts[0].size,)] = acts.reshape(-1)
         # Threads step disjoint ranges of the batch (the compiled step releases the GIL).
-        workers = min(os.cpu_count() or 1, self.num) if self.parallel else 1
+        workers = min(threads(), self.num) if self.parallel else 1
         self._ranges = [(self.num * k // workers, self.num * (k + 1) // workers)
                         for k in range(workers)]
 
-    # A bound step is a compiled entry point, which neither copies nor pickles: rebind instead.
+    # A bound step holds pointers into these records, which neither copy nor pickle: rebind.
     def __getstate__(self) -> dict[str, Any]:
         skip = ("_step", "_place", "_action_views")
         return {k: v for k, v in self.__dict__.items() if k not in skip}
@@ -251,7 +256,7 @@ class SARBatch:
             self.forces.samples[b] = force_samples[0]
             self.forces.ff_samples[b] = force_samples[1]
             self.out.leader_force[b] = force_samples[0, 0]
-        self._place(*self._records(), b)
+        self._place(b)
         if self.disturbances is not None:
             self.disturbances.queue[:, b] = 0.0  # no action chosen before a placement acts
             self.disturbances.noise(self.out.obs, (b,))
@@ -285,7 +290,6 @@ class SARBatch:
         """
         if skip is not None and skip.any():
             self.buf.actions[skip] = 0.0
-        records = self._records()
         dist = self.disturbances
         if len(self._ranges) > 1 or force is not None or dist is not None:
             # check first, so that a NaN anywhere changes nothing anywhere (the compiled step
@@ -307,9 +311,9 @@ class SARBatch:
             dist.delay(self.buf.actions)
             dist.pushes(self.forces.push, np.ones(self.num, bool) if skip is None else ~skip)
         if len(self._ranges) == 1:
-            ok = self._step(*records, 0, self.num)
+            ok = self._step(0, self.num)
         else:
-            ok = all(_pool().map(lambda r: self._step(*records, *r), self._ranges))
+            ok = all(_pool().map(lambda r: self._step(*r), self._ranges))
         if not ok:
             self._refuse()
         if force is not None:  # f_l at the end of the step, where it advanced

@@ -65,21 +65,34 @@ def rollout(env_id: str, kwargs: dict) -> dict[str, np.ndarray]:
     }
     rng = np.random.default_rng(1)
     picks = np.linspace(0, STEPS - 1, N_TRANSITIONS).astype(int)
-    rows: dict[str, list] = {k: [] for k in ("Q0", "Qdot0", "t0", "action", "Q1", "Qdot1",
-                                             "reward")}
-    for p in picks:
-        s = states[p]
-        env.reset(seed=0)
-        u.set_state(s.Q, s.Qdot, s.t)
-        a = rng.uniform(-1.0, 1.0, env.action_space.shape).astype(env.action_space.dtype)
-        _, r, _, _, _ = env.step(a)
-        after = u.state
-        for k, v in (("Q0", s.Q), ("Qdot0", s.Qdot), ("t0", s.t), ("action", a),
-                     ("Q1", after.Q), ("Qdot1", after.Qdot), ("reward", r)):
-            rows[k].append(v)
-    out.update({f"tr_{k}": np.array(v) for k, v in rows.items()})
+    starts = [states[p] for p in picks]
+    actions = [rng.uniform(-1.0, 1.0, env.action_space.shape).astype(env.action_space.dtype)
+               for _ in picks]
     env.close()
+    out.update({"tr_Q0": np.array([s.Q for s in starts]),
+                "tr_Qdot0": np.array([s.Qdot for s in starts]),
+                "tr_t0": np.array([s.t for s in starts]), "tr_action": np.array(actions)})
+    out.update(transitions(env_id, kwargs, out["tr_Q0"], out["tr_Qdot0"], out["tr_t0"],
+                           out["tr_action"]))
     return out
+
+
+def transitions(env_id: str, kwargs: dict, Q0: np.ndarray, Qdot0: np.ndarray, t0: np.ndarray,
+                actions: np.ndarray) -> dict[str, np.ndarray]:
+    """One step from each state (Q0[i], Qdot0[i], t0[i]) under actions[i], each from a fresh
+    ``reset(seed=0)`` (the episode's leader force) and ``set_state``: tr_Q1, tr_Qdot1, tr_reward."""
+    env = gym.make(env_id, **kwargs)
+    u = env.unwrapped
+    rows: dict[str, list] = {"tr_Q1": [], "tr_Qdot1": [], "tr_reward": []}
+    for Q, Qdot, t, a in zip(Q0, Qdot0, t0, actions, strict=True):
+        env.reset(seed=0)
+        u.set_state(Q, Qdot, float(t))
+        _, r, _, _, _ = env.step(a)
+        rows["tr_Q1"].append(u.state.Q)
+        rows["tr_Qdot1"].append(u.state.Qdot)
+        rows["tr_reward"].append(r)
+    env.close()
+    return {k: np.array(v) for k, v in rows.items()}
 
 
 def main() -> None:

@@ -1,0 +1,294 @@
+// Theorem 1, the force structure of Section IV and the projected RK4 integrator: sar_gym/kernel.py's
+// "Theorem 1", "Section IV" and "the integrator" sections, function by function.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+#include "records.hpp"
+#include "solve.hpp"
+
+namespace sar {
+
+// A position projection stops once every |h_j| / l_j^2 is below PROJECTION_TOL (h_j of
+// eq. (hol)), and fails (DIVERGED) if after PROJECTION_ITERS Newton steps it is above
+// PROJECTION_FAIL.
+constexpr double PROJECTION_TOL = 1e-15;
+constexpr double PROJECTION_FAIL = 1e-10;
+constexpr int PROJECTION_ITERS = 4;
+
+// Floats of scratch memory integrate_one needs for n nodes in d dimensions: O(n).
+inline int64_t workspace_size(int64_t n, int64_t d) {
+    return (n - 1) * (3 * d + 1) + n * d * 12 + solver_size(n, d);
+}
+
+// Views into one flat work array (workspace_size floats), so that the hot loop never allocates;
+// the layout of kernel.Scratch.
+struct Scratch {
+    double *Qe, *Qe_dot, *U, *S, *Z, *lam, *F, *K_Q, *K_Qdot, *Q_stage, *Qdot_stage;
+};
+
+inline Scratch scratch(double* work, int64_t n, int64_t d) {
+    const int64_t ne = n - 1, nd = n * d;
+    Scratch sc;
+    sc.Qe = work;
+    sc.Qe_dot = sc.Qe + ne * d;
+    sc.U = sc.Qe_dot + ne * d;
+    sc.S = sc.U + ne * d;
+    sc.Z = sc.S + solver_size(n, d);
+    sc.lam = sc.Z + nd;
+    sc.F = sc.lam + ne;
+    sc.K_Q = sc.F + nd;
+    sc.K_Qdot = sc.K_Q + 4 * nd;
+    sc.Q_stage = sc.K_Qdot + 4 * nd;
+    sc.Qdot_stage = sc.Q_stage + nd;
+    return sc;
+}
+
+// Theorem 1 given Q_e = D^T Q and Q̇_e, by factor and solve:
+// λ = J^-1 diagV(D^T M^-1 F Q_e^T + Q̇_e Q̇_e^T) (eq. (Lambda)), and
+// Q̈ = -M^-1 L_w Q + M^-1 F - G with L_w Q = Γ = D Λ Q_e (eqs. (consensus), (Gamma_thm)).
+// lam doubles as scratch for |ṙ_ej|^2. Returns false if J is singular.
+inline bool accelerations_from_edges(const Model& model, const double* Qe, const double* Qe_dot,
+                                     const double* F, int64_t d, double* S, double* lam,
+                                     double* Qddot) {
+    const int64_t n = model.n;
+    if (!factor(model, Qe, d, S)) return false;
+    for (int64_t j = 0; j < n - 1; ++j) {
+        double v = 0.0;
+        for (int64_t a = 0; a < d; ++a) v += Qe_dot[j * d + a] * Qe_dot[j * d + a];
+        lam[j] = v;
+    }
+    for (int64_t i = 0; i < n; ++i) {  // Qddot holds F - M g e_d until solve overwrites it
+        for (int64_t a = 0; a < d; ++a) Qddot[i * d + a] = F[i * d + a];
+        Qddot[i * d + d - 1] -= model.g * model.m[i];
+    }
+    solve(model, Qe, lam, Qddot, d, S, lam, Qddot);
+    return true;
+}
+
+// Theorem 1 at one state: λ into lam and Q̈ into Qddot; false if J is singular.
+inline bool accelerations_one(const Model& model, const double* Q, const double* Qdot,
+                              const double* F, int64_t d, const Scratch& sc, double* lam,
+                              double* Qddot) {
+    edge_coordinates_one(Q, model.parents, model.n, d, sc.Qe);
+    edge_coordinates_one(Qdot, model.parents, model.n, d, sc.Qe_dot);
+    return accelerations_from_edges(model, sc.Qe, sc.Qe_dot, F, d, sc.S, lam, Qddot);
+}
+
+// -- Section IV: the edge inputs and the force structure ---------------------------------------
+
+// U of Section IV from an EdgeInputs record at stage sample idx.
+//
+// LAW: u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d), eq. (proposed_future_control);
+// PROJECTED: u_j = P_j w_j; TANGENTIAL: u_j = w_j n̂_j with n̂_j = r_ej turned +90° over ℓ_j in
+// the plane, and u_j = w_j0 P_j b_j + w_j1 (r_ej/ℓ_j) × b_j on the rod's frame vector b_j in
+// space. P_j = I - r_ej r_ej^T / ℓ_j^2 is applied with |r_ej|^2 in place of ℓ_j^2, equal on the
+// constraint manifold, so that u_j ⊥ r_ej holds exactly also at RK stages off it (Proposition 1).
+inline void edge_inputs_one(const EdgeInputs& inputs, int64_t idx, const double* Qe,
+                            const double* Qe_dot, const double* lengths, int64_t ne, int64_t d,
+                            double* U) {
+    const int64_t mode = inputs.mode, k = inputs.k;
+    const double* w = inputs.w;
+    if (mode != LAW && mode != PROJECTED) {  // tangential
+        if (d == 2) {
+            for (int64_t j = 0; j < ne; ++j) {
+                const double s = w[j * k] / lengths[j];
+                U[j * 2] = -s * Qe[j * 2 + 1];
+                U[j * 2 + 1] = s * Qe[j * 2];
+            }
+            return;
+        }
+        const double* frame = inputs.frame;
+        for (int64_t j = 0; j < ne; ++j) {
+            const double r0 = Qe[j * 3], r1 = Qe[j * 3 + 1], r2 = Qe[j * 3 + 2];
+            const double b0 = frame[j * 3], b1 = frame[j * 3 + 1], b2 = frame[j * 3 + 2];
+            const double c = (r0 * b0 + r1 * b1 + r2 * b2) / (r0 * r0 + r1 * r1 + r2 * r2);
+            const double s0 = w[j * k];
+            const double s1 = w[j * k + 1] / lengths[j];
+            U[j * 3] = s0 * (b0 - c * r0) + s1 * (r1 * b2 - r2 * b1);
+            U[j * 3 + 1] = s0 * (b1 - c * r1) + s1 * (r2 * b0 - r0 * b2);
+            U[j * 3 + 2] = s0 * (b2 - c * r2) + s1 * (r0 * b1 - r1 * b0);
+        }
+        return;
+    }
+    const double* Rd = inputs.Rd + idx * ne * d;
+    const double* Rd_dot = inputs.Rd_dot + idx * ne * d;
+    const double* Rd_ddot = inputs.Rd_ddot + idx * ne * d;
+    for (int64_t j = 0; j < ne; ++j) {
+        double* u = U + j * d;
+        const double* r = Qe + j * d;
+        if (mode == LAW) {
+            for (int64_t a = 0; a < d; ++a)
+                u[a] = (-inputs.kc[j] * (r[a] - Rd[j * d + a])
+                        - inputs.kv[j] * (Qe_dot[j * d + a] - Rd_dot[j * d + a])
+                        + Rd_ddot[j * d + a]);
+        } else {
+            for (int64_t a = 0; a < d; ++a) u[a] = w[j * k + a];
+        }
+        double rr = 0.0, ra = 0.0;
+        for (int64_t a = 0; a < d; ++a) {
+            rr += r[a] * r[a];
+            ra += r[a] * u[a];
+        }
+        const double c = ra / rr;
+        for (int64_t a = 0; a < d; ++a) u[a] -= c * r[a];
+    }
+}
+
+// The decentralized follower law, Section IV-B: f_i = f̄_i + m_i g e_d with
+// f̄_i = m_i (f̄_k / m_k + u_j) for edge e_j = (v_k, v_i), and f̄_1 = f_l at the leader; walks
+// the tree from the root. Equals F = M(1 f_l^T / m_1 + G + H^T U), eq. (proposed_controller).
+// model is the controller's. The leader applies f_l, the followers feed forward f_ff:
+// F = M(1 f_ffᵀ/m_1 + G + HᵀU) + e_1 (f_l − f_ff)ᵀ. With a constrained root the followers feed
+// forward only the free part of f_ff (nothing when pinned, the x part on the rail).
+inline void recursive_forces_one(const Model& model, const double* U, const double* f_l,
+                                 const double* f_ff, int64_t d, double* F) {
+    const int64_t n = model.n;
+    for (int64_t a = 0; a < d; ++a) F[a] = root_moves(model.root, a) ? f_ff[a] : 0.0;
+    for (int64_t p = 1; p < n; ++p) {
+        const int64_t i = model.order[p], k = model.parents[i];
+        for (int64_t a = 0; a < d; ++a)
+            F[i * d + a] = model.m[i] * (F[k * d + a] * model.inv_m[k] + U[(i - 1) * d + a]);
+    }
+    for (int64_t a = 0; a < d; ++a) F[a] = f_l[a];
+    for (int64_t i = 0; i < n; ++i) F[i * d + d - 1] += model.m[i] * model.g;
+}
+
+// F at stage sample idx: the edge inputs, then the force structure (zero if PASSIVE), plus the
+// pushes exo.push.
+inline void forces_one(const Model& ctrl, const EdgeInputs& inputs, int64_t idx,
+                       const Exogenous& exo, const double* Qe, const double* Qe_dot, int64_t d,
+                       double* U, double* F) {
+    const int64_t n = ctrl.n;
+    if (inputs.mode == PASSIVE) {
+        for (int64_t i = 0; i < n * d; ++i) F[i] = 0.0;
+    } else {
+        edge_inputs_one(inputs, idx, Qe, Qe_dot, ctrl.lengths, n - 1, d, U);
+        recursive_forces_one(ctrl, U, exo.f_l + idx * d, exo.f_ff + idx * d, d, F);
+    }
+    for (int64_t i = 0; i < n * d; ++i)
+        if (exo.push[i] != 0.0) F[i] += exo.push[i];  // no push leaves F bitwise as it was
+}
+
+// -- the integrator -----------------------------------------------------------------------------
+
+// Mass-weighted projection onto the position and velocity constraints; returns a status.
+//
+// Positions: Newton on h_j(Q) = 0 (eq. (hol)) along internal constraint forces,
+// Q <- Q - M^-1 D diag(mu) Q_e with J mu = diagV(Q_e Q_e^T - l^2)/2. Velocities: the constraint
+// of eq. (vel_const) is linear, so one solve J nu = diagV(Q_e Q̇_e^T) is exact. Both corrections
+// are internal forces, so the centre of mass and the total momentum are unchanged.
+inline int64_t project_one(const Model& model, double* Q, double* Qdot, int64_t d,
+                           const Scratch& sc) {
+    const int64_t n = model.n, ne = n - 1;
+    const double* lengths = model.lengths;
+    double* mu = sc.lam;
+    for (int it = 0; it <= PROJECTION_ITERS; ++it) {
+        edge_coordinates_one(Q, model.parents, n, d, sc.Qe);
+        double worst = 0.0;
+        for (int64_t j = 0; j < ne; ++j) {
+            double rr = 0.0;
+            for (int64_t a = 0; a < d; ++a) rr += sc.Qe[j * d + a] * sc.Qe[j * d + a];
+            const double c = 0.5 * (rr - lengths[j] * lengths[j]);
+            mu[j] = c;
+            worst = pymax(worst, std::fabs(c) / (lengths[j] * lengths[j]));
+        }
+        if (!(worst < 1.0)) return DIVERGED;  // NaN, or a rod ~70% off its length
+        if (it > 0 && worst < PROJECTION_TOL) break;
+        if (it == PROJECTION_ITERS) {
+            if (worst > PROJECTION_FAIL) return DIVERGED;
+            break;
+        }
+        if (!factor(model, sc.Qe, d, sc.S)) return SINGULAR;
+        solve_J(model, sc.Qe, mu, d, sc.S, sc.Z);
+        subtract_internal(model, Q, mu, sc.Qe, d);
+    }
+    edge_coordinates_one(Q, model.parents, n, d, sc.Qe);
+    edge_coordinates_one(Qdot, model.parents, n, d, sc.Qe_dot);
+    for (int64_t j = 0; j < ne; ++j) {  // mu now holds nu, the velocity multipliers
+        double r_rdot = 0.0;
+        for (int64_t a = 0; a < d; ++a) r_rdot += sc.Qe[j * d + a] * sc.Qe_dot[j * d + a];
+        mu[j] = r_rdot;
+    }
+    // J nu = diagV(Q_e Q̇_e^T), J from the last Newton step (O(|h|) away from J(Q), itself O(h^5))
+    solve_J(model, sc.Qe, mu, d, sc.S, sc.Z);
+    subtract_internal(model, Qdot, mu, sc.Qe, d);
+    return OK;
+}
+
+// The right-hand side at stage sample idx: the force law (the controller's model), then
+// Theorem 1 (the plant's).
+inline bool rhs(const Model& plant, const Model& ctrl, const EdgeInputs& inputs,
+                const Exogenous& exo, int64_t idx, const double* Q, const double* Qdot, int64_t d,
+                const Scratch& sc, double* Qddot) {
+    edge_coordinates_one(Q, plant.parents, plant.n, d, sc.Qe);
+    edge_coordinates_one(Qdot, plant.parents, plant.n, d, sc.Qe_dot);
+    forces_one(ctrl, inputs, idx, exo, sc.Qe, sc.Qe_dot, d, sc.U, sc.F);
+    return accelerations_from_edges(plant, sc.Qe, sc.Qe_dot, sc.F, d, sc.S, sc.lam, Qddot);
+}
+
+// Advance one system n_steps RK4 steps of size h, projecting after each step (kernel.integrate_one).
+//
+// plant moves; ctrl is the model the force structure compensates. Exogenous inputs are sampled
+// at the RK4 stage times: index 2k is t_k, 2k+1 is t_k + h/2. Every record_every steps (and at the
+// end) the state, F and λ are written to the next row of the trace. On failure the state is left
+// at the last good step and the status code is returned. work: workspace_size floats.
+inline int64_t integrate_one(const Model& plant, const Model& ctrl, const EdgeInputs& inputs,
+                             const Exogenous& exo, double* Q, double* Qdot, int64_t d, double h,
+                             int64_t n_steps, int64_t record_every, const Trace& trace,
+                             double* work) {
+    const int64_t n = plant.n, nd = n * d, ne = n - 1;
+    const Scratch sc = scratch(work, n, d);
+    double *K_Q = sc.K_Q, *K_Qdot = sc.K_Qdot, *Qs = sc.Q_stage, *Qdots = sc.Qdot_stage;
+    int64_t r = 0;
+    for (int64_t step = 0; step <= n_steps; ++step) {
+        const int64_t idx = 2 * step;
+        if (!rhs(plant, ctrl, inputs, exo, idx, Q, Qdot, d, sc, K_Qdot))
+            return all_finite(sc.F, nd) ? SINGULAR : NONFINITE;
+        if (step % record_every == 0 || step == n_steps) {
+            if (!(all_finite(sc.F, nd) && all_finite(sc.lam, ne))) return NONFINITE;
+            if (r < trace.rows) {
+                copy_into(trace.Q + r * nd, Q, nd);
+                copy_into(trace.Qdot + r * nd, Qdot, nd);
+                copy_into(trace.F + r * nd, sc.F, nd);
+                copy_into(trace.lam + r * ne, sc.lam, ne);
+            }
+            ++r;
+        }
+        if (step == n_steps) break;
+        copy_into(K_Q, Qdot, nd);
+        for (int stage = 1; stage < 4; ++stage) {
+            const double c = stage < 3 ? 0.5 * h : h;
+            const double* kq = K_Q + (stage - 1) * nd;
+            const double* kv = K_Qdot + (stage - 1) * nd;
+            for (int64_t i = 0; i < nd; ++i) {
+                Qs[i] = Q[i] + c * kq[i];
+                Qdots[i] = Qdot[i] + c * kv[i];
+            }
+            copy_into(K_Q + stage * nd, Qdots, nd);
+            const int64_t sidx = stage < 3 ? idx + 1 : idx + 2;
+            if (!rhs(plant, ctrl, inputs, exo, sidx, Qs, Qdots, d, sc, K_Qdot + stage * nd)) {
+                const bool finite =
+                    all_finite(sc.F, nd) && all_finite(Qs, nd) && all_finite(Qdots, nd);
+                return finite ? SINGULAR : NONFINITE;
+            }
+        }
+        const double h6 = h / 6.0;
+        for (int64_t i = 0; i < nd; ++i) {
+            Qs[i] = Q[i] + h6 * (K_Q[i] + 2.0 * K_Q[nd + i] + 2.0 * K_Q[2 * nd + i]
+                                 + K_Q[3 * nd + i]);
+            Qdots[i] = Qdot[i] + h6 * (K_Qdot[i] + 2.0 * K_Qdot[nd + i]
+                                       + 2.0 * K_Qdot[2 * nd + i] + K_Qdot[3 * nd + i]);
+        }
+        if (!(all_finite(Qs, nd) && all_finite(Qdots, nd))) return NONFINITE;
+        const int64_t code = project_one(plant, Qs, Qdots, d, sc);
+        if (code != OK) return code;
+        if (!(all_finite(Qs, nd) && all_finite(Qdots, nd))) return NONFINITE;
+        copy_into(Q, Qs, nd);
+        copy_into(Qdot, Qdots, nd);
+    }
+    return OK;
+}
+
+}  // namespace sar
