@@ -90,7 +90,9 @@ def make_model(tree: Tree, masses: Array, lengths: Array, gravity: float, dim: i
     inv_m = 1.0 / m
     dense = tree.n_edges <= DENSE_MAX_EDGES and code == ROOT_FREE
     L_e = tree.edge_laplacian(inv_m) if dense else np.zeros((0, 0))  # Def. 5 with W_n = M^-1
-    return _frozen(tree.parents, tree.order, m, inv_m, np.array(lengths, dtype=np.float64),
+    return _frozen(np.ascontiguousarray(tree.parents, dtype=np.int64),
+                   np.ascontiguousarray(tree.order, dtype=np.int64), m, inv_m,
+                   np.array(lengths, dtype=np.float64),
                    float(gravity), int(dim), np.ascontiguousarray(L_e), code)
 
 

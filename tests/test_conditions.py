@@ -59,7 +59,11 @@ GOLDEN_CASES = {
 @pytest.mark.parametrize("case", sorted(GOLDEN_CASES))
 def test_defaults_are_bitwise_the_env_before_conditions(case):
     """The hashes in tests/data were taken with the commit before the conditions existed
-    (90c745e): the same rollouts must give the same bits."""
+    (90c745e) and regenerated once, unchanged otherwise, when the compiled C++ kernel replaced
+    numba (issue 24): its arithmetic differs from numba's in the last bits (no FMA contraction on
+    a generic x86-64 target, another libm; tests/test_native_reference.py bounds the difference),
+    so the bits changed with the kernel and not with the conditions. The same rollouts must give
+    the same bits."""
     env_id, kwargs = GOLDEN_CASES[case]
     assert rollout_hash(env_id, kwargs) == json.loads(GOLDEN.read_text())[case]
 

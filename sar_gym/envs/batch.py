@@ -84,7 +84,8 @@ class SARBatch:
         self.ctrl = _batched(system.model, num)  # the nominal models the force structure assumes
         self.plant = _batched(system.model, num)  # the tree and masses each system moves with
         self.params = config.step_params(sampled_force)
-        self.shape = S.Shape(*(np.array(np.broadcast_to(x, (num, *np.shape(x))), dtype=float)
+        self.shape = S.Shape(*(np.array(np.broadcast_to(x, (num, *np.shape(x))), dtype=float,
+                                        order="C")
                                for x in _shape_rows(scenario.desired)))
         S_ = 2 * config.substeps + 1
         K = FORCE_COMPONENTS
@@ -376,7 +377,7 @@ def _batched_copy(model: Model) -> Model:
     """``model`` with its batched fields copied into arrays of their own."""
     fields = model._asdict()
     for name in _PER_SYSTEM:
-        X = np.array(fields[name])
+        X = np.array(fields[name], order="C")  # the kernel reads C-contiguous arrays
         X.flags.writeable = False
         fields[name] = X
     return Model(**fields)
@@ -388,7 +389,8 @@ def _batched(model: Model, num: int) -> Model:
     them)."""
     fields = model._asdict()
     for name in _PER_SYSTEM:
-        X = np.array(np.broadcast_to(fields[name], (num, *fields[name].shape)))  # owns its data
+        X = np.array(np.broadcast_to(fields[name], (num, *fields[name].shape)),
+                     order="C")  # owns its data, C-contiguous as the kernel reads it
         X.flags.writeable = False
         fields[name] = X
     return Model(**fields)
