@@ -253,9 +253,9 @@ void integrate(nb::handle plant_r, nb::handle ctrl_r, nb::handle inputs_r, nb::h
                                  push.data + b * n * d};
         const sar::Trace tr{tQ.data + b * R * n * d, tQd.data + b * R * n * d,
                             tF.data + b * R * n * d, tl.data + b * R * ne, R};
-        status.data[b] = sar::integrate_one(plant, ctrl, in.row(b, ne, d), exo,
-                                            Q.data + b * n * d, Qdot.data + b * n * d, d, h,
-                                            n_steps, record_every, tr, work.data());
+        auto* run = d == 2 ? &sar::integrate_in<2> : &sar::integrate_in<3>;
+        status.data[b] = run(plant, ctrl, in.row(b, ne, d), exo, Q.data + b * n * d,
+                             Qdot.data + b * n * d, h, n_steps, record_every, tr, work.data());
     }
 }
 

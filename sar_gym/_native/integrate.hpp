@@ -291,4 +291,18 @@ inline int64_t integrate_one(const Model& plant, const Model& ctrl, const EdgeIn
     return OK;
 }
 
+// integrate_one in D dimensions, every call inlined into it (flatten) so that the compiler sees
+// d as the constant D in every loop of the kernel and unrolls them: the planar and the spatial
+// kernels are compiled separately from the one source, as numba compiled one per array type.
+template <int64_t D>
+#if defined(__GNUC__)
+__attribute__((flatten))
+#endif
+int64_t integrate_in(const Model& plant, const Model& ctrl, const EdgeInputs& inputs,
+                     const Exogenous& exo, double* Q, double* Qdot, double h, int64_t n_steps,
+                     int64_t record_every, const Trace& trace, double* work) {
+    return integrate_one(plant, ctrl, inputs, exo, Q, Qdot, D, h, n_steps, record_every, trace,
+                         work);
+}
+
 }  // namespace sar
