@@ -41,6 +41,7 @@ projection onto the rod constraints did not converge).
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from typing import Any
 
@@ -58,7 +59,7 @@ from sar_gym.model import (
 )
 
 try:
-    from sar_gym import _core
+    _core = importlib.import_module("sar_gym._core")
 except ImportError as e:  # an uninstalled checkout, or a build for another Python
     raise ImportError(
         "sar_gym's compiled physics kernel (the extension sar_gym._core) is missing or does not "
