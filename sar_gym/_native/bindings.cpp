@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "integrate.hpp"
@@ -40,9 +41,16 @@ std::string shape_str(const std::vector<int64_t>& s) {
 
 template <class T>
 const char* dtype_name() {
-    if (std::is_same_v<T, double>) return "float64";
-    if (std::is_same_v<T, int64_t>) return "int64";
+    using U = std::remove_const_t<T>;
+    if (std::is_same_v<U, double>) return "float64";
+    if (std::is_same_v<U, int64_t>) return "int64";
     return "float32";
+}
+
+std::string dtype_str(nb::dlpack::dtype t) {
+    const char* kinds[] = {"int", "uint", "float", "opaque", "bfloat", "complex", "bool"};
+    const std::string kind = t.code < 7 ? kinds[t.code] : "dtype";
+    return kind + std::to_string(t.bits);
 }
 
 // A checked array: its data pointer and shape.
@@ -62,8 +70,7 @@ Arr<T> array(nb::handle h, const std::string& what, size_t ndim, bool writable) 
     if (!nb::try_cast(h, a, false))
         fail(what + " must be a numpy array, got " + nb::type_name(h.type()).c_str());
     if (a.dtype() != nb::dtype<T>())
-        fail(what + " must have dtype " + dtype_name<T>() + ", got " +
-             nb::cast<std::string>(nb::str(h.attr("dtype"))));
+        fail(what + " must have dtype " + dtype_name<T>() + ", got " + dtype_str(a.dtype()));
     if (a.ndim() != ndim)
         fail(what + " must have " + std::to_string(ndim) + " dimensions, got " +
              std::to_string(a.ndim()));
