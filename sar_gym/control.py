@@ -58,7 +58,7 @@ def edge_control(
 
     e_c,j = r_ej - r_ej,d and e_v,j = ṙ_ej - ṙ_ej,d. With a constant desired shape this is
     eq. (final_control_u). Arrays are (n-1, d) or batched (B, n-1, d); gains scalar or per edge.
-    The kernel's LAW inputs compute it (:func:`sar_gym.kernel.edge_inputs_one`).
+    The kernel's LAW inputs compute it (:func:`sar_gym.kernel.edge_inputs`).
 
     Args:
         Qe, Qe_dot: the edge coordinates Q_e = D^T Q and their rates Q̇_e (rows r_ej, ṙ_ej).

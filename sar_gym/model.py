@@ -22,7 +22,7 @@ __all__ = ["LAW", "PASSIVE", "PROJECTED", "ROOTS", "ROOT_FREE", "ROOT_PINNED", "
 
 Array = NDArray[np.float64]
 
-# How the edge inputs U are formed (EdgeInputs.mode); see kernel.edge_inputs_one.
+# How the edge inputs U are formed (EdgeInputs.mode); see _native/integrate.hpp:edge_inputs_one.
 LAW, TANGENTIAL, PROJECTED, PASSIVE = 0, 1, 2, 3
 # Up to this many rods the kernel solves with a dense Cholesky of J (it keeps L_e in the model);
 # beyond it with the O(n) tree elimination. Measured: the dense path is 20-40% faster at 2-10 rods
@@ -97,7 +97,7 @@ def make_model(tree: Tree, masses: Array, lengths: Array, gravity: float, dim: i
 
 
 class EdgeInputs(NamedTuple):
-    """The edge inputs U of Section IV, per rod j (kernel.edge_inputs_one applies them):
+    """The edge inputs U of Section IV, per rod j (edge_inputs_one in integrate.hpp applies them):
 
     | mode | u_j |
     |---|---|
@@ -115,9 +115,9 @@ class EdgeInputs(NamedTuple):
         w: (n-1, k) the agent's inputs (k = d - 1 tangential, d projected), m/s².
         kc, kv: (n-1,) the gains k_c, k_v (LAW).
         Rd, Rd_dot, Rd_ddot: (S, n-1, d) Q_e,d and its derivatives at the RK4 stage samples
-            (LAW; see kernel.integrate_one).
+            (LAW; see _native/integrate.hpp:integrate_one).
         frame: (n-1, d) each rod's frame vector b_j, held over the call (TANGENTIAL in space;
-            see sar_gym.envs.step.transport_frame).
+            see sar_gym.envs.step.hpp:transport_frame).
 
     A batch of systems uses the same record with a leading axis on every array.
     """
@@ -154,8 +154,8 @@ def edge_inputs(mode: int, n_edges: int, dim: int, *, w: Array | None = None,
 
 
 class Trace(NamedTuple):
-    """Where kernel.integrate_one records the run: every ``record_every`` steps and at the end,
-    row r of each array. Q, Qdot, F: (R, n, d); lam: (R, n-1)."""
+    """Where the kernel (integrate_one in integrate.hpp) records the run: every ``record_every``
+    steps and at the end, row r of each array. Q, Qdot, F: (R, n, d); lam: (R, n-1)."""
 
     Q: Array
     Qdot: Array
@@ -165,7 +165,7 @@ class Trace(NamedTuple):
 
 class Exogenous(NamedTuple):
     """What acts on a system from outside its followers' law, at the RK4 stage samples (see
-    kernel.integrate_one; S = 2 n_steps + 1):
+    _native/integrate.hpp:integrate_one; S = 2 n_steps + 1):
 
     Attributes:
         f_l: (S, d) the leader's force f_l(t), applied at node 0.

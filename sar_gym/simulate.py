@@ -2,7 +2,7 @@
 
 The paper's controller is evaluated inside the integrator at every RK4 stage, as the
 continuous-time law of Section IV; after every step the state is projected back onto the rod
-constraints (see :func:`sar_gym.kernel.project_one`).
+constraints (see ``project_one`` in sar_gym/_native/integrate.hpp).
 """
 
 from __future__ import annotations

@@ -56,7 +56,8 @@ def test_tree_solver_equals_dense_closed_form(n_links, seed, shape):
 
 @pytest.mark.parametrize("n_links", [1, 2, 5, 10])
 def test_tree_path_equals_dense_path_on_small_trees(n_links):
-    """Both solvers behind kernel.factor/solve agree where the dense one is used (<= 10 rods)."""
+    """Both solvers behind solve.hpp's factor/solve agree where the dense one is used (<= 10
+    rods)."""
     assert n_links <= kernel.DENSE_MAX_EDGES
     rng = np.random.default_rng(n_links)
     system = sar_gym.scenarios.random_tree(n_links, seed=n_links).system

@@ -228,7 +228,7 @@ inline bool rhs(const Model& plant, const Model& ctrl, const EdgeInputs& inputs,
     return accelerations_from_edges(plant, sc.Qe, sc.Qe_dot, sc.F, d, sc.S, sc.lam, Qddot);
 }
 
-// Advance one system n_steps RK4 steps of size h, projecting after each step (kernel.integrate_one).
+// Advance one system n_steps RK4 steps of size h, projecting after each step (kernel.py's integrate_one).
 //
 // plant moves; ctrl is the model the force structure compensates. Exogenous inputs are sampled
 // at the RK4 stage times: index 2k is t_k, 2k+1 is t_k + h/2. Every record_every steps (and at the

@@ -47,8 +47,8 @@ DIRECTION, RATE, DESIRED_DIRECTION, DESIRED_RATE, DESIRED_ACCELERATION = range(l
 # upstream of j (the rod whose head is rod j's tail, 1 .. n-1; 0 when rod j hangs from the leader)
 # and ℓ_j/u_max (s²), which turns an acceleration per rod length into the env's action units.
 TREE_FIELDS = ("upstream", "action_scale")
-# Tangential inputs in space act on each rod's transported frame (step.transport_frame): its first
-# vector b_j (a unit d-vector ⊥ r_ej) is observed after the fields, before the tree's.
+# Tangential inputs in space act on each rod's transported frame (step.hpp:transport_frame):
+# its first vector b_j (a unit d-vector ⊥ r_ej) is observed after the fields, before the tree's.
 FRAME_FIELD = "frame"
 
 

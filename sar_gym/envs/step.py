@@ -5,7 +5,7 @@ One control period of system b is
     action  → :func:`edge_inputs_from_action` (u_max · clip(a), held over the period)
     f_l(t)  → :func:`leader_force_samples` (the leader's sinusoids at the RK4 stage times)
             → :func:`feedforward_samples` (the f̄_1 the followers are told: f_l, 0 or delayed)
-    state   → :func:`transition` (kernel.integrate_one: the only physics)
+    state   → :func:`transition` (_native/integrate.hpp:integrate_one: the only physics)
             → :func:`desired` (Q_e,d(t) and its exact derivatives)
             → :func:`observation`, :func:`measurements`, :func:`reward`, :func:`terminal`
 
