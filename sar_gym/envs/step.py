@@ -5,7 +5,7 @@ One control period of system b is
     action  → :func:`edge_inputs_from_action` (u_max · clip(a), held over the period)
     f_l(t)  → :func:`leader_force_samples` (the leader's sinusoids at the RK4 stage times)
             → :func:`feedforward_samples` (the f̄_1 the followers are told: f_l, 0 or delayed)
-    state   → :func:`transition` (_native/integrate.hpp:integrate_one: the only physics)
+    state   → :func:`transition` (the kernel's integrate_one: the only physics)
             → :func:`desired` (Q_e,d(t) and its exact derivatives)
             → :func:`observation`, :func:`measurements`, :func:`reward`, :func:`terminal`
 
@@ -14,11 +14,10 @@ can share a batch (:class:`~sar_gym.envs.batch.SARBatch`). The stages are C++ co
 time (``sar_gym/_native/step.hpp``, one function per stage under the names above, with this
 module's docs as comments), run by the extension ``sar_gym._core``; :data:`STAGES` says what each
 does. In space with tangential inputs the step also carries each rod's frame vector b_j
-(``transport_frame``, seeded by ``init_frame``). The single
-env, the vector env and the SB3 adapter call the same compiled function, so they agree to the last
-bit. Every record is a named tuple: :class:`StepParams` (the task's constants), :class:`Shape`
-(the desired trajectory), :class:`LeaderForces`, and the batch's :class:`State`,
-:class:`Outputs` and :class:`Buffers`.
+(``transport_frame``, seeded by ``init_frame``). The single env, the vector env and the SB3
+adapter call the same compiled function, so they agree to the last bit. Every record is a named
+tuple: :class:`StepParams` (the task's constants), :class:`Shape` (the desired trajectory),
+:class:`LeaderForces`, and the batch's :class:`State`, :class:`Outputs` and :class:`Buffers`.
 """
 
 from __future__ import annotations
