@@ -1,10 +1,10 @@
 """The records the kernel reads: a system's :class:`Model` and its :class:`EdgeInputs`.
 
-Both are immutable named tuples of arrays and scalars, so numba compiles against them and the
-kernel takes a whole record instead of a run of positional constants. A record is built once
-(:attr:`sar_gym.SARSystem.model`) and passed whole; the plant and the controller each take one, so a
-controller whose model differs from the plant's is one more argument, not a second copy of
-anything.
+Both are immutable named tuples of arrays and scalars, so the compiled kernel (sar_gym._core)
+checks a record once and takes it whole instead of a run of positional constants. A record is
+built once (:attr:`sar_gym.SARSystem.model`) and passed whole; the plant and the controller each
+take one, so a controller whose model differs from the plant's is one more argument, not a second
+copy of anything.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ __all__ = ["LAW", "PASSIVE", "PROJECTED", "ROOTS", "ROOT_FREE", "ROOT_PINNED", "
 
 Array = NDArray[np.float64]
 
-# How the edge inputs U are formed (EdgeInputs.mode); see kernel.edge_inputs_one.
+# How the edge inputs U are formed (EdgeInputs.mode); see _native/integrate.hpp:edge_inputs_one.
 LAW, TANGENTIAL, PROJECTED, PASSIVE = 0, 1, 2, 3
 # Up to this many rods the kernel solves with a dense Cholesky of J (it keeps L_e in the model);
 # beyond it with the O(n) tree elimination. Measured: the dense path is 20-40% faster at 2-10 rods
@@ -69,8 +69,8 @@ class Model(NamedTuple):
     L_e: Array
     root: int = ROOT_FREE
 
-    # Copies and unpickled records stay read-only: numba compiles read-only arrays to another
-    # type, so a writeable copy would run other machine code (and differ in the last bits).
+    # Copies and unpickled records stay read-only, as the kernel reads them: nothing writes a
+    # model's arrays by accident (batch.py's _set_row unlocks them on purpose).
     def __reduce__(self) -> tuple[object, tuple[object, ...]]:
         return _frozen, tuple(self)
 
@@ -90,12 +90,14 @@ def make_model(tree: Tree, masses: Array, lengths: Array, gravity: float, dim: i
     inv_m = 1.0 / m
     dense = tree.n_edges <= DENSE_MAX_EDGES and code == ROOT_FREE
     L_e = tree.edge_laplacian(inv_m) if dense else np.zeros((0, 0))  # Def. 5 with W_n = M^-1
-    return _frozen(tree.parents, tree.order, m, inv_m, np.array(lengths, dtype=np.float64),
+    return _frozen(np.ascontiguousarray(tree.parents, dtype=np.int64),
+                   np.ascontiguousarray(tree.order, dtype=np.int64), m, inv_m,
+                   np.array(lengths, dtype=np.float64),
                    float(gravity), int(dim), np.ascontiguousarray(L_e), code)
 
 
 class EdgeInputs(NamedTuple):
-    """The edge inputs U of Section IV, per rod j (kernel.edge_inputs_one applies them):
+    """The edge inputs U of Section IV, per rod j (edge_inputs_one in integrate.hpp applies them):
 
     | mode | u_j |
     |---|---|
@@ -113,9 +115,9 @@ class EdgeInputs(NamedTuple):
         w: (n-1, k) the agent's inputs (k = d - 1 tangential, d projected), m/s².
         kc, kv: (n-1,) the gains k_c, k_v (LAW).
         Rd, Rd_dot, Rd_ddot: (S, n-1, d) Q_e,d and its derivatives at the RK4 stage samples
-            (LAW; see kernel.integrate_one).
+            (LAW; see _native/integrate.hpp:integrate_one).
         frame: (n-1, d) each rod's frame vector b_j, held over the call (TANGENTIAL in space;
-            see sar_gym.envs.step.transport_frame).
+            see sar_gym.envs.step.hpp:transport_frame).
 
     A batch of systems uses the same record with a leading axis on every array.
     """
@@ -152,8 +154,8 @@ def edge_inputs(mode: int, n_edges: int, dim: int, *, w: Array | None = None,
 
 
 class Trace(NamedTuple):
-    """Where kernel.integrate_one records the run: every ``record_every`` steps and at the end,
-    row r of each array. Q, Qdot, F: (R, n, d); lam: (R, n-1)."""
+    """Where the kernel (integrate_one in integrate.hpp) records the run: every ``record_every``
+    steps and at the end, row r of each array. Q, Qdot, F: (R, n, d); lam: (R, n-1)."""
 
     Q: Array
     Qdot: Array
@@ -163,7 +165,7 @@ class Trace(NamedTuple):
 
 class Exogenous(NamedTuple):
     """What acts on a system from outside its followers' law, at the RK4 stage samples (see
-    kernel.integrate_one; S = 2 n_steps + 1):
+    _native/integrate.hpp:integrate_one; S = 2 n_steps + 1):
 
     Attributes:
         f_l: (S, d) the leader's force f_l(t), applied at node 0.
