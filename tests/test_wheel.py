@@ -1,6 +1,7 @@
 """`pip wheel .` gives a wheel that installs and runs in a fresh venv, with no compiler needed at
-install time (issue 24). It builds the C++ extension (about a minute on two cores), so it runs
-only when asked: ``SAR_GYM_TEST_WHEEL=1 python -m pytest tests/test_wheel.py``."""
+install time (issue 24). It builds the C++ extension (about a minute on two cores) and installs
+the wheel's dependencies into a new venv, so it runs only when asked, as CI does (``.ci/run``
+sets it): ``SAR_GYM_TEST_WHEEL=1 python -m pytest tests/test_wheel.py``."""
 
 from __future__ import annotations
 
@@ -24,10 +25,12 @@ def test_wheel_installs_and_steps_without_a_compiler(tmp_path):
                     str(wheels)], check=True, capture_output=True)
     (wheel,) = wheels.glob("sar_gym-*.whl")
     env_dir = tmp_path / "venv"
-    venv.create(env_dir, system_site_packages=True, with_pip=True)  # numpy, gymnasium from here
+    # a venv of its own: this machine's site-packages holds the editable install, whose import
+    # hook would find the checkout before the wheel
+    venv.create(env_dir, with_pip=True)
     python = env_dir / "bin" / "python"
-    subprocess.run([python, "-m", "pip", "install", "--no-deps", str(wheel)], check=True,
-                   capture_output=True)
+    subprocess.run([python, "-m", "pip", "install", "-q", str(wheel)], check=True,
+                   capture_output=True)  # with its dependencies (numpy, gymnasium, matplotlib)
     # no compiler on the path, and away from the checkout, so only the wheel can be imported
     env = {**os.environ, "PATH": str(env_dir / "bin"), "CXX": "/nonexistent", "CC": "/nonexistent"}
     env.pop("PYTHONPATH", None)
