@@ -19,6 +19,11 @@ What happens, in order:
    raw env (agents/comparison.py, the pipeline ``python -m agents.evaluate`` runs too), and write
    DIR/report.json, DIR/report.md, the learning curve, the tracking plot and a GIF per policy.
 
+While it runs, stdout gets the results (the gains, the evaluations during training, the table)
+and stderr what it is doing and how far along (agents/progress.py): a line as each stage starts,
+then a bar (redrawn on a terminal; a line at most every 10 s in a log). ``--quiet`` drops
+those; ``--progress-bar`` is SB3's own bar over training (default on a terminal).
+
 Seeds: training uses ``--seed`` + i for its i-th env; tuning, validation and the final
 comparison use their own disjoint ranges (agents/seeds.py).
 """
@@ -31,14 +36,17 @@ import os
 import platform
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
+from agents import progress as pg
 from agents import report
 from agents.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
 from agents.callbacks import CompareCallback
@@ -80,6 +88,7 @@ class Args:
     resume: bool = False  # go on from DIR/checkpoints' newest checkpoint, if there is one
     checkpoint_freq: int | None = None  # default: eval_freq
     resume_fallback: bool = False  # --resume past incomplete or damaged checkpoints
+    quiet: bool = False  # no progress on stderr (agents/progress.py); stdout is the same
 
 
 PROG = "train.py"
@@ -97,8 +106,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--eval-episodes", type=int, default=Args.eval_episodes,
                    help="held-out episodes per policy in the final comparison")
     p.add_argument("--eval-freq", type=int, default=None, help="steps between evaluations")
-    p.add_argument("--progress-bar", action=argparse.BooleanOptionalAction,
-                   default=Args.progress_bar, help="show SB3's progress bar")
+    p.add_argument("--progress-bar", action=argparse.BooleanOptionalAction, default=None,
+                   help="show SB3's progress bar (default: when stderr is a terminal, unless "
+                        "--quiet)")
     p.add_argument("--gifs", action=argparse.BooleanOptionalAction, default=True,
                    help="render a GIF of each policy")
     p.add_argument("--variant", choices=LEARNED, default=None,
@@ -121,7 +131,12 @@ def parse_args(argv: list[str] | None = None) -> Args:
                         "skipping (and naming) newer incomplete or damaged ones, which are kept")
     p.add_argument("--checkpoint-freq", type=int, default=None,
                    help="steps between checkpoints (default: --eval-freq's)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress lines on stderr (what runs, how far along); stdout's "
+                        "results are the same")
     a = p.parse_args(argv)
+    if a.progress_bar is None:
+        a.progress_bar = Args.progress_bar and not a.quiet
     if a.resume_fallback and not a.resume:
         p.error("--resume-fallback needs --resume")
     if a.checkpoint_freq is not None and a.checkpoint_freq < 1:
@@ -135,7 +150,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
                 p.error(f"--tuned-gains needs positive numbers kc and kv, got {a.tuned_gains!r}")
     return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
                 a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs,
-                tuned, a.policy, a.resume, a.checkpoint_freq, a.resume_fallback)
+                tuned, a.policy, a.resume, a.checkpoint_freq, a.resume_fallback, a.quiet)
 
 
 def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -> dict | None:
@@ -146,8 +161,30 @@ def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -
         return parse_json_object(text, flag)
 
 
+class StepsBar(BaseCallback):
+    """Training's progress (agents/progress.py) when SB3's own bar is off: steps done of the
+    run's total, a line at most every 10 s in a log."""
+
+    def __init__(self, total: int, start: int) -> None:
+        super().__init__()
+        self.bar = pg.bar(total, "training", unit="step", initial=start)
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.num_timesteps - self.bar.n)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    with pg.shown(False) if args.quiet else nullcontext():
+        return _main(args)
+
+
+def _main(args: Args) -> dict:
+    """The run of the module docstring, for parsed ``args``; returns the comparison's summary."""
     env_kwargs = dict(args.env_kwargs or {})
     if args.policy == "rod":  # the per-rod network reads the tree from the observation
         env_kwargs = {"observe_tree": True, **env_kwargs}
@@ -211,8 +248,13 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"resumed from {start.name} ({model.num_timesteps} of {total} steps)")
     checkpoints = ResumableCheckpoint(out, args.checkpoint_freq or eval_freq, run,
                                       {"compare": compare_cb}, warn)
+    callbacks = [compare_cb, checkpoints]
+    pg.phase(f"training: {total - model.num_timesteps} steps on {n_envs} envs, an evaluation "
+             f"every {eval_freq} steps, checkpoints in {out / 'checkpoints'}")
+    if not args.progress_bar and pg.enabled():  # SB3's bar shows the same on a terminal
+        callbacks.append(StepsBar(total, model.num_timesteps))
     t0 = time.perf_counter()
-    model.learn(total - model.num_timesteps, callback=[compare_cb, checkpoints],
+    model.learn(total - model.num_timesteps, callback=callbacks,
                 progress_bar=args.progress_bar, tb_log_name="ppo",
                 reset_num_timesteps=resumed is None)
     train_seconds = time.perf_counter() - t0

@@ -3,6 +3,7 @@
 | module | what |
 |---|---|
 | :mod:`agents.cli` | one error path for every CLI: ``prog: error: ...``, exit status 2 |
+| :mod:`agents.progress` | what the long waits print on stderr: a phase line, then a bar |
 | :mod:`agents.seeds` | every seed range (training, tuning, validation, evaluation), disjoint |
 | :mod:`agents.kwargs_parser` | rl-zoo3's ``policy_kwargs`` string, parsed without ``eval`` |
 | :mod:`agents.ppo` | hyperparameters (rl-zoo3 format), vectorised training envs, the PPO factory |

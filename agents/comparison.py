@@ -21,16 +21,38 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from agents import progress as pg
 from agents import report
 from agents.episodes import SUCCESS_FRACTION, Episodes, make_eval_env, run_episodes
 from agents.seeds import EVAL_SEED
 
 
 def compare(env_id: str, policies: dict[str, Any], episodes: int = 50, seed: int = EVAL_SEED,
-            env_kwargs: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Episodes]]:
-    """Evaluate every policy on the same episodes; returns (summary per policy, raw episodes)."""
+            env_kwargs: dict[str, Any] | None = None, progress: bool | None = None
+            ) -> tuple[dict[str, Any], dict[str, Episodes]]:
+    """Evaluate every policy on the same episodes; returns (summary per policy, raw episodes).
+    ``progress``: a phase line and a bar over the policies on stderr (:mod:`agents.progress`)."""
+    pg.phase(f"held-out evaluation: {_count(len(policies))} x {episodes} episodes on {env_id}",
+             progress)
+    with pg.bar(len(policies), "evaluating", unit="policy", progress=progress) as bar:
+        return compare_counted(env_id, policies, episodes, seed, env_kwargs, bar)
+
+
+def _count(n: int) -> str:
+    return f"{n} polic{'y' if n == 1 else 'ies'}"
+
+
+def compare_counted(env_id: str, policies: Mapping[str, Any], episodes: int, seed: int,
+                    env_kwargs: dict[str, Any] | None, bar: pg.Bar, where: str = ""
+                    ) -> tuple[dict[str, Any], dict[str, Episodes]]:
+    """:func:`compare`'s work, counting each policy done on ``bar`` (named in its postfix,
+    after ``where``)."""
     env = make_eval_env(env_id, episodes, env_kwargs)
-    runs = {name: run_episodes(env, pol, seed) for name, pol in policies.items()}
+    runs: dict[str, Episodes] = {}
+    for name, pol in policies.items():
+        bar.set_postfix_str(f"{where}{name}", refresh=False)
+        runs[name] = run_episodes(env, pol, seed)
+        bar.update()
     env.close()
     return {name: report.summarize(run.metrics) for name, run in runs.items()}, runs
 
@@ -38,10 +60,15 @@ def compare(env_id: str, policies: dict[str, Any], episodes: int = 50, seed: int
 def run_comparison(env_id: str, policies: dict[str, Any], out: Path, *, episodes: int = 50,
                    seed: int = EVAL_SEED, meta: dict[str, Any] | None = None,
                    plots: bool = True, gifs: bool = True,
-                   env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+                   env_kwargs: dict[str, Any] | None = None,
+                   progress: bool | None = None) -> dict[str, Any]:
     """:func:`compare`, then report.json / report.md (``meta`` added to the comparison's own),
-    the tracking plot and the GIFs in ``out``; prints the table and returns the summary."""
-    summary, runs = compare(env_id, policies, episodes, seed, env_kwargs)
+    the tracking plot and the GIFs in ``out``; prints the table and returns the summary.
+    ``progress``: the phases and bars on stderr (:mod:`agents.progress`)."""
+    summary, runs = compare(env_id, policies, episodes, seed, env_kwargs, progress)
+    figures = ", the tracking plot" if plots else ""
+    figures += f", {len(policies)} GIFs" if gifs else ""
+    pg.phase(f"writing the report: report.json, report.md{figures} -> {out}", progress)
     meta = {"env_id": env_id, "episodes": episodes, "seed": seed,
             "success_fraction": SUCCESS_FRACTION, **(meta or {})}
     if env_kwargs:
@@ -53,8 +80,11 @@ def run_comparison(env_id: str, policies: dict[str, Any], out: Path, *, episodes
         lengths = env.unwrapped.lengths[0]
         report.tracking_plot(runs, lengths, out / "tracking.png")
     if gifs:
-        for name, pol in policies.items():
-            report.gif(env_id, pol, out / f"{name}.gif", seed=seed, env_kwargs=env_kwargs)
+        with pg.bar(len(policies), "GIFs", unit="gif", progress=progress) as bar:
+            for name, pol in policies.items():
+                bar.set_postfix_str(name, refresh=False)
+                report.gif(env_id, pol, out / f"{name}.gif", seed=seed, env_kwargs=env_kwargs)
+                bar.update()
     print(report.markdown_table(summary))
     print(f"\nreport written to {out}/report.json and {out}/report.md")
     return summary
@@ -116,15 +146,22 @@ def condition_kwargs(env_kwargs: Mapping[str, Any] | None,
 
 def compare_conditions(env_id: str, policies: dict[str, Any],
                        conditions: Mapping[str, Mapping[str, Any]], episodes: int = 50,
-                       seed: int = EVAL_SEED, env_kwargs: dict[str, Any] | None = None
+                       seed: int = EVAL_SEED, env_kwargs: dict[str, Any] | None = None,
+                       progress: bool | None = None
                        ) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Episodes]]]:
     """:func:`compare` under each preset (name -> kwargs), on the same episode seeds
-    ``seed + i``; returns (summary[preset][policy], episodes[preset][policy])."""
+    ``seed + i``; returns (summary[preset][policy], episodes[preset][policy]).
+    ``progress``: a phase line and one bar over presets x policies (:mod:`agents.progress`)."""
     summaries: dict[str, dict[str, Any]] = {}
     runs: dict[str, dict[str, Episodes]] = {}
-    for name, kwargs in conditions.items():
-        summaries[name], runs[name] = compare(env_id, policies, episodes, seed,
-                                              condition_kwargs(env_kwargs, kwargs))
+    pg.phase(f"held-out evaluation under {len(conditions)} presets: {_count(len(policies))} x "
+             f"{episodes} episodes each on {env_id}", progress)
+    with pg.bar(len(conditions) * len(policies), "presets", unit="policy",
+                progress=progress) as bar:
+        for name, kwargs in conditions.items():
+            summaries[name], runs[name] = compare_counted(
+                env_id, policies, episodes, seed, condition_kwargs(env_kwargs, kwargs), bar,
+                f"{name}: ")
     return summaries, runs
 
 
@@ -138,13 +175,14 @@ def run_conditions_report(env_id: str, policies: dict[str, Any],
                           conditions: Mapping[str, Mapping[str, Any]], out: Path, *,
                           episodes: int = 50, seed: int = EVAL_SEED,
                           env_kwargs: dict[str, Any] | None = None,
-                          meta: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+                          meta: dict[str, Any] | None = None,
+                          progress: bool | None = None) -> dict[str, dict[str, Any]]:
     """:func:`compare_conditions`, then ``report.json`` (``conditions``: summary per preset and
     policy; ``episodes``: the per-episode metrics; ``meta``) and ``report.md`` (a table per
     preset); prints the tables and returns the summaries."""
     out = Path(out)
     summaries, runs = compare_conditions(env_id, policies, conditions, episodes, seed,
-                                         env_kwargs)
+                                         env_kwargs, progress)
     meta = {"env_id": env_id, "episodes": episodes, "seed": seed,
             "success_fraction": SUCCESS_FRACTION, "env_kwargs": env_kwargs or {},
             "conditions": {k: dict(v) for k, v in conditions.items()}, **(meta or {})}

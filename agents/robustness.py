@@ -20,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from agents import progress as pg
 from agents.aggregate import interval
-from agents.comparison import compare, condition_kwargs
+from agents.comparison import compare_counted, condition_kwargs
 from agents.report import POLICY_COLORS, POLICY_LABELS, bootstrap_ci
 from agents.seeds import EVAL_SEED
 
@@ -30,14 +31,15 @@ METRIC = "rms_edge_error"
 
 def sweep(env_id: str, policies: Mapping[str, Any], episodes: int = 50, seed: int = EVAL_SEED,
           env_kwargs: dict[str, Any] | None = None,
-          sweeps: Mapping[str, list[tuple[float, dict[str, Any]]]] | None = None
-          ) -> dict[str, Any]:
+          sweeps: Mapping[str, list[tuple[float, dict[str, Any]]]] | None = None,
+          progress: bool | None = None) -> dict[str, Any]:
     """Mean (and 95% bootstrap CI) of the RMS edge error of every policy at every sweep point.
 
     ``policies``: name -> a policy, or a list of policies (a study's seeds) whose episodes are
     pooled: the mean is then over seeds × episodes, its CI rliable's stratified bootstrap.
     Returns {sweep: {"label", "magnitudes", "kwargs", "policies": {name: {"mean", "ci_low",
-    "ci_high"}}}}, each list over the sweep's magnitudes.
+    "ci_high"}}}}, each list over the sweep's magnitudes. ``progress``: a phase line and one bar
+    over the evaluations (distinct sweep points x policies) on stderr (:mod:`agents.progress`).
     """
     from sar_gym.conditions import SWEEP_UNITS, SWEEPS
 
@@ -47,31 +49,40 @@ def sweep(env_id: str, policies: Mapping[str, Any], episodes: int = 50, seed: in
     flat = {f"{name}#{k}": pol for name, pols in groups.items() for k, pol in enumerate(pols)}
     cache: dict[str, dict[str, Any]] = {}  # one evaluation per distinct kwargs (nominal once)
     out: dict[str, Any] = {}
-    for name, points in sweeps.items():
-        curve: dict[str, Any] = {"label": SWEEP_UNITS.get(name, name),
-                                 "magnitudes": [float(m) for m, _ in points],
-                                 "kwargs": [dict(kw) for _, kw in points],
-                                 "policies": {p: {"mean": [], "ci_low": [], "ci_high": []}
-                                              for p in groups}}
-        for _, kw in points:
-            kwargs = condition_kwargs(env_kwargs, kw)
-            key = json.dumps(kwargs, sort_keys=True, default=list)
-            if key not in cache:
-                _, runs = compare(env_id, flat, episodes, seed, kwargs)
-                cache[key] = {g: np.stack([runs[f"{g}#{k}"].metrics[METRIC]
-                                           for k in range(len(pols))])
-                              for g, pols in groups.items()}
-            for p, scores in cache[key].items():  # (seeds, episodes)
-                if scores.shape[0] == 1:  # one policy: the bootstrap over episodes
-                    lo, hi = bootstrap_ci(scores[0])
-                else:  # seeds too: rliable's stratified bootstrap, as the study's CIs
-                    _, ci = interval(scores, lambda x: np.array([np.mean(x)]))
-                    lo, hi = float(ci[0, 0]), float(ci[1, 0])
-                v = curve["policies"][p]
-                v["mean"].append(float(np.mean(scores)))
-                v["ci_low"].append(lo)
-                v["ci_high"].append(hi)
-        out[name] = curve
+
+    def key_of(kw: dict[str, Any]) -> tuple[dict[str, Any], str]:
+        kwargs = condition_kwargs(env_kwargs, kw)
+        return kwargs, json.dumps(kwargs, sort_keys=True, default=list)
+
+    points_to_run = len({key_of(kw)[1] for points in sweeps.values() for _, kw in points})
+    pg.phase(f"robustness sweeps ({', '.join(sweeps)}): {points_to_run} sweep points x "
+             f"{len(flat)} policies x {episodes} episodes on {env_id}", progress)
+    with pg.bar(points_to_run * len(flat), "sweeps", unit="policy", progress=progress) as bar:
+        for name, points in sweeps.items():
+            curve: dict[str, Any] = {"label": SWEEP_UNITS.get(name, name),
+                                     "magnitudes": [float(m) for m, _ in points],
+                                     "kwargs": [dict(kw) for _, kw in points],
+                                     "policies": {p: {"mean": [], "ci_low": [], "ci_high": []}
+                                                  for p in groups}}
+            for m, kw in points:
+                kwargs, key = key_of(kw)
+                if key not in cache:
+                    _, runs = compare_counted(env_id, flat, episodes, seed, kwargs, bar,
+                                              f"{name} {m:g}: ")
+                    cache[key] = {g: np.stack([runs[f"{g}#{k}"].metrics[METRIC]
+                                               for k in range(len(pols))])
+                                  for g, pols in groups.items()}
+                for p, scores in cache[key].items():  # (seeds, episodes)
+                    if scores.shape[0] == 1:  # one policy: the bootstrap over episodes
+                        lo, hi = bootstrap_ci(scores[0])
+                    else:  # seeds too: rliable's stratified bootstrap, as the study's CIs
+                        _, ci = interval(scores, lambda x: np.array([np.mean(x)]))
+                        lo, hi = float(ci[0, 0]), float(ci[1, 0])
+                    v = curve["policies"][p]
+                    v["mean"].append(float(np.mean(scores)))
+                    v["ci_low"].append(lo)
+                    v["ci_high"].append(hi)
+            out[name] = curve
     return out
 
 

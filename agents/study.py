@@ -3,7 +3,7 @@
     python -m agents.study --env sar_gym/TwoLink-v0 --seeds 5 \
         --variants ppo,ppo_residual,ppo_robust --total-timesteps 300000 --out runs/study \
         [--episodes 50] [--jobs 2] [--conditions all] [--no-sweeps] \
-        [--backend sequential|ray] [--address HEAD:6379] [--cpus-per-trial 1]
+        [--backend sequential|ray] [--address HEAD:6379] [--cpus-per-trial 1] [--quiet]
 
 ``--seeds K`` is seeds 0 .. K−1; a comma list (``0,3,7``, or ``7,`` for seed 7 alone) names them.
 
@@ -23,6 +23,10 @@ preset -> {``iqm``, ``ci``, ``per_seed``, ...}, the analytic policies included, 
 ``profiles``, ``robustness`` and ``meta``: command, machine, wall time, budgets; no absolute
 paths), ``study.md``, ``performance_profiles.png``, ``conditions_iqm.png``, ``robustness.json``
 and ``robustness.png``.
+
+While it runs, stderr says which phase runs and how far along it is (:mod:`agents.progress`):
+the trials (each trial's training counted at its checkpoints), the analytic policies, the
+sweeps, the report; ``--quiet`` drops that, and stdout is the same either way.
 """
 
 from __future__ import annotations
@@ -36,12 +40,14 @@ import shutil
 import sys
 import time
 from collections.abc import Mapping, Sequence
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents import progress as pg
 from agents.aggregate import REFERENCE, REPS, SCORE, aggregate, summarize_times, time_to_beat
 from agents.artifacts import portable_path
 from agents.cli import ENV_ERRORS, user_errors
@@ -122,6 +128,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--sweeps", action=argparse.BooleanOptionalAction, default=True,
                    help="the robustness sweeps (agents/robustness.py) over every trial's model")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress lines on stderr (the phases, how far along); stdout's "
+                        "results are the same")
     return p, p.parse_args(argv)
 
 
@@ -195,6 +204,14 @@ def _tuned(env_id: str, env_kwargs: dict[str, Any], variants: Sequence[str],
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser, args = parse_args(argv)
+    with pg.shown(False) if args.quiet else nullcontext():
+        return _main(parser, args, argv)
+
+
+def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
+          argv: list[str] | None) -> dict[str, Any]:
+    """The study of the module docstring for parsed ``args``; progress on stderr, by phase
+    (:mod:`agents.progress`)."""
     checked = _check(parser, args)
     seeds, variants, conditions = checked["seeds"], checked["variants"], checked["conditions"]
     env_kwargs = checked["env_kwargs"]
@@ -214,6 +231,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     print(f"== study on {args.env}: {len(variants)} variants x {len(seeds)} seeds, "
           f"{checked['total']} steps each, {len(conditions)} conditions -> {out}")
+    phases = 4 if args.sweeps else 3
+    pg.phase(f"study phase 1/{phases}: the trials ({args.backend} backend)")
     if args.backend == "ray":
         from agents import tune_backend
 
@@ -227,6 +246,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     from agents.policies import analytic_policies
 
     analytic = analytic_policies(make_eval_env(args.env, 1, env_kwargs or None), tuned)
+    pg.phase(f"study phase 2/{phases}: the analytic policies ({', '.join(analytic)}), once "
+             "per preset")
     _, runs = compare_conditions(args.env, analytic, conditions, args.episodes, EVAL_SEED,
                                  env_kwargs or None)
     scores: dict[str, dict[str, NDArray]] = {
@@ -234,6 +255,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for c in conditions} for v in variants}
     for name in analytic:
         scores[name] = {c: runs[c][name].metrics[SCORE][None, :] for c in conditions}
+    pg.phase(f"study: aggregating (rliable, {args.reps} bootstrap resamples)")
     stats = aggregate(scores, REFERENCE, args.reps)
     for v in variants:
         entry = stats["variants"][v]
@@ -254,6 +276,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         from agents import robustness
         from agents.policies import PPOPolicy
 
+        pg.phase(f"study phase 3/{phases}: the robustness sweeps over every trial's model")
         groups: dict[str, Any] = {
             v: [PPOPolicy.load(out / trials[v, s]["folder"], args.env, device="cpu",
                                env_kwargs=env_kwargs or None) for s in seeds] for v in variants}
@@ -273,6 +296,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                                     f"(rliable), {args.reps} resamples, percentile"},
              "meta": _meta(sys.argv[1:] if argv is None else list(argv), args, out, config,
                            conditions, tuned, time.perf_counter() - t0)}
+    pg.phase(f"study phase {phases}/{phases}: the report (study.json, study.md"
+             + ("" if args.no_plots else ", figures") + f") -> {out}")
     write(out, study, plots=not args.no_plots)
     print((out / "study.md").read_text())
     return study

@@ -16,6 +16,9 @@
 3. **Aggregate** with rliable (:mod:`agents.aggregate`: IQM of the per-episode RMS edge error,
    stratified-bootstrap CIs over seeds and episodes), write ``transfer.json``, ``transfer.md``
    and ``transfer.png`` (error against the number of rods).
+
+While it runs, stderr says which phase and target runs and how far along it is
+(:mod:`agents.progress`); ``--quiet`` drops that, and stdout is the same either way.
 """
 
 from __future__ import annotations
@@ -26,12 +29,14 @@ import os
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agents import progress as pg
 from agents.aggregate import aggregate
 from agents.artifacts import REPO, portable_path
 from agents.cli import ENV_ERRORS, user_errors
@@ -106,8 +111,17 @@ def train(out: Path, env_id: str, seeds: list[int], total: int, episodes: int,
         if rc != 0:
             raise RuntimeError(f"train.py failed (exit {rc}); see {folder / 'train.log'}")
 
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:  # each trial is a process
-        list(pool.map(run, todo))
+    pg.phase(f"transfer: training {len(todo)} models, {max(1, jobs)} at a time (train.py, logs "
+             f"in {out / 'trials'}/*/train.log)")
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool, \
+            pg.bar(len(todo), "training", unit="model") as bar:  # each trial is a process
+        futures = [pool.submit(run, cmd) for cmd in todo]
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            bar.update(len(finished))
+        for f in futures:
+            f.result()
     return folders
 
 
@@ -242,6 +256,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=None,
                    help="train.py --eval-freq: steps between training-time evaluations")
     p.add_argument("--out", type=Path, default=Path("results/transfer"), help="output folder")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress lines on stderr (the phases, how far along); stdout's "
+                        "results are the same")
     a = p.parse_args(argv)
     unknown = [t for t in a.targets.split(",") if t not in TARGETS]
     if unknown:
@@ -274,6 +291,12 @@ def command(args: argparse.Namespace) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
+    with pg.shown(False) if args.quiet else nullcontext():
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> dict[str, Any]:
+    """The three phases of the module docstring for parsed ``args``."""
     import torch
 
     torch.set_num_threads(1)  # small networks: threads cost more than they give (index_add_ 10x)
@@ -282,12 +305,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     extra = tuple(x for flag, v in (("--n-envs", args.n_envs), ("--eval-freq", args.eval_freq))
                   if v is not None for x in (flag, str(v)))
+    pg.phase("transfer phase 1/3: train the per-rod models")
     folders = train(out, args.env, list(range(args.seeds)), args.total_timesteps,
                     args.episodes, args.jobs, args.tune_episodes, extra, args.train)
     train_s = time.perf_counter() - t0
     mlp = args.mlp if (args.mlp / "trials").is_dir() else None
-    results = {t: evaluate_target(t, folders, args.episodes, args.seed, mlp,
-                                  args.tune_episodes) for t in args.targets.split(",")}
+    targets = args.targets.split(",")
+    results = {}
+    for k, t in enumerate(targets, 1):
+        pg.phase(f"transfer phase 2/3: zero-shot on target {k}/{len(targets)}, {t} "
+                 f"({TARGETS[t][2]} rods)")
+        results[t] = evaluate_target(t, folders, args.episodes, args.seed, mlp,
+                                     args.tune_episodes)
+    pg.phase(f"transfer phase 3/3: aggregate (rliable) and write the report -> {out}")
     meta = {"command": command(args),
             "sources": {k: {"env_id": v[0], "env_kwargs": v[1]} for k, v in
                         sources(args.env).items()},

@@ -26,13 +26,14 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from agents import progress as pg
 from agents.aggregate import time_to_beat
 from agents.artifacts import REPO, portable_path
 from agents.comparison import (
@@ -40,7 +41,7 @@ from agents.comparison import (
     per_episode,
     presets,
 )
-from agents.resume import CHECKPOINTS, latest
+from agents.resume import CHECKPOINTS, PREFIX, latest
 from agents.seeds import EVAL_SEED
 
 TRIAL_FILE = "conditions.json"
@@ -146,9 +147,11 @@ def _trained(folder: Path, spec: dict[str, Any]) -> bool:
             and marker.is_file() and json.loads(marker.read_text()) == spec)
 
 
-def _train(cmd: list[str], folder: Path, on_checkpoint: Callable[[Path], None] | None) -> int:
+def _train(cmd: list[str], folder: Path, on_checkpoint: Callable[[Path], None] | None,
+           bar: pg.Bar | None = None) -> int:
     """Run train.py; hand each new checkpoint to ``on_checkpoint`` as it appears (Tune's
-    report). Returns its exit status."""
+    report), and count its steps on ``bar`` (:mod:`agents.progress`). Returns its exit
+    status."""
     seen = latest(folder)
     with open(folder / "train.log", "a") as log:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
@@ -159,6 +162,8 @@ def _train(cmd: list[str], folder: Path, on_checkpoint: Callable[[Path], None] |
             while proc.poll() is None:
                 time.sleep(POLL_S)
                 newest = latest(folder)
+                if bar is not None and newest is not None:
+                    bar.update(int(newest.name[len(PREFIX):]) - bar.n)
                 if on_checkpoint is not None and newest is not None and newest != seen:
                     seen = newest
                     on_checkpoint(newest)
@@ -181,11 +186,13 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
     from agents.policies import PPOPolicy
 
     spec = trial_spec(env_id, variant, seed, config)
-    folder = Path(config.out) / "trials" / trial_name(variant, seed)
+    name = trial_name(variant, seed)
+    folder = Path(config.out) / "trials" / name
     done = folder / TRIAL_FILE
     if done.is_file():
         record = json.loads(done.read_text())
         if record.get("trial") == spec and record.get("threads") == thread_settings():
+            pg.phase(f"trial {name}: done before, reused ({done})")
             return record
     if not _trained(folder, spec):
         folder.mkdir(parents=True, exist_ok=True)
@@ -195,13 +202,20 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
             shutil.rmtree(folder / CHECKPOINTS, ignore_errors=True)  # another trial's
             (folder / "train.log").unlink(missing_ok=True)
             started.write_text(json.dumps(spec, indent=2))
-        rc = _train(train_command(env_id, variant, seed, config, folder), folder, on_checkpoint)
+        pg.phase(f"trial {name}: training {config.total_timesteps} steps (train.py, its log in "
+                 f"{folder / 'train.log'}; the count moves at each checkpoint)")
+        with pg.bar(config.total_timesteps, f"{name} training", unit="step") as bar:
+            rc = _train(train_command(env_id, variant, seed, config, folder), folder,
+                        on_checkpoint, bar)
+            if rc == 0:  # its last steps end with no checkpoint of their own
+                bar.update(bar.total - bar.n)
         if rc != 0:
             tail = (folder / "train.log").read_text()[-2000:]
             raise RuntimeError(f"train.py failed for {trial_name(variant, seed)} (exit {rc}); "
                                f"its log ends:\n{tail}")
         (folder / "trial.json").write_text(json.dumps(spec, indent=2))
     train_meta = json.loads((folder / "report.json").read_text()).get("meta", {})
+    pg.phase(f"trial {name}: evaluating")
     with pinned_threads() as threads:
         policy = PPOPolicy.load(folder, env_id, device="cpu",
                                 env_kwargs=config.env_kwargs or None)
@@ -222,6 +236,7 @@ def _init_worker() -> None:
     import torch
 
     torch.set_num_threads(THREADS)  # one core per trial (run_trial pins its own part anyway)
+    pg.silence()  # the parent shows the trials' progress
 
 
 def _run(job: tuple[str, str, int, TrialConfig]) -> dict[str, Any]:
@@ -232,12 +247,23 @@ def run_trials(env_id: str, variants: Sequence[str], seeds: Sequence[int], confi
                jobs: int = 1) -> dict[tuple[str, int], dict[str, Any]]:
     """Every (variant, seed) trial, ``jobs`` at a time (in this process when ``jobs`` is 1)."""
     todo = [(env_id, v, s, config) for v in variants for s in seeds]
+    pg.phase(f"trials: {len(todo)} ({len(variants)} variants x {len(seeds)} seeds), "
+             f"{max(jobs, 1)} at a time, each trained by train.py in its own process")
     if jobs <= 1:
-        results = [_run(job) for job in todo]
+        results = []
+        for k, job in enumerate(todo, 1):
+            pg.phase(f"trial {k}/{len(todo)}: {trial_name(job[1], job[2])}")
+            results.append(_run(job))
     else:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
-                                 initializer=_init_worker) as pool:
-            results = list(pool.map(_run, todo))
+                                 initializer=_init_worker) as pool, \
+                pg.bar(len(todo), "trials", unit="trial") as bar:
+            futures = [pool.submit(_run, job) for job in todo]
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                bar.update(len(finished))
+            results = [f.result() for f in futures]
     return {(job[1], job[2]): r for job, r in zip(todo, results, strict=True)}
 
 

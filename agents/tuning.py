@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from agents import progress as pg
 from agents.episodes import make_eval_env, run_episodes
 from agents.policies import baseline_policy
 from agents.seeds import TUNING_SEED
@@ -23,14 +24,21 @@ TUNING_EPISODES = 16
 
 
 def tune_gains(env_id: str, env_kwargs: dict[str, Any] | None = None,
-               episodes: int = TUNING_EPISODES, seed: int = TUNING_SEED) -> dict[str, Any]:
-    """Grid-search (k_c, k_v) for the highest mean return; returns the gains and the grid."""
+               episodes: int = TUNING_EPISODES, seed: int = TUNING_SEED,
+               progress: bool | None = None) -> dict[str, Any]:
+    """Grid-search (k_c, k_v) for the highest mean return; returns the gains and the grid.
+    ``progress``: a phase line and a bar over the pairs on stderr (:mod:`agents.progress`)."""
+    pairs = len(KC_GRID) * len(KV_GRID)
+    pg.phase(f"tuning gains: {pairs} (k_c, k_v) pairs x {episodes} episodes on {env_id}",
+             progress)
     env = make_eval_env(env_id, episodes, env_kwargs)
     scores = np.zeros((len(KC_GRID), len(KV_GRID)))
-    for a, kc in enumerate(KC_GRID):
-        for b, kv in enumerate(KV_GRID):
-            run = run_episodes(env, baseline_policy(env, kc, kv), seed)
-            scores[a, b] = run.metrics["return"].mean()
+    with pg.bar(pairs, "tuning gains", unit="pair", progress=progress) as bar:
+        for a, kc in enumerate(KC_GRID):
+            for b, kv in enumerate(KV_GRID):
+                run = run_episodes(env, baseline_policy(env, kc, kv), seed)
+                scores[a, b] = run.metrics["return"].mean()
+                bar.update()
     env.close()
     a, b = np.unravel_index(np.argmax(scores), scores.shape)
     return {"kc": KC_GRID[a], "kv": KV_GRID[b], "mean_return": float(scores[a, b]),
