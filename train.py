@@ -36,7 +36,6 @@ import os
 import platform
 import sys
 import time
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,9 +130,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
                         "skipping (and naming) newer incomplete or damaged ones, which are kept")
     p.add_argument("--checkpoint-freq", type=int, default=None,
                    help="steps between checkpoints (default: --eval-freq's)")
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress lines on stderr (what runs, how far along); stdout's "
-                        "results are the same")
+    pg.add_quiet_flag(p)
     a = p.parse_args(argv)
     if a.progress_bar is None:
         a.progress_bar = Args.progress_bar and not a.quiet
@@ -179,7 +176,7 @@ class StepsBar(BaseCallback):
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
-    with pg.shown(False) if args.quiet else nullcontext():
+    with pg.unless_quiet(args):
         return _main(args)
 
 

@@ -32,6 +32,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from agents import progress as pg
 from agents.artifacts import (
     RLLIB_CHECKPOINT,
     RLLIB_META_FILE,
@@ -77,6 +78,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     p.add_argument("--force", action="store_true", help="overwrite a training run's report")
     p.add_argument("--no-plots", action="store_true", help="skip the figures and GIFs")
     p.add_argument("--device", default="auto", help="torch device for the model")
+    pg.add_quiet_flag(p)
     return p, p.parse_args(argv)
 
 
@@ -113,6 +115,11 @@ def tuned_gains(env_id: str, env_kwargs: dict[str, Any] | None,
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser, args = parse_args(argv)
+    with pg.unless_quiet(args):
+        return _main(parser, args)
+
+
+def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)  # small networks: threads cost more than they give on few cores

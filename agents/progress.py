@@ -18,16 +18,18 @@ Who prints: a library function's ``progress`` argument True shows its progress, 
 it, and None (the default) follows the innermost :func:`shown`; outside any, the process's
 default: shown when the process runs one of this project's CLIs (``train.py``,
 ``python -m agents.<cli>``), hidden otherwise (tests, notebooks, library use, Ray workers).
-``--quiet`` (train.py, agents.study, agents.transfer) enters ``shown(False)``.
+``--quiet`` (:func:`add_quiet_flag`: train.py and every ``agents`` CLI) enters
+``shown(False)`` through :func:`unless_quiet`.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, TextIO
@@ -50,6 +52,18 @@ def shown(on: bool = True) -> Iterator[None]:
         yield
     finally:
         _SHOWN.reset(token)
+
+
+def add_quiet_flag(parser: argparse.ArgumentParser) -> None:
+    """The CLIs' ``--quiet``: no progress on stderr, the same stdout."""
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress lines on stderr (what runs, how far along); stdout's "
+                             "results are the same")
+
+
+def unless_quiet(args: argparse.Namespace) -> AbstractContextManager[None]:
+    """``shown(False)`` for a run given ``--quiet``, else nothing."""
+    return shown(False) if getattr(args, "quiet", False) else nullcontext()
 
 
 def silence() -> None:

@@ -98,6 +98,7 @@ from ray.rllib.algorithms.ppo.torch.default_ppo_torch_rl_module import DefaultPP
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
 import sar_gym
+from agents import progress as pg
 from agents.artifacts import (
     REPO,
     RLLIB_CHECKPOINT,
@@ -437,6 +438,7 @@ class Args:
     eval_every: int | None = None  # default: 10 evaluations per run
     val_episodes: int = 16
     gifs: bool = True
+    quiet: bool = False  # no progress on stderr (agents/progress.py); stdout is the same
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -478,6 +480,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
                    help="validation episodes per evaluation during training")
     p.add_argument("--gifs", action=argparse.BooleanOptionalAction, default=True,
                    help="render a GIF of each policy")
+    pg.add_quiet_flag(p)
     a = p.parse_args(argv)
     for flag, value, least in (("--num-env-runners", a.num_env_runners, 0),
                                ("--total-timesteps", a.total_timesteps, 1),
@@ -508,7 +511,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
         check_training_seed(a.seed, a.num_env_runners + envs)
     return Args(a.env, a.num_env_runners, a.multi_agent, a.seed, a.total_timesteps, a.out,
                 a.num_envs_per_env_runner, a.episodes, a.address, a.reward, env_kwargs, tuned,
-                overrides, a.eval_every, a.val_episodes, a.gifs)
+                overrides, a.eval_every, a.val_episodes, a.gifs, a.quiet)
 
 
 class Validation:
@@ -568,6 +571,11 @@ def machine() -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
+    with pg.unless_quiet(args):
+        return _main(args, argv)
+
+
+def _main(args: Args, argv: list[str] | None) -> dict[str, Any]:
     import ray
 
     torch.set_num_threads(1)  # small MLPs: the learner's threads would fight the env runners

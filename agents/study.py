@@ -40,7 +40,6 @@ import shutil
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -128,9 +127,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--sweeps", action=argparse.BooleanOptionalAction, default=True,
                    help="the robustness sweeps (agents/robustness.py) over every trial's model")
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress lines on stderr (the phases, how far along); stdout's "
-                        "results are the same")
+    pg.add_quiet_flag(p)
     return p, p.parse_args(argv)
 
 
@@ -204,7 +201,7 @@ def _tuned(env_id: str, env_kwargs: dict[str, Any], variants: Sequence[str],
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser, args = parse_args(argv)
-    with pg.shown(False) if args.quiet else nullcontext():
+    with pg.unless_quiet(args):
         return _main(parser, args, argv)
 
 

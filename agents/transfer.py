@@ -30,7 +30,6 @@ import subprocess
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -256,9 +255,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=None,
                    help="train.py --eval-freq: steps between training-time evaluations")
     p.add_argument("--out", type=Path, default=Path("results/transfer"), help="output folder")
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress lines on stderr (the phases, how far along); stdout's "
-                        "results are the same")
+    pg.add_quiet_flag(p)
     a = p.parse_args(argv)
     unknown = [t for t in a.targets.split(",") if t not in TARGETS]
     if unknown:
@@ -291,7 +288,7 @@ def command(args: argparse.Namespace) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
-    with pg.shown(False) if args.quiet else nullcontext():
+    with pg.unless_quiet(args):
         return _main(args)
 
 

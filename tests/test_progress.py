@@ -88,3 +88,28 @@ def test_train_shows_its_stages_on_stderr_and_stdout_is_the_same(tmp_path, capsy
                  "evaluating: 100%", "3/3", "writing the report: report.json, report.md"):
         assert says in err, err
         assert says not in quiet_err
+
+
+@pytest.mark.parametrize("module", ["train", "agents.evaluate", "agents.study", "agents.transfer",
+                                    "agents.rllib"])
+def test_every_cli_takes_quiet(module):
+    import importlib
+
+    parse = importlib.import_module(module).parse_args
+    argv = ["--quiet"] if module != "agents.study" else ["--quiet", "--variants", "ppo"]
+    parsed = parse(argv)
+    args = parsed[1] if isinstance(parsed, tuple) else parsed
+    assert args.quiet is True
+
+
+def test_evaluate_quiet_silences_its_progress(tmp_path, capsys, fast_log):
+    from agents import evaluate
+
+    argv = ["--env", ENV, "--policy", "baseline", "--episodes", "1", "--no-plots"]
+    with pg.shown():  # as if run from the command line
+        evaluate.main([*argv, "--out", str(tmp_path / "loud")])
+        loud = capsys.readouterr()
+        evaluate.main([*argv, "--out", str(tmp_path / "quiet"), "--quiet"])
+        quiet = capsys.readouterr()
+    assert "held-out evaluation" in loud.err and quiet.err == ""
+    assert loud.out.replace("loud", "quiet") == quiet.out
