@@ -9,7 +9,8 @@ The same task, ``gym.make(id, dim=3)`` (the planar task in the vertical x-z plan
 
 each in both action modes (in space the tangential inputs act on each rod's transported frame,
 which the step carries along). Target: 3D / 2D <= 1.6. The timing is :mod:`benchmarks.env_step`'s
-(the windows of the two envs alternate; µs per step, resets taken out, best window).
+(the windows of the two envs alternate; µs per step, resets taken out, best window), with
+:data:`SIZES` of its own: ``--quick`` windows of 1000 steps, not 2000.
 ``python -m benchmarks.spatial [--quick] [--repeat K] [--out FILE.json]`` runs it alone
 (JSON to ``results/spatial_benchmark.json``); ``python -m benchmarks`` includes it.
 """
@@ -20,10 +21,13 @@ import sys
 from typing import Any
 
 from benchmarks import harness
-from benchmarks.env_step import SIZES, Stepper, _summary
+from benchmarks.env_step import Stepper, _summary
 from benchmarks.harness import Row, Target, interleave
 
 TARGET = 1.6
+# env_step's windows, but half as long in --quick (8 envs here: the quick suite's 60 s budget)
+SIZES = {True: {"steps": 1000, "repeat": 5, "warmup": 300},
+         False: {"steps": 5000, "repeat": 7, "warmup": 1000}}
 CASES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("sar_gym/FiveLink-v0", {}),
     ("sar_gym/FiveLink-v0", {"action_mode": "projected"}),

@@ -111,9 +111,9 @@ def test_reference_table_lives_in_one_module():
 
 def test_spatial_benchmark_runs_on_a_tiny_budget(monkeypatch):
     """benchmarks.spatial times the same tree in space and in the plane and reports 3D/2D."""
-    from benchmarks import env_step, spatial
+    from benchmarks import spatial
 
-    monkeypatch.setitem(env_step.SIZES, True, {"steps": 20, "repeat": 2, "warmup": 5})
+    monkeypatch.setitem(spatial.SIZES, True, {"steps": 20, "repeat": 2, "warmup": 5})
     monkeypatch.setattr(spatial, "CASES", (("sar_gym/TwoLink-v0", {}),))
     (row,) = spatial.run(quick=True)
     assert row.key == "spatial.TwoLink-v0.2.tangential"
@@ -121,3 +121,36 @@ def test_spatial_benchmark_runs_on_a_tiny_budget(monkeypatch):
     assert row.ratio == pytest.approx(row.sar_gym / row.peer)
     assert row.target == Target("ratio", "<=", spatial.TARGET)
     assert row.details["3d"]["sim_dt"] == row.details["2d"]["sim_dt"]
+
+
+def test_first_step_benchmark_times_fresh_processes(monkeypatch):
+    """benchmarks.first_step times import, make, reset and one step in fresh processes, against
+    Acrobot-v1's in the same run; --quick leaves it out."""
+    from benchmarks import __main__ as suite
+    from benchmarks import first_step
+
+    monkeypatch.setattr(first_step, "IDS", (("sar_gym/TwoLink-v0", {}),))
+    monkeypatch.setattr(first_step, "SAMPLES", 1)
+    (row,) = first_step.run(quick=False)
+    assert row.key == "first_step.TwoLink-v0"
+    assert row.sar_gym > 0 and row.peer > 0 and row.ratio == pytest.approx(row.sar_gym / row.peer)
+    assert row.target == Target("sar_gym", "<=", first_step.TARGET_S)
+    assert row.details["sar_gym"]["process_s"][0] >= row.sar_gym
+    assert "benchmarks.first_step" in suite.SUITE and "benchmarks.first_step" in suite.NOT_QUICK
+
+
+def test_floor_counts_the_kernels_flops():
+    """The flop counter compiles the kernel's source and counts the same flops for every RK4
+    substep of FiveLink; an env step is its 2 substeps and one more right-hand side."""
+    from benchmarks import floor
+
+    cxx = floor.compiler()
+    if cxx is None:
+        pytest.skip("no C++ compiler")
+    flops = floor.count_flops(cxx)
+    assert (flops["n"], flops["d"], flops["substeps"]) == (6, 2, 2)
+    assert flops["substep_flops"] == flops["substep_flops_next"] > 1000
+    runs = flops["by_substeps"]
+    assert flops["env_step_flops"] == runs[2]["flops"]
+    assert runs[1]["flops"] > flops["substep_flops"]  # the final right-hand side
+    assert flops["substep"]["sqrt"] > 0 and flops["substep"]["div"] > 0

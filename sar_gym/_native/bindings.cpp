@@ -253,6 +253,7 @@ void integrate(nb::handle plant_r, nb::handle ctrl_r, nb::handle inputs_r, nb::h
     auto status = array<int64_t>(status_h, "status", 1, true);
     check_shape("status", status.shape, {B});
     const int64_t Sf = f_l[1];
+    const sar::Integrator run = sar::integrator(d, plant.n, ctrl.n);
     nb::gil_scoped_release release;
     std::vector<double> work(static_cast<size_t>(sar::workspace_size(n, d)));
     for (int64_t b = 0; b < B; ++b) {
@@ -260,7 +261,6 @@ void integrate(nb::handle plant_r, nb::handle ctrl_r, nb::handle inputs_r, nb::h
                                  push.data + b * n * d};
         const sar::Trace tr{tQ.data + b * R * n * d, tQd.data + b * R * n * d,
                             tF.data + b * R * n * d, tl.data + b * R * ne, R};
-        auto* run = d == 2 ? &sar::integrate_in<2> : &sar::integrate_in<3>;
         status.data[b] = run(plant, ctrl, in.row(b, ne, d), exo, Q.data + b * n * d,
                              Qdot.data + b * n * d, h, n_steps, record_every, tr, work.data());
     }
@@ -526,6 +526,35 @@ private:
 
 }  // namespace
 
+// The core's scalar double rate, for benchmarks/floor.py: `iters` rounds of x = x * a + b (a
+// multiply and an add, 2 flops a round, not fused: the extension targets baseline x86-64, as the
+// kernel does) on one dependent chain (flop_chain: the latency bound) or on 12 independent ones
+// (flop_independent: the throughput bound of scalar code; not vectorised, since the kernel is
+// scalar). Returns the result so that the loop is not optimised away.
+#if defined(__GNUC__) && !defined(__clang__)
+#define SAR_SCALAR __attribute__((noinline, optimize("no-tree-vectorize", "no-tree-slp-vectorize")))
+#else
+#define SAR_SCALAR
+#endif
+SAR_SCALAR double flop_chain(int64_t iters, double a, double b) {
+    nb::gil_scoped_release release;
+    double x = 1.0;
+    for (int64_t i = 0; i < iters; ++i) x = x * a + b;
+    return x;
+}
+
+SAR_SCALAR double flop_independent(int64_t iters, double a, double b) {
+    nb::gil_scoped_release release;
+    constexpr int K = 12;
+    double x[K];
+    for (int k = 0; k < K; ++k) x[k] = 1.0 + 0.01 * k;
+    for (int64_t i = 0; i < iters; ++i)
+        for (int k = 0; k < K; ++k) x[k] = x[k] * a + b;
+    double s = 0.0;
+    for (int k = 0; k < K; ++k) s += x[k];
+    return s;
+}
+
 NB_MODULE(_core, m) {
     m.doc() = "sar_gym's compiled physics kernel and env step (see sar_gym.kernel).";
     m.attr("LAW") = sar::LAW;
@@ -561,6 +590,8 @@ NB_MODULE(_core, m) {
     m.def("tree_solve", &tree_solve, "model"_a, "Qe"_a, "c"_a, "G"_a, "S"_a, "lam"_a, "acc"_a);
     m.def("shape_many", &shape_many);
     m.def("sinusoids_many", &sinusoids_many);
+    m.def("flop_chain", &flop_chain, "iters"_a, "a"_a, "b"_a);
+    m.def("flop_independent", &flop_independent, "iters"_a, "a"_a, "b"_a);
     nb::class_<Step>(m, "Step")
         .def(nb::init<nb::object, nb::object, nb::object, nb::object, nb::object, nb::object,
                       nb::object, nb::object>(),

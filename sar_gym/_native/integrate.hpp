@@ -294,15 +294,44 @@ inline int64_t integrate_one(const Model& plant, const Model& ctrl, const EdgeIn
 // integrate_one in D dimensions, every call inlined into it (flatten) so that the compiler sees
 // d as the constant D in every loop of the kernel and unrolls them: the planar and the spatial
 // kernels are compiled separately from the one source, as numba compiled one per array type.
-template <int64_t D>
+// With N > 0 the node count is the constant N as well (the caller checks plant.n == ctrl.n == N):
+// the models are copied with n = N, so every loop over nodes, rods and the dense Cholesky has a
+// constant trip count and is unrolled. The operations and their order are those of
+// integrate_one, so the results are the same to the last bit; only the loop overhead goes.
+template <int64_t D, int64_t N = 0>
 #if defined(__GNUC__)
 __attribute__((flatten))
 #endif
 int64_t integrate_in(const Model& plant, const Model& ctrl, const EdgeInputs& inputs,
                      const Exogenous& exo, double* Q, double* Qdot, double h, int64_t n_steps,
                      int64_t record_every, const Trace& trace, double* work) {
-    return integrate_one(plant, ctrl, inputs, exo, Q, Qdot, D, h, n_steps, record_every, trace,
-                         work);
+    if constexpr (N > 0) {
+        Model p = plant, c = ctrl;
+        p.n = N;
+        c.n = N;
+        return integrate_one(p, c, inputs, exo, Q, Qdot, D, h, n_steps, record_every, trace,
+                             work);
+    } else {
+        return integrate_one(plant, ctrl, inputs, exo, Q, Qdot, D, h, n_steps, record_every,
+                             trace, work);
+    }
+}
+
+using Integrator = int64_t (*)(const Model&, const Model&, const EdgeInputs&, const Exogenous&,
+                               double*, double*, double, int64_t, int64_t, const Trace&,
+                               double*);
+
+// The integrate_in for d dimensions and n nodes: one compiled for that n where the registered
+// envs use it (TwoLink's 3 nodes, FiveLink's 6 in the plane and in space), else the general one.
+inline Integrator integrator(int64_t d, int64_t n_plant, int64_t n_ctrl) {
+    const int64_t n = n_plant == n_ctrl ? n_plant : 0;
+    if (d == 2) {
+        if (n == 3) return &integrate_in<2, 3>;
+        if (n == 6) return &integrate_in<2, 6>;
+        return &integrate_in<2>;
+    }
+    if (n == 6) return &integrate_in<3, 6>;
+    return &integrate_in<3>;
 }
 
 }  // namespace sar

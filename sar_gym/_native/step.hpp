@@ -215,9 +215,8 @@ inline int64_t transition(const Model& plant, const Model& ctrl, const EdgeInput
                           const Exogenous& exo, double* Q, double* Qdot, int64_t d, double h,
                           int64_t n_steps, const Trace& trace, double* work) {
     const int64_t every = n_steps > 1 ? n_steps : 1;
-    if (d == 2)
-        return integrate_in<2>(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, every, trace, work);
-    return integrate_in<3>(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, every, trace, work);
+    return integrator(d, plant.n, ctrl.n)(plant, ctrl, inputs, exo, Q, Qdot, h, n_steps, every,
+                                           trace, work);
 }
 
 // System b's Q_e,d(t), Q̇_e,d(t), Q̈_e,d(t) into Rd3 (3, ne, d), with exact derivatives.

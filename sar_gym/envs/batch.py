@@ -314,7 +314,14 @@ class SARBatch:
         if len(self._ranges) == 1:
             ok = self._step(0, self.num)
         else:
-            ok = all(_pool().map(lambda r: self._step(*r), self._ranges))
+            # the calling thread steps the first range itself, the pool the others (one thread
+            # fewer to wake and wait for); every range is waited for before anything is read
+            others = [_pool().submit(self._step, *r) for r in self._ranges[1:]]
+            try:
+                first = self._step(*self._ranges[0])
+            finally:
+                rest = [f.result() for f in others]
+            ok = first and all(rest)
         if not ok:
             self._refuse()
         if force is not None:  # f_l at the end of the step, where it advanced
