@@ -15,6 +15,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "geometry.hpp"
 #include "integrate.hpp"
 #include "records.hpp"
 #include "solve.hpp"
@@ -402,6 +403,119 @@ void sinusoids_many(nb::handle ts_h, nb::handle amp_h, nb::handle omega_h, nb::h
                           out.data + i * d);
 }
 
+// -- the geometry (sar_gym.geometry) ------------------------------------------------------------
+
+struct Shapes {
+    int64_t n, d;
+};
+
+// Q (n, d) and parents (n,) of one tree, checked.
+Shapes tree_arrays(nb::handle Q, nb::handle parents, const double** Qp, const int64_t** pp) {
+    auto q = array<const double>(Q, "Q", 2, false);
+    auto p = array<const int64_t>(parents, "parents", 1, false);
+    const int64_t n = q[0], d = q[1];
+    if (d != 2 && d != 3) fail("Q must have 2 or 3 columns");
+    if (p[0] != n) fail("parents must have one entry per node of Q");
+    for (int64_t i = 1; i < n; ++i)
+        if (!(p.data[i] >= 0 && p.data[i] < i)) fail("parents must list a parent before its child");
+    *Qp = q.data;
+    *pp = p.data;
+    return Shapes{n, d};
+}
+
+// Rod pairs' clearances into h (k,) and, if grad is (k, n, d) and not empty, their gradients.
+void pair_clearances(nb::handle Q, nb::handle parents, double radius, nb::handle pairs,
+                     nb::handle h, nb::handle grad) {
+    const double* q;
+    const int64_t* par;
+    const Shapes sh = tree_arrays(Q, parents, &q, &par);
+    const int64_t n = sh.n, d = sh.d, ne = n - 1;
+    auto pr = array<const int64_t>(pairs, "pairs", 2, false);
+    const int64_t k = pr[0];
+    if (pr[1] != 2) fail("pairs must have shape (k, 2)");
+    auto out = array<double>(h, "h", 1, true);
+    check_shape("h", out.shape, {k});
+    auto g = array<double>(grad, "grad", 3, true);
+    const bool with_grad = g[0] != 0;
+    if (with_grad) check_shape("grad", g.shape, {k, n, d});
+    for (int64_t i = 0; i < k; ++i) {
+        const int64_t j1 = pr.data[2 * i], j2 = pr.data[2 * i + 1];
+        if (!(j1 >= 0 && j1 < ne && j2 >= 0 && j2 < ne)) fail("pairs must index rods");
+    }
+    nb::gil_scoped_release release;
+    double local[12];
+    for (int64_t i = 0; i < k; ++i) {
+        const int64_t j1 = pr.data[2 * i], j2 = pr.data[2 * i + 1];
+        out.data[i] = sar::pair_clearance(q, par, d, radius, j1, j2, with_grad ? local : nullptr);
+        if (!with_grad) continue;
+        double* gi = g.data + i * n * d;
+        for (int64_t x = 0; x < n * d; ++x) gi[x] = 0.0;
+        const int64_t nodes[4] = {par[j1 + 1], j1 + 1, par[j2 + 1], j2 + 1};
+        for (int a = 0; a < 4; ++a)
+            for (int64_t c = 0; c < d; ++c) gi[nodes[a] * d + c] += local[a * d + c];
+    }
+}
+
+sar::Geometry geometry_of(nb::handle spheres, nb::handle floor, double radius, int64_t d) {
+    auto sp = array<const double>(spheres, "spheres", 2, false);
+    if (sp[1] != d + 1) fail("spheres must have shape (m, d + 1)");
+    auto fl = array<const double>(floor, "floor", 1, false);
+    if (fl[0] > 1) fail("floor must hold 0 or 1 heights");
+    return sar::Geometry{radius, sp.data, sp[0], fl[0] == 1, fl[0] == 1 ? fl.data[0] : 0.0};
+}
+
+// Every rod's clearance to every obstacle into h (ne, c) and, if grad is (ne, c, n, d) and not
+// empty, their gradients.
+void obstacle_clearances(nb::handle Q, nb::handle parents, double radius, nb::handle spheres,
+                         nb::handle floor, nb::handle h, nb::handle grad) {
+    const double* q;
+    const int64_t* par;
+    const Shapes sh = tree_arrays(Q, parents, &q, &par);
+    const int64_t n = sh.n, d = sh.d, ne = n - 1;
+    const sar::Geometry geo = geometry_of(spheres, floor, radius, d);
+    const int64_t c = geo.m + (geo.has_floor ? 1 : 0);
+    auto out = array<double>(h, "h", 2, true);
+    check_shape("h", out.shape, {ne, c});
+    auto g = array<double>(grad, "grad", 4, true);
+    const bool with_grad = g[0] != 0;
+    if (with_grad) check_shape("grad", g.shape, {ne, c, n, d});
+    nb::gil_scoped_release release;
+    double local[6];
+    for (int64_t j = 0; j < ne; ++j)
+        for (int64_t o = 0; o < c; ++o) {
+            out.data[j * c + o] = sar::obstacle_clearance(q, par, d, geo, j, o,
+                                                          with_grad ? local : nullptr);
+            if (!with_grad) continue;
+            double* gi = g.data + (j * c + o) * n * d;
+            for (int64_t x = 0; x < n * d; ++x) gi[x] = 0.0;
+            for (int64_t k = 0; k < d; ++k) {
+                gi[par[j + 1] * d + k] += local[k];
+                gi[(j + 1) * d + k] += local[d + k];
+            }
+        }
+}
+
+// The smallest clearance of all rod pairs and rod-obstacle pairs (+inf if there are none) and
+// the number in contact, through the step's scan (sweep and prune from BROAD_PHASE_MIN_RODS rods
+// unless broad is false).
+nb::tuple min_clearance(nb::handle Q, nb::handle parents, double radius, nb::handle spheres,
+                        nb::handle floor, bool broad) {
+    const double* q;
+    const int64_t* par;
+    const Shapes sh = tree_arrays(Q, parents, &q, &par);
+    const int64_t ne = sh.n - 1, d = sh.d;
+    const sar::Geometry geo = geometry_of(spheres, floor, radius, d);
+    std::vector<int64_t> order(static_cast<size_t>(ne));
+    std::vector<double> box(static_cast<size_t>(2 * ne * d));
+    sar::ContactScan scan;
+    {
+        nb::gil_scoped_release release;
+        scan = sar::contacts_at(q, par, ne, d, geo, nullptr, broad ? order.data() : nullptr,
+                                box.data());
+    }
+    return nb::make_tuple(scan.min_clearance, scan.contacts);
+}
+
 // -- the env step (sar_gym.envs.step) ------------------------------------------------------------
 
 // The eight records of a batch, bound once (kernel.bind): step(lo, hi) and place(b) then take
@@ -409,8 +523,10 @@ void sinusoids_many(nb::handle ts_h, nb::handle amp_h, nb::handle omega_h, nb::h
 class Step {
 public:
     Step(nb::object plant, nb::object ctrl, nb::object params, nb::object shape,
-         nb::object forces, nb::object state, nb::object out, nb::object buf)
-        : records_(nb::make_tuple(plant, ctrl, params, shape, forces, state, out, buf)) {
+         nb::object forces, nb::object state, nb::object out, nb::object buf,
+         nb::object contacts)
+        : records_(nb::make_tuple(plant, ctrl, params, shape, forces, state, out, buf,
+                                  contacts)) {
         sar::StepRecords& R = R_;
         auto Q = field<double>(state, "State", "Q", 3, true);
         const int64_t B = Q[0], n = Q[1], d = Q[2], ne = n - 1;
@@ -434,6 +550,9 @@ public:
         p.feedforward = scalar<int64_t>(params, "feedforward");
         p.a_max = scalar<double>(params, "a_max");
         p.frame = nb::cast<bool>(nb::bool_(nb::getattr(params, "frame")));
+        p.collisions = scalar<int64_t>(params, "collisions");
+        if (p.collisions < sar::COLLISIONS_OFF || p.collisions > sar::COLLISIONS_TERMINATE)
+            fail("StepParams.collisions must be a collisions code (0, 1 or 2)");
         if (p.substeps < 1) fail("StepParams.substeps must be >= 1");
         if (p.frame && d != 3) fail("StepParams.frame needs d = 3");
         // Shape
@@ -503,6 +622,21 @@ public:
         R.work_size = work[1];
         if (R.work_size < sar::workspace_size(n, d))
             fail("Buffers.work must hold workspace_size(n, d) floats per system");
+        // Contacts
+        if (p.collisions != sar::COLLISIONS_OFF) {
+            if (contacts.is_none()) fail("collisions on need a Contacts record");
+            const char* co = "Contacts";
+            auto spheres = field<const double>(contacts, co, "spheres", 2, false, {ANY, d + 1});
+            auto floor = field<const double>(contacts, co, "floor", 1, false);
+            if (floor[0] > 1) fail("Contacts.floor must hold 0 or 1 heights");
+            R.geo = sar::Geometry{scalar<double>(contacts, "rod_radius"), spheres.data,
+                                  spheres[0], floor[0] == 1, floor[0] == 1 ? floor.data[0] : 0.0};
+            if (!(R.geo.radius >= 0.0)) fail("Contacts.rod_radius must be >= 0");
+            R.safety = field<double>(contacts, co, "safety", 2, true, {B, sar::N_SAFETY}).data;
+            R.rod_cost = field<double>(contacts, co, "rod_cost", 2, true, {B, ne}).data;
+            R.order = field<int64_t>(contacts, co, "order", 2, true, {B, ne}).data;
+            R.box = field<double>(contacts, co, "box", 2, true, {B, 2 * ne * d}).data;
+        }
     }
 
     bool step(int64_t lo, int64_t hi) {
@@ -576,6 +710,11 @@ NB_MODULE(_core, m) {
                                     sar::MSE, sar::RESIDUAL, sar::PEAK_OMEGA, sar::SATURATION);
     m.attr("N_STAT") = sar::N_STAT;
     m.attr("ANGULAR_SPEED") = sar::ANGULAR_SPEED;
+    m.attr("COLLISION") = sar::COLLISION;
+    m.attr("COLLISIONS") = nb::make_tuple(sar::COLLISIONS_OFF, sar::COLLISIONS_COST,
+                                          sar::COLLISIONS_TERMINATE);
+    m.attr("SAFETY") = nb::make_tuple(sar::MIN_CLEARANCE, sar::COST, sar::CONTACTS);
+    m.attr("BROAD_PHASE_MIN_RODS") = sar::BROAD_PHASE_MIN_RODS;
     m.attr("FEEDFORWARD") = nb::make_tuple(sar::FF_EXACT, sar::FF_NONE, sar::FF_DELAYED);
 
     m.def("workspace_size", &sar::workspace_size, "n"_a, "d"_a);
@@ -589,14 +728,20 @@ NB_MODULE(_core, m) {
     m.def("tree_factor", &tree_factor, "model"_a, "Qe"_a, "S"_a);
     m.def("tree_solve", &tree_solve, "model"_a, "Qe"_a, "c"_a, "G"_a, "S"_a, "lam"_a, "acc"_a);
     m.def("shape_many", &shape_many);
+    m.def("pair_clearances", &pair_clearances, "Q"_a, "parents"_a, "radius"_a, "pairs"_a, "h"_a,
+          "grad"_a);
+    m.def("obstacle_clearances", &obstacle_clearances, "Q"_a, "parents"_a, "radius"_a,
+          "spheres"_a, "floor"_a, "h"_a, "grad"_a);
+    m.def("min_clearance", &min_clearance, "Q"_a, "parents"_a, "radius"_a, "spheres"_a,
+          "floor"_a, "broad"_a = true);
     m.def("sinusoids_many", &sinusoids_many);
     m.def("flop_chain", &flop_chain, "iters"_a, "a"_a, "b"_a);
     m.def("flop_independent", &flop_independent, "iters"_a, "a"_a, "b"_a);
     nb::class_<Step>(m, "Step")
         .def(nb::init<nb::object, nb::object, nb::object, nb::object, nb::object, nb::object,
-                      nb::object, nb::object>(),
+                      nb::object, nb::object, nb::object>(),
              "plant"_a, "ctrl"_a, "params"_a, "shape"_a, "forces"_a, "state"_a, "out"_a,
-             "buf"_a)
+             "buf"_a, "contacts"_a = nb::none())
         .def("step", &Step::step, "lo"_a, "hi"_a)
         .def("place", &Step::place, "b"_a)
         .def_prop_ro("records", &Step::records);

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdint>
 
+#include "geometry.hpp"
 #include "records.hpp"
 #include "solve.hpp"
 
@@ -287,6 +288,7 @@ inline int64_t integrate_one(const Model& plant, const Model& ctrl, const EdgeIn
         if (!(all_finite(Qs, nd) && all_finite(Qdots, nd))) return NONFINITE;
         copy_into(Q, Qs, nd);
         copy_into(Qdot, Qdots, nd);
+        if (exo.contacts) scan_into(*exo.contacts, Q, ne, d);  // the clearance stage
     }
     return OK;
 }

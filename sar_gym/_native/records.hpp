@@ -50,11 +50,15 @@ struct EdgeInputs {
     const double* frame;  // (ne, d) each rod's frame vector b_j
 };
 
-// Exogenous (sar_gym.model.Exogenous) of one system: S = 2 n_steps + 1 stage samples.
+struct PeriodContacts;  // geometry.hpp
+
+// Exogenous (sar_gym.model.Exogenous) of one system: S = 2 n_steps + 1 stage samples; and, when
+// the env checks collisions, where the state after every RK4 substep is scanned into.
 struct Exogenous {
     const double* f_l;   // (S, d)
     const double* f_ff;  // (S, d)
     const double* push;  // (n, d)
+    const PeriodContacts* contacts = nullptr;
 };
 
 // Trace (sar_gym.model.Trace) of one system: R rows.

@@ -6,6 +6,9 @@
 #include <cmath>
 #include <cstdint>
 
+#include <limits>
+
+#include "geometry.hpp"
 #include "integrate.hpp"
 #include "records.hpp"
 #include "trajectories.hpp"
@@ -17,7 +20,10 @@ constexpr int64_t DIRECTION = 0, RATE = 1, DESIRED_DIRECTION = 2, DESIRED_RATE =
                   DESIRED_ACCELERATION = 4, N_FIELDS = 5;
 constexpr int64_t REWARD = 0, TRACKING = 1, VELOCITY = 2, EFFORT = 3, MSE = 4, RESIDUAL = 5,
                   PEAK_OMEGA = 6, SATURATION = 7, N_STAT = 8;
-constexpr int64_t ANGULAR_SPEED = 4;
+constexpr int64_t ANGULAR_SPEED = 4, COLLISION = 5;
+// The collisions modes (sar_gym.geometry.COLLISION_MODES) and the columns of Outputs.safety.
+constexpr int64_t COLLISIONS_OFF = 0, COLLISIONS_COST = 1, COLLISIONS_TERMINATE = 2;
+constexpr int64_t MIN_CLEARANCE = 0, COST = 1, CONTACTS = 2, N_SAFETY = 3;
 constexpr int64_t FF_EXACT = 0, FF_NONE = 1, FF_DELAYED = 2;
 
 // A Model with a leading system axis on its tree, masses, lengths and L_e (batch.py's _batched).
@@ -45,6 +51,7 @@ struct StepParams {
     int64_t feedforward;
     double a_max;
     bool frame;
+    int64_t collisions;  // COLLISIONS_OFF, _COST or _TERMINATE
 };
 
 // The batch's records (step.Shape, LeaderForces, State, Outputs, Buffers), as pointers to their
@@ -75,6 +82,11 @@ struct StepRecords {
     int64_t rd_samples;
     double *tr_Q, *tr_Qdot, *tr_F, *tr_lam, *work;
     int64_t work_size;
+    // Contacts (when params.collisions is on): the geometry, safety (B, N_SAFETY), rod_cost
+    // (B, ne) and the broad phase's scratch order (B, ne), box (B, 2 ne d)
+    Geometry geo;
+    double *safety, *rod_cost, *box;
+    int64_t* order;
     int64_t B, n, ne, d, k;
 };
 
@@ -321,10 +333,34 @@ inline void reward(const StepParams& params, int64_t n_edges, double* stat) {
 }
 
 // The step's status: the kernel's failure code, else ANGULAR_SPEED if a link spun faster than
-// omega_max, else OK.
-inline int64_t terminal(const StepParams& params, int64_t status, const double* stat) {
+// omega_max, else COLLISION if collisions terminate and one happened in the period, else OK.
+inline int64_t terminal(const StepParams& params, int64_t status, const double* stat,
+                        const double* safety) {
     if (status == OK && !(stat[PEAK_OMEGA] <= params.omega_max)) return ANGULAR_SPEED;
+    if (status == OK && params.collisions == COLLISIONS_TERMINATE && safety[COST] > 0.0)
+        return COLLISION;
     return status;
+}
+
+// System b's record of the coming period's contacts: the smallest clearance starts at +inf and
+// every rod's flag at 0 (the scan after each substep lowers and raises them).
+inline PeriodContacts period_contacts(const StepRecords& R, int64_t b, const int64_t* parents,
+                                      int64_t* contacts) {
+    double* safety = R.safety + b * N_SAFETY;
+    double* rod_hit = R.rod_cost + b * R.ne;
+    safety[MIN_CLEARANCE] = std::numeric_limits<double>::infinity();
+    for (int64_t j = 0; j < R.ne; ++j) rod_hit[j] = 0.0;
+    *contacts = 0;
+    return PeriodContacts{R.geo, parents, safety + MIN_CLEARANCE, contacts, rod_hit,
+                          R.order + b * R.ne, R.box + b * 2 * R.ne * R.d};
+}
+
+// cost: 1.0 if a clearance was negative at a substep of the period, else 0.0; the contacts at
+// its end (the last state scanned).
+inline void period_cost(const StepRecords& R, int64_t b, int64_t contacts) {
+    double* safety = R.safety + b * N_SAFETY;
+    safety[COST] = safety[MIN_CLEARANCE] < 0.0 ? 1.0 : 0.0;
+    safety[CONTACTS] = static_cast<double>(contacts);
 }
 
 // Desired shape, observation, measurements and f_l at system b's current time.
@@ -365,10 +401,14 @@ inline bool step_batch(const StepRecords& R, int64_t lo, int64_t hi) {
         const double effort = edge_inputs_from_action(R.params, R.actions + b * ne * k, ne, k,
                                                       inputs.w, rod_terms, &clipped);
         if (!R.params.sampled_force) leader_force_samples(R, b, R.t[b], R.samples + b * sd);
-        const Exogenous exo{R.samples + b * sd, feedforward_samples(R, b, R.t[b]),
-                            R.push + b * nd};
-        const Trace trace = trace_row(R, b);
         const Model plant_b = R.plant.row(b);
+        int64_t contacts = 0;
+        const bool collide = R.params.collisions != COLLISIONS_OFF;
+        PeriodContacts pc{};
+        if (collide) pc = period_contacts(R, b, plant_b.parents, &contacts);
+        const Exogenous exo{R.samples + b * sd, feedforward_samples(R, b, R.t[b]),
+                            R.push + b * nd, collide ? &pc : nullptr};
+        const Trace trace = trace_row(R, b);
         const int64_t status =
             transition(plant_b, R.ctrl.row(b), inputs, exo, R.Q + b * nd, R.Qdot + b * nd, d,
                        R.params.h, R.params.substeps, trace, R.work + b * R.work_size);
@@ -380,7 +420,8 @@ inline bool step_batch(const StepRecords& R, int64_t lo, int64_t hi) {
         stat[SATURATION] = static_cast<double>(clipped) / static_cast<double>(ne * k);
         report(R, plant_b, b);
         reward(R.params, ne, stat);
-        R.status[b] = terminal(R.params, status, stat);
+        if (collide) period_cost(R, b, contacts);
+        R.status[b] = terminal(R.params, status, stat, collide ? R.safety + b * N_SAFETY : nullptr);
     }
     return true;
 }
@@ -411,6 +452,13 @@ inline void place(const StepRecords& R, int64_t b) {
     for (int64_t i = 0; i < N_STAT; ++i) stat[i] = 0.0;
     for (int64_t j = 0; j < ne; ++j) R.rod_terms[(b * ne + j) * 3 + 2] = 0.0;
     report(R, plant_b, b);
+    if (R.params.collisions != COLLISIONS_OFF) {  // the start's clearances, no cost yet
+        int64_t contacts = 0;
+        const PeriodContacts pc = period_contacts(R, b, plant_b.parents, &contacts);
+        scan_into(pc, R.Q + b * nd, ne, d);
+        period_cost(R, b, contacts);
+        R.safety[b * N_SAFETY + COST] = 0.0;
+    }
     R.status[b] = status;
 }
 

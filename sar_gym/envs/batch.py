@@ -105,6 +105,15 @@ class SARBatch:
             Trace(np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)),
                   np.zeros((num, 2, ne))),
             np.zeros((num, int(kernel.workspace_size(n, d)))))
+        # the clearance stage's geometry and outputs; None when collisions are off
+        self.contacts = None
+        if config.collisions != "off":
+            obstacles = config.obstacles
+            self.contacts = S.Contacts(float(config.rod_radius),
+                                       np.array(obstacles.spheres, dtype=float, order="C"),
+                                       obstacles.floor_array(), np.zeros((num, 3)),
+                                       np.zeros((num, ne)), np.zeros((num, ne), dtype=np.int64),
+                                       np.zeros((num, 2 * ne * d)))
         conditions = config.conditions
         self.disturbances = (Disturbances(conditions, spec, num, self.buf.actions.shape[1:])
                              if conditions.drawn else None)
@@ -112,7 +121,7 @@ class SARBatch:
 
     def _records(self) -> tuple[Any, ...]:
         return (self.plant, self.ctrl, self.params, self.shape, self.forces, self.state, self.out,
-                self.buf)
+                self.buf, self.contacts)
 
     def _bind(self) -> None:
         records = self._records()

@@ -101,7 +101,15 @@ class SARParallelEnv(ParallelEnv):
         if "termination_reason" in info:
             common["termination_reason"] = info["termination_reason"]
         err = info["edge_error"]
-        return {a: {**common, "edge_error": float(err[j])}
+        if "cost" not in info:
+            return {a: {**common, "edge_error": float(err[j])}
+                    for j, a in enumerate(self.possible_agents)}
+        # collisions on: each rod's own cost (1.0 if it touched a rod or an obstacle at a
+        # substep of the period), the team's smallest clearance and contacts
+        common["min_clearance"] = info["min_clearance"]
+        common["collisions"] = info["collisions"]
+        rod_cost = self.env._batch.contacts.rod_cost[0]
+        return {a: {**common, "edge_error": float(err[j]), "cost": float(rod_cost[j])}
                 for j, a in enumerate(self.possible_agents)}
 
     def _rewards(self, team: float) -> dict[str, float]:

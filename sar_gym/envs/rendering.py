@@ -28,7 +28,7 @@ It takes a :class:`~sar_gym.graph.Tree`, whose traversals it uses.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
@@ -46,6 +46,7 @@ GRID = (236, 236, 236)
 AXES = (205, 205, 205)
 GHOST = (196, 196, 196)
 ROD = (45, 45, 45)
+CONTACT = (214, 39, 40)  # a rod in contact (collisions on): red
 FOLLOWER = (31, 119, 180)
 FOLLOWER_EDGE = (20, 78, 120)
 LEADER_FILL = (255, 255, 255)
@@ -465,6 +466,8 @@ class SARRenderer:
             scale = self.world_extent / (4.0 * max(1.0, self.max_force_seen))
         return scale
 
+    _rod_color: ClassVar[dict[int, tuple[int, int, int]]] = {}  # by head node, set per frame
+
     def render(
         self,
         Q: ArrayLike,
@@ -473,6 +476,7 @@ class SARRenderer:
         leader_force: ArrayLike | None = None,
         t: float | None = None,
         draw_forces: bool = True,
+        contacts: ArrayLike | None = None,
     ) -> NDArray[np.uint8] | None:
         """Draw one frame, planar or in perspective as ``Q`` has 2 or 3 columns.
 
@@ -484,6 +488,7 @@ class SARRenderer:
             leader_force: ``(d,)`` exogenous force f_l on the leader, a red arrow at node 0.
             t: simulation time for the label ``t = 1.23 s``; ``None`` draws no label.
             draw_forces: draw the force arrows (when given).
+            contacts: ``(n - 1,)`` flags of the rods in contact, drawn red; ``None``: none.
 
         Non-finite positions or forces are not an error: what they touch is left out.
 
@@ -500,6 +505,9 @@ class SARRenderer:
         Rd = self._check("Qe_desired", Qe_desired, (n - 1, dim))
         Fa = self._check("F", F, (n, dim))
         f_l = self._check("leader_force", leader_force, (dim,))
+        hit = (np.zeros(n - 1, dtype=bool) if contacts is None
+               else np.asarray(contacts, dtype=bool).reshape(n - 1))
+        self._rod_color = {i + 1: (CONTACT if hit[i] else ROD) for i in range(n - 1)}
 
         pygame = self._ensure_ready()
         gfx = pygame.gfxdraw
@@ -567,7 +575,7 @@ class SARRenderer:
         for i in self.order[1:]:
             k = self.parents[i]
             if finite[i] and finite[k]:
-                self._thick_line(gfx, surf, S[k], S[i], self._rod_w, ROD)
+                self._thick_line(gfx, surf, S[k], S[i], self._rod_w, self._rod_color[i])
 
         # Force arrows, under the masses so that they leave the discs' rims.
         if draw_forces:
@@ -939,12 +947,13 @@ class SARRenderer:
             a, b, da, db, seg_ok = self._project_segments(P0, P1, center)
             width = (self._ghost_w if ghost else self._rod_w) * D
             sel = np.nonzero(seg_ok)[0]
-            for pa, pb, wa, wb, key, ca, cb in zip(
+            rod_of = child[which[sel]].tolist()  # each piece's rod, by its head node
+            for w, (pa, pb, wa, wb, key, ca, cb) in enumerate(zip(
                 a[sel].tolist(), b[sel].tolist(), (width / da[sel]).tolist(),
                 (width / db[sel]).tolist(), (0.5 * (da[sel] + db[sel])).tolist(),
                 cap_a[sel].tolist(), cap_b[sel].tolist(), strict=True,
-            ):
-                items.append((key, len(items), "rod", (pa, pb, wa, wb, ca, cb)))
+            )):
+                items.append((key, len(items), "rod", (pa, pb, wa, wb, ca, cb, rod_of[w])))
         px, depth = self.project(Qn, center)
         for i in range(self.n_nodes):
             if ghost and i == 0:
@@ -965,9 +974,10 @@ class SARRenderer:
         for depth, _, kind, args in sorted(items, key=lambda it: (-it[0], it[1])):
             s = D / depth
             if kind == "rod":
-                a, b, wa, wb, cap_a, cap_b = args
-                self._tapered_line(gfx, surf, a, b, wa, wb,
-                                   self._shade(GHOST if ghost else ROD, depth), cap_a, cap_b)
+                a, b, wa, wb, cap_a, cap_b, head = args
+                color = GHOST if ghost else self._rod_color.get(head, ROD)
+                self._tapered_line(gfx, surf, a, b, wa, wb, self._shade(color, depth), cap_a,
+                                   cap_b)
             elif kind == "node":
                 c, r = args
                 if ghost:

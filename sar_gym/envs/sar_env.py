@@ -13,8 +13,9 @@ from numpy.typing import NDArray
 from sar_gym.envs import tasks
 from sar_gym.envs.batch import SARBatch, SARState
 from sar_gym.envs.spec import REWARD, SARSpec, info_one
+from sar_gym.geometry import Obstacles, clearances, collision_pairs, obstacle_clearances
 
-__all__ = ["SAREnv", "SARState", "render_fps"]
+__all__ = ["SAREnv", "SARState", "contact_flags", "render_fps"]
 
 
 class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -278,6 +279,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         observe_tree: bool | None = None,
         dim: int | None = None,
         root: str | None = None,
+        collisions: str = "off",
+        rod_radius: float | None = None,
+        obstacles: Any = None,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
@@ -287,7 +291,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             episode_seconds=episode_seconds, mass_range=mass_range,
             leader_feedforward=leader_feedforward, obs_noise=obs_noise, action_delay=action_delay,
             push_force=push_force, push_prob=push_prob, actuator_limit=actuator_limit,
-            observe_tree=observe_tree, dim=dim, root=root)
+            observe_tree=observe_tree, dim=dim, root=root, collisions=collisions,
+            rod_radius=rod_radius, obstacles=obstacles)
         tasks.check_action_delay(self.config.conditions.action_delay,
                                  self.config.max_episode_steps)
         tasks.check_modes(initial_state, leader_force)
@@ -351,6 +356,38 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     _spec = None
 
+    # -- collisions (sar_gym.geometry) ---------------------------------------------------------
+    @property
+    def collisions(self) -> str:
+        """The collisions mode: ``"off"``, ``"cost"`` or ``"terminate"``."""
+        return self.config.collisions
+
+    @property
+    def rod_radius(self) -> float:
+        """The rods' capsule radius r, m."""
+        return self.config.rod_radius
+
+    @property
+    def obstacles(self) -> Obstacles:
+        """The static obstacles (spheres or discs, a floor)."""
+        return self.config.obstacles
+
+    @property
+    def collision_pairs(self) -> NDArray[np.int64]:
+        """The counted rod pairs of this episode's tree, (k, 2): the rods sharing no node."""
+        return collision_pairs(self.system.tree.parents)
+
+    def clearances(self) -> NDArray[np.float64]:
+        """The clearance of every pair of :attr:`collision_pairs` at the current state, (k,), m:
+        segment distance minus 2 rod_radius, negative in contact."""
+        return clearances(self._batch.state.Q[0], self.system.tree.parents, self.rod_radius,
+                          self.collision_pairs)
+
+    def obstacle_clearances(self) -> NDArray[np.float64]:
+        """Every rod's clearance to every obstacle at the current state, (n-1, c), m."""
+        return obstacle_clearances(self._batch.state.Q[0], self.system.tree.parents,
+                                   self.rod_radius, self.obstacles)
+
     # -- state -------------------------------------------------------------------------------------
     @property
     def state(self) -> SARState:
@@ -362,6 +399,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         restarts). Raises ValueError on a wrong shape, a non-finite value, or a state off the rod
         constraints (eq. (hol)) by more than SARSystem.rod_tolerance."""
         Q, Qdot, t = check_state(self.system, Q, Qdot, t)
+        if self.collisions != "off":
+            tasks.check_clear(self.system.tree.parents, Q, self.rod_radius, self.obstacles,
+                              "the state")
         self._batch.place(0, Q, Qdot, t, self._batch.force_samples(self._force, t))
         self._steps = 0
         self._reset_done = True
@@ -451,7 +491,14 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         b = self._batch
         return self._renderer.render(b.state.Q[0], b.Rd[0], F=b.F[0],
                                      leader_force=b.out.leader_force[0], t=b.state.t.item(0),
-                                     draw_forces=self.draw_forces)
+                                     draw_forces=self.draw_forces, contacts=self._contacts())
+
+    def _contacts(self) -> NDArray[np.bool_] | None:
+        """The rods in contact now (drawn red), or None when collisions are off."""
+        if self.collisions == "off":
+            return None
+        return contact_flags(self.system.tree.parents, self._batch.state.Q[0], self.rod_radius,
+                             self.obstacles)
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -461,6 +508,18 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     # A started renderer holds a pygame surface or window: a copy drops it and makes its own.
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_renderer": None}
+
+
+def contact_flags(parents: NDArray[np.int64], Q: NDArray[np.float64], rod_radius: float,
+                  obstacles: Obstacles) -> NDArray[np.bool_]:
+    """(n-1,) True for each rod in contact at Q: with a rod it shares no node with, or with an
+    obstacle (what the renderer draws red)."""
+    hit = np.zeros(len(parents) - 1, dtype=bool)
+    pairs = collision_pairs(parents)
+    hit[pairs[clearances(Q, parents, rod_radius, pairs) < 0].ravel()] = True
+    if obstacles.count:
+        hit |= np.any(obstacle_clearances(Q, parents, rod_radius, obstacles) < 0, axis=1)
+    return hit
 
 
 def render_fps(dt: float) -> float | int:

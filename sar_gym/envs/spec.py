@@ -60,11 +60,13 @@ N_STAT = len(STAT_COLUMNS)
 
 # Termination codes: the kernel's status codes and the env's own.
 ANGULAR_SPEED = 4
+COLLISION = 5  # collisions="terminate": a clearance went negative
 TERMINATION_REASONS = {
     kernel.NONFINITE: "nonfinite: " + kernel.STATUS_MESSAGES[kernel.NONFINITE],
     kernel.SINGULAR: "singular: " + kernel.STATUS_MESSAGES[kernel.SINGULAR],
     kernel.DIVERGED: "diverged: " + kernel.STATUS_MESSAGES[kernel.DIVERGED],
     ANGULAR_SPEED: "angular_speed: a link spun faster than omega_max",
+    COLLISION: "collision",  # Safety-Gymnasium's word, alone, as issue 20 names it
 }
 
 # The documented per-step info keys (``termination_reason`` is added on failure).
@@ -198,6 +200,27 @@ class SARSpec:
         return spaces.Box(low, high, dtype=np.float32)
 
 
+# The per-step info keys added when ``collisions`` is on (Safety-Gymnasium's ``cost`` first).
+SAFETY_KEYS = ("cost", "min_clearance", "collisions")
+# The min_clearance reported when nothing can touch (no rod pair sharing no node of this
+# episode's tree, no obstacle): a finite "far", so that an env never returns inf.
+FAR = 1e9
+
+
+def _safety(batch: Any, index: int | slice) -> dict[str, Any]:
+    """The :data:`SAFETY_KEYS` of system ``index`` (or every system), empty when collisions are
+    off: cost 1.0 if a clearance was negative at an RK4 substep of the last period, the smallest
+    clearance (m) over the period, and the contacts at its end."""
+    if batch.contacts is None:
+        return {}
+    sa = batch.contacts.safety[index]
+    if isinstance(index, int):
+        return {"cost": float(sa[1]), "min_clearance": min(float(sa[0]), FAR),
+                "collisions": int(sa[2])}
+    return {"cost": sa[..., 1].copy(), "min_clearance": np.minimum(sa[..., 0], FAR),
+            "collisions": sa[..., 2].astype(np.int64)}
+
+
 def _columns(batch: Any, index: int | slice) -> dict[str, Any]:
     """Views of the :data:`INFO_KEYS` of system ``index`` (an int) or of every system (a slice)
     of a :class:`~sar_gym.envs.batch.SARBatch`: the one place that says where each key lives."""
@@ -216,6 +239,7 @@ def _columns(batch: Any, index: int | slice) -> dict[str, Any]:
         "reward_velocity": st[..., VELOCITY],
         "reward_effort": st[..., EFFORT],
         "saturation": st[..., SATURATION],
+        **_safety(batch, index),
     }
 
 
@@ -243,6 +267,8 @@ def info_one(batch: Any, b: int) -> dict[str, Any]:
         "reward_effort": st[EFFORT],
         "saturation": st[SATURATION],
     }
+    if batch.contacts is not None:
+        info.update(_safety(batch, int(b)))
     status = state.status.item(b)
     if status:
         info["termination_reason"] = TERMINATION_REASONS[status]
@@ -260,7 +286,7 @@ def info_list(batch: Any) -> list[dict[str, Any]]:
     arrays: each dict's arrays are rows of that copy, its scalars Python floats."""
     arrays = info_batch(batch)
     columns = {k: (v.tolist() if v.ndim == 1 else v) for k, v in arrays.items()}
-    infos = [{k: columns[k][b] for k in INFO_KEYS} for b in range(len(arrays["t"]))]
+    infos = [{k: columns[k][b] for k in arrays} for b in range(len(arrays["t"]))]
     for b in np.flatnonzero(batch.state.status):
         infos[b]["termination_reason"] = TERMINATION_REASONS[int(batch.state.status[b])]
     return infos

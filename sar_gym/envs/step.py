@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from sar_gym.conditions import FF_DELAYED, FF_EXACT, FF_NONE
 from sar_gym.envs.spec import (
     ANGULAR_SPEED,
+    COLLISION,
     DESIRED_ACCELERATION,
     DESIRED_DIRECTION,
     DESIRED_RATE,
@@ -66,6 +67,7 @@ class StepParams(NamedTuple):
     feedforward: int = FF_EXACT  # the followers' f̄_1: FF_EXACT f_l, FF_NONE 0, FF_DELAYED f_l(t-dt)
     a_max: float = 1.0  # |a_j| is clipped here: the actuator limit, a fraction of u_max
     frame: bool = False  # tangential in space: a_j on each rod's transported frame (State.frame)
+    collisions: int = 0  # the index of the env's collisions mode in geometry.COLLISION_MODES
 
 
 class Shape(NamedTuple):
@@ -135,6 +137,25 @@ class Buffers(NamedTuple):
     work: Array
 
 
+class Contacts(NamedTuple):
+    """The geometry the clearance stage checks and what it reports, when ``collisions`` is on
+    (:mod:`sar_gym.geometry`): rod_radius (m), spheres (m, d+1), floor (0,) or (1,); safety
+    (B, 3): the period's smallest clearance, its cost (1.0 if a clearance was negative at a
+    substep) and the contacts at its end; rod_cost (B, n-1): 1.0 for each rod that touched;
+    order (B, n-1) int64 and box (B, 2 (n-1) d): the broad phase's scratch."""
+
+    rod_radius: float
+    spheres: Array
+    floor: Array
+    safety: Array
+    rod_cost: Array
+    order: NDArray[np.int64]
+    box: Array
+
+
+# The columns of Contacts.safety.
+MIN_CLEARANCE, COST, CONTACTS = 0, 1, 2
+
 # The stages of one control period, in order, as step.hpp implements them (its comments are these
 # docs in full).
 STAGES = {
@@ -154,8 +175,11 @@ STAGES = {
     "measurements": "Σ‖e_c,j‖²/ℓ_j², Σ‖e_v,j‖²/ℓ_j², the mean squared edge error, the rod-length "
                     "residual and the fastest link's rate; ‖r_ej − r_ej,d‖; each rod's terms",
     "reward": "r = −(w_c tracking + w_v velocity + w_u effort) / (n−1)",
+    "clearance": "after every RK4 substep, when collisions are on: every counted rod pair's "
+                 "and rod-obstacle clearance (geometry.hpp's contacts_at, a sweep and prune for "
+                 "large trees), folded into the period's smallest clearance, cost and contacts",
     "terminal": "the kernel's failure code, else ANGULAR_SPEED if a link spun faster than "
-                "omega_max, else OK",
+                "omega_max, else COLLISION if collisions terminate and one happened, else OK",
 }
 
 # The codes step.hpp hard-codes must be spec.py's and conditions.py's.
@@ -163,7 +187,8 @@ if (_core.FIELDS != (DIRECTION, RATE, DESIRED_DIRECTION, DESIRED_RATE, DESIRED_A
         or _core.N_FIELDS != len(OBS_FIELDS)
         or _core.STAT != (REWARD, TRACKING, VELOCITY, EFFORT, MSE, RESIDUAL, PEAK_OMEGA,
                           SATURATION)
-        or _core.ANGULAR_SPEED != ANGULAR_SPEED
+        or _core.ANGULAR_SPEED != ANGULAR_SPEED or _core.COLLISION != COLLISION
+        or _core.SAFETY != (MIN_CLEARANCE, COST, CONTACTS)
         or _core.FEEDFORWARD != (FF_EXACT, FF_NONE, FF_DELAYED)):
     raise ImportError("sar_gym._core was built from other sources than this sar_gym: rebuild it "
                       "with `pip install -e .`")
@@ -171,7 +196,8 @@ if (_core.FIELDS != (DIRECTION, RATE, DESIRED_DIRECTION, DESIRED_RATE, DESIRED_A
 
 # -- the composed step ----------------------------------------------------------------------------
 def step_batch(plant: Model, ctrl: Model, params: StepParams, shape: Shape, forces: LeaderForces,
-               state: State, out: Outputs, buf: Buffers, lo: int, hi: int) -> bool:
+               state: State, out: Outputs, buf: Buffers, lo: int, hi: int,
+               contacts: Contacts | None = None) -> bool:
     """Advance systems lo <= b < hi one control period under ``buf.actions`` (B, n-1, k);
     returns False, changing nothing, if any of their actions is not finite. ``plant`` holds the
     tree and masses of every system (each field with a leading B axis); ``ctrl`` the nominal
@@ -179,18 +205,23 @@ def step_batch(plant: Model, ctrl: Model, params: StepParams, shape: Shape, forc
     threads can step disjoint ranges of one batch at once.
 
     Per system: :data:`STAGES` in order, then the status into ``state.status`` and, if the
-    kernel succeeded, t += dt. This call checks and binds the records each time; the
-    environments bind them once (``kernel.bind(step_batch, *records)``) and pass only lo, hi.
+    kernel succeeded, t += dt. With ``params.collisions`` on, the clearance stage runs after
+    every RK4 substep and writes ``contacts``' safety and rod_cost. This call checks and binds
+    the records each time; the environments bind them once
+    (``kernel.bind(step_batch, *records)``) and pass only lo, hi.
     """
-    return bool(_core.Step(plant, ctrl, params, shape, forces, state, out, buf).step(lo, hi))
+    return bool(_core.Step(plant, ctrl, params, shape, forces, state, out, buf,
+                           contacts).step(lo, hi))
 
 
 def place(plant: Model, ctrl: Model, params: StepParams, shape: Shape, forces: LeaderForces,
-          state: State, out: Outputs, buf: Buffers, b: int) -> None:
+          state: State, out: Outputs, buf: Buffers, b: int, contacts: Contacts | None = None
+          ) -> None:
     """Report system b at its current state, as at the start of an episode: F and λ of a zero
     action (the leader force and gravity compensation only), the observation, no reward. In
-    space with tangential inputs, the rods' frames are seeded from their directions."""
-    _core.Step(plant, ctrl, params, shape, forces, state, out, buf).place(b)
+    space with tangential inputs, the rods' frames are seeded from their directions. With
+    collisions on, the start's clearances are scanned (cost 0)."""
+    _core.Step(plant, ctrl, params, shape, forces, state, out, buf, contacts).place(b)
 
 
 # kernel.bind(step_batch, *records) / kernel.bind(place, *records): the records checked once and

@@ -22,6 +22,14 @@ from sar_gym.dynamics import SARSystem
 from sar_gym.envs.batch import FORCE_COMPONENTS, SARBatch
 from sar_gym.envs.spec import ObsLayout, SARSpec
 from sar_gym.envs.step import StepParams
+from sar_gym.geometry import (
+    COLLISION_MODES,
+    Obstacles,
+    check_radius,
+    collision_pairs,
+    make_obstacles,
+    min_clearance,
+)
 from sar_gym.model import root_code
 from sar_gym.scenarios import Scenario
 from sar_gym.trajectories import SinusoidalForce
@@ -88,6 +96,9 @@ class EnvConfig:
     conditions: Conditions = field(default_factory=Conditions)
     tree_varies: bool = False  # a new random tree every episode (RandomTree, tree_seed=None)
     observe_tree: bool = False  # the observation carries spec.TREE_FIELDS
+    collisions: str = "off"  # geometry.COLLISION_MODES
+    rod_radius: float = 0.0  # m, the rods' capsule radius
+    obstacles: Obstacles | None = None  # None: no obstacle
 
     @property
     def on_frame(self) -> bool:
@@ -104,7 +115,8 @@ class EnvConfig:
         return StepParams(self.dt, self.dt / self.substeps, self.substeps, self.u_max,
                           self.omega_max, self.w_tracking, self.w_velocity, self.w_effort,
                           bool(sampled_force), self.conditions.feedforward_code,
-                          self.conditions.actuator_limit, self.on_frame)
+                          self.conditions.actuator_limit, self.on_frame,
+                          COLLISION_MODES.index(self.collisions))
 
     def spec(self) -> SARSpec:
         """The env spec of this task (:mod:`sar_gym.envs.spec`)."""
@@ -222,6 +234,9 @@ def make_config(
     observe_tree: bool | None = None,
     dim: int | None = None,
     root: str | None = None,
+    collisions: str = "off",
+    rod_radius: float | None = None,
+    obstacles: Any = None,
 ) -> EnvConfig:
     """Validate the env kwargs and build the task's configuration (see SAREnv for each, and
     :mod:`sar_gym.conditions` for the seven conditions). ``tree_seed=None`` on ``random_tree``
@@ -229,6 +244,9 @@ def make_config(
     (``observe_tree``, on by default there, off elsewhere). ``dim`` 3 puts a planar task in the
     vertical x-z plane of space (``five_link_3d`` is spatial only, ``cart_two_pendulums`` planar
     only); ``root`` holds the leader (the task's own by default: a rail for the cart).
+    ``collisions`` ("off", "cost" or "terminate") checks the clearances of rods of radius
+    ``rod_radius`` (None: :func:`default_rod_radius`) and of ``obstacles`` after every RK4
+    substep (:mod:`sar_gym.geometry`).
 
     Raises:
         ValueError: naming the parameter, what was expected and the bad value.
@@ -295,9 +313,53 @@ def make_config(
     masses = (scenarios.RANDOM_MASSES if tree_varies
               else (float(np.min(scenario.system.masses)), float(np.max(scenario.system.masses))))
     check_mass_range(conditions.mass_range, *masses)  # the masses each episode may draw
+    safety = check_collisions(scenario, collisions, rod_radius, obstacles, tree_varies)
     return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
                      float(w[2]), omega_max, episode_seconds, conditions, bool(tree_varies),
-                     bool(observe_tree))
+                     bool(observe_tree), *safety)
+
+
+# The default rod radius: this fraction of the task's shortest rod (a rod 20x longer than thick).
+ROD_RADIUS_FRACTION = 0.05
+# Random starts in collision are drawn again, at most this many times.
+START_DRAWS = 1000
+
+
+def default_rod_radius(sc: Scenario) -> float:
+    """The rods' capsule radius when the user gives none: ROD_RADIUS_FRACTION of the shortest
+    rod (the Safe tasks set their own)."""
+    return ROD_RADIUS_FRACTION * float(np.min(sc.system.lengths))
+
+
+def check_collisions(sc: Scenario, collisions: Any, rod_radius: Any, obstacles: Any,
+                     tree_varies: bool) -> tuple[str, float, Obstacles]:
+    """(collisions, rod_radius, obstacles) validated against the task.
+
+    Raises:
+        ValueError: on an unknown mode, a negative radius, obstacles of the wrong shape, a task
+            with nothing that can collide (no rod pair sharing no node, no obstacle), or a start
+            already in collision.
+    """
+    _choice("collisions", collisions, COLLISION_MODES)
+    radius = default_rod_radius(sc) if rod_radius is None else check_radius(rod_radius)
+    obs = make_obstacles(obstacles, sc.system.dim)
+    if collisions == "off":
+        return collisions, radius, obs
+    if not tree_varies and not len(collision_pairs(sc.system.tree.parents)) and not obs.count:
+        raise ValueError(f"collisions={collisions!r} on task {sc.name!r} checks nothing: every "
+                         "two rods share a node and there is no obstacle; pass obstacles=")
+    if not tree_varies:
+        check_clear(sc.system.tree.parents, sc.Q0, radius, obs, "the task's start")
+    return collisions, radius, obs
+
+
+def check_clear(parents: Any, Q: Array, rod_radius: float, obstacles: Obstacles,
+                what: str) -> None:
+    """Raise ValueError if Q is in collision (a clearance < 0), naming ``what``."""
+    h, contacts = min_clearance(Q, parents, rod_radius, obstacles)
+    if contacts:
+        raise ValueError(f"{what} is in collision: its smallest clearance is {h:.4g} m at "
+                         f"rod_radius={rod_radius:g} m (a state must start free)")
 
 
 def default_substeps(dt: float, depth: int) -> int:
@@ -393,6 +455,15 @@ def reset_episode(batch: SARBatch, b: int, config: EnvConfig, initial_state_mode
         batch.set_scenario(b, scenario)
     sc = batch.scenarios[b]
     Q, Qdot = initial_state(sc, initial_state_mode, rng)
+    if config.collisions != "off":  # random starts are drawn free of collisions
+        parents = sc.system.tree.parents
+        for _ in range(START_DRAWS):
+            if not min_clearance(Q, parents, config.rod_radius, config.obstacles)[1]:
+                break
+            Q, Qdot = initial_state(sc, initial_state_mode, rng)
+        else:
+            raise ValueError(f"no start free of collisions in {START_DRAWS} draws at "
+                             f"rod_radius={config.rod_radius:g} m: reduce it or the obstacles")
     batch.set_leader_force(b, leader_force(sc, leader_force_mode, rng))
     batch.start_episode(b, rng)  # the conditions' draws (none by default), after the episode's
     force = leader_force_mode if callable(leader_force_mode) else None

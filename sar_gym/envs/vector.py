@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from sar_gym.envs import tasks
 from sar_gym.envs.batch import SARBatch, SARState
-from sar_gym.envs.sar_env import check_state, render_fps
+from sar_gym.envs.sar_env import check_state, contact_flags, render_fps
 from sar_gym.envs.spec import REWARD, TERMINATION_REASONS, SARSpec, info_batch, info_one
 
 __all__ = ["SARVectorEnv"]
@@ -253,6 +253,11 @@ class VectorCore:
             raise ValueError(f"t must be a number or {k} numbers (one per index), got {t!r}")
         states = [check_state(self.batch.system(b), per_env[0][j], per_env[1][j], t_each[j])
                   for j, b in enumerate(idx)]
+        cfg = self.config
+        if cfg.collisions != "off":
+            for b, (Q_b, _, _) in zip(idx, states, strict=True):
+                tasks.check_clear(self.batch.system(b).tree.parents, Q_b, cfg.rod_radius,
+                                  cfg.obstacles, f"the state of sub-env {b}")
         samples = self.batch.force_samples(self.force, [s[2] for s in states])  # before placing
         for j, (b, (Q_b, Qdot_b, t_b)) in enumerate(zip(idx, states, strict=True)):
             self.batch.place(b, Q_b, Qdot_b, t_b, None if samples is None else samples[j])
@@ -435,9 +440,13 @@ class SARVectorEnv(VectorEnv):
                     r.close()
                 self._renderers[i] = SARRenderer(system.tree, system.lengths, self.render_mode,
                                                  self.metadata["render_fps"])
+        cfg = self._core.config
         return tuple(r.render(b.state.Q[i], b.Rd[i], F=b.F[i],
                               leader_force=b.out.leader_force[i], t=float(b.state.t[i]),
-                              draw_forces=self.draw_forces)
+                              draw_forces=self.draw_forces,
+                              contacts=None if cfg.collisions == "off" else contact_flags(
+                                  b.system(i).tree.parents, b.state.Q[i], cfg.rod_radius,
+                                  cfg.obstacles))
                      for i, r in enumerate(self._renderers))
 
     def close_extras(self, **kwargs: Any) -> None:
