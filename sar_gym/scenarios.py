@@ -8,6 +8,8 @@ Every family takes ``dim=3``: the same task in space, its plane the vertical x-z
 gravity along -z), so that a planar scenario's (x, y) becomes (x, 0, y). :func:`five_link_3d`
 leaves that plane, and :func:`random_tree` with ``dim=3`` draws its directions on the sphere.
 :func:`cart_two_pendulums` is the paper's motivating example (Section III-A), on a rail.
+:func:`safe_fold` and :func:`safe_fold_3d` are the Safe tasks of issue 20, where the paper's law
+cuts one rod through another (their env kwargs: :data:`SAFE_DEFAULTS`).
 """
 
 from __future__ import annotations
@@ -22,8 +24,9 @@ from sar_gym.dynamics import SARSystem
 from sar_gym.graph import Tree
 from sar_gym.trajectories import EdgeAngleShape, SinusoidalForce, flapping
 
-__all__ = ["CART", "RANDOM_LENGTHS", "RANDOM_MASSES", "Scenario", "cart_two_pendulums", "chain",
-           "five_link", "five_link_3d", "nodes_from_edges", "random_tree", "star", "two_link"]
+__all__ = ["CART", "RANDOM_LENGTHS", "RANDOM_MASSES", "SAFE_DEFAULTS", "SAFE_FOLD", "Scenario",
+           "cart_two_pendulums", "chain", "five_link", "five_link_3d", "nodes_from_edges",
+           "random_tree", "safe_fold", "safe_fold_3d", "star", "two_link"]
 
 Array = NDArray[np.float64]
 
@@ -290,3 +293,100 @@ def _links(n_links: int) -> int:
     if int(n_links) != n_links or n_links < 1:
         raise ValueError(f"n_links must be a positive integer (the number of rods), got {n_links}")
     return int(n_links)
+
+
+# The Safe tasks of issue 20 (collisions between the robot's parts as safety constraints): a bird
+# pinned at its hub (node 0) whose wings are two rods each, an arm from the hub and a forearm from
+# the elbow. ``fold`` is alpha, the forearm's fold angle off the arm's line; ``flap`` and
+# ``flap_hz`` the beat of the folded forearms; ``body`` the length of each half of the spatial
+# bird's fuselage (rods along +-y). The forearm outreaches the arm (so that, pointing at the hub,
+# it passes through it), and forearm cos(fold - flap) < arm keeps the folded tips apart.
+SAFE_FOLD = {"arm": 0.15, "forearm": 0.22, "fold": 1.2, "flap": 0.15, "flap_hz": 0.5,
+             "body": 0.2}
+# The env kwargs of each Safe task (its registered id reads them): rods of radius 1 cm (7% of an
+# arm, 5% of a forearm), no static obstacle (the hazard is the robot itself), 5 s
+# episodes (the law's transient is over in about 2 s) and u_max = 2 k_c max_j l_j, the env's
+# default scale, with which the unfold-then-refold way finishes in about 1.5 s.
+SAFE_DEFAULTS = {
+    "safe_fold": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0, "u_max": 4.4},
+    "safe_fold_3d": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0,
+                     "u_max": 4.4},
+}
+SAFE_FOLD_TREE = [-1, 0, 1, 0, 3]  # rods: right arm, right forearm, left arm, left forearm
+SAFE_FOLD_3D_TREE = [*SAFE_FOLD_TREE, 0, 0]  # and the fuselage: head (+y), tail (-y)
+SAFE_FOLD_MASSES = [0.5, 0.1, 0.05, 0.1, 0.05]  # hub (pinned), elbow, tip, elbow, tip
+SAFE_FOLD_3D_MASSES = [*SAFE_FOLD_MASSES, 0.1, 0.1]  # and the head and the tail
+
+
+def _safe_fold_angles(alpha: float, flap: float) -> tuple[Array, Array, Array]:
+    """The planar angles of the four wing rods: the reference's phi0 and beat amplitude A (the
+    folded-down wings, mirrored about the vertical axis: phi -> pi - phi), and the start (the
+    same wings folded up)."""
+    phi0 = np.array([0.0, np.pi + alpha, np.pi, -alpha])
+    amplitude = np.array([0.0, flap, 0.0, -flap])
+    start = np.array([0.0, np.pi - alpha, np.pi, alpha])
+    return phi0, amplitude, start
+
+
+def safe_fold(dim: int = 2) -> Scenario:
+    """SafeFold: wings folded over the back that must fold under the belly (issue 20's "wings
+    that fold past the body"), where the paper's law cuts each wing through the hub.
+
+    A bird pinned at its hub on Tree(:data:`SAFE_FOLD_TREE`): each wing is an arm (l_a = 0.15 m,
+    horizontal, phi = 0 and pi) and a forearm (l_f = 0.22 m) from the elbow. It starts at rest
+    with the forearms folded up over the arms (phi = pi - alpha on the right, alpha on the left,
+    alpha = 1.2 rad: :data:`SAFE_FOLD`); the reference folds them down under the arms and beats
+    them, phi_f,d(t) = pi + alpha + 0.15 cos(pi t) (mirrored on the left), arms held. No leader
+    force (the hub is pinned), gravity 9.81, gains 10, 10.
+
+    Why the law collides: its PD term pulls each r_ej along the shortest rotation towards
+    r_ej,d, so the forearm's angle to the reversed arm, psi = phi_f - phi_a - pi, runs from
+    about -alpha to +alpha through 0, where the forearm points at the hub; as l_f > l_a it then
+    lies across the hub and along the other arm, a rod it shares no node with. Random starts
+    (each angle +-0.5 rad off) keep that rotation the short way (2 alpha + 0.5 < pi) and start
+    psi below 0, so every such transient collides. Turning the long way round instead
+    (unfolding each forearm outwards, psi through pi, and refolding) touches nothing, and the
+    reference keeps every pair apart at all times (its closest pair, the two forearm tips at
+    the beat's extreme, are 8 cm apart: a clearance of 6 cm at rod_radius 1 cm). With ``dim=3``
+    the same bird in the vertical x-z plane (named as the spatial :func:`safe_fold_3d`, as
+    five_link's is).
+    """
+    dim = _dim(dim)
+    p = SAFE_FOLD
+    tree = Tree(SAFE_FOLD_TREE)
+    ell = np.array([p["arm"], p["forearm"], p["arm"], p["forearm"]])
+    system = SARSystem(tree, SAFE_FOLD_MASSES, ell, gravity=9.81, dim=dim, root="pinned")
+    phi0, amplitude, start = _safe_fold_angles(p["fold"], p["flap"])
+    desired = EdgeAngleShape(ell, phi0, amplitude, 2 * np.pi * p["flap_hz"], dim=dim)
+    Q0, Qdot0 = _at_rest(tree, ell, start, dim)
+    return Scenario(_name("safe_fold", dim), system, desired, _force([0.0, 0.0], dim), 10.0,
+                    10.0, Q0, Qdot0)
+
+
+def safe_fold_3d() -> Scenario:
+    """SafeFold3D: :func:`safe_fold`'s bird in space with a fuselage across its wings' fold.
+
+    Tree(:data:`SAFE_FOLD_3D_TREE`): the wings of :func:`safe_fold` in the vertical x-z plane
+    (z up), and a fuselage through the pinned hub along the y axis, a head rod (+y) and a tail
+    rod (-y) of 0.2 m each, held. Start, reference (the wings fold from over the back to under
+    the belly and beat there), gains 10, 10, no leader force and gravity are safe_fold's.
+
+    In space a forearm turning the short way no longer has to pass exactly through the hub, but
+    it sweeps a surface (about the x-z plane, around its elbow) that the fuselage pierces
+    transversally at the hub, and a transversal crossing survives random starts (each rod turned
+    up to 0.5 rad off its start towards a random direction): the forearm hits the fuselage, the
+    other arm or the other forearm. Unfolding outwards and refolding (the long way round) stays
+    clear of all of them, and the reference keeps every pair apart at all times.
+    """
+    p = SAFE_FOLD
+    tree = Tree(SAFE_FOLD_3D_TREE)
+    ell = np.array([p["arm"], p["forearm"], p["arm"], p["forearm"], p["body"], p["body"]])
+    system = SARSystem(tree, SAFE_FOLD_3D_MASSES, ell, gravity=9.81, dim=3, root="pinned")
+    phi0, amplitude, start = _safe_fold_angles(p["fold"], p["flap"])
+    pad = np.zeros(2)  # the fuselage: phi is moot at chi = +-pi/2
+    chi0 = np.array([0.0, 0.0, 0.0, 0.0, np.pi / 2, -np.pi / 2])
+    desired = EdgeAngleShape(ell, np.r_[phi0, pad], np.r_[amplitude, pad],
+                             2 * np.pi * p["flap_hz"], dim=3, chi0=chi0)
+    Q0, Qdot0 = _at_rest(tree, ell, np.r_[start, pad], 3, chi0)
+    return Scenario("safe_fold_3d", system, desired, _force([0.0, 0.0], 3), 10.0, 10.0, Q0,
+                    Qdot0)
