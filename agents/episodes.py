@@ -10,6 +10,14 @@ One episode per sub-env of a batched vector env, sub-env i seeded ``seed + i``. 
 | ``effort`` | mean over steps and rods j of ‖u_j‖, the edge input the policy chose, m/s² |
 | ``peak_lambda`` | max over steps and rods of |λ_j|, N/m (the rod forces are λ_j ℓ_j) |
 | ``success`` | 1: full length, and every rod's last-second RMS error < SUCCESS_FRACTION·ℓ_j |
+| ``cost`` | episode cost: the sum over steps of ``info["cost"]`` (Safety-Gymnasium's) |
+| ``min_clearance`` | the smallest ``info["min_clearance"]`` of the episode, reset included, m |
+
+``cost`` and ``min_clearance`` are there only when the env checks collisions (``collisions`` not
+``"off"``: its ``info`` has ``cost``, issue 20); with collisions off the metrics are as before.
+``info["cost"]`` is 1 for a control period in which any clearance was negative at any RK4
+substep, so the episode cost counts the periods spent in contact, and the **collision rate**
+(:func:`collision_rate`) is the fraction of episodes with an episode cost > 0.
 
 ``effort`` is read from the action, not from the applied forces (which include the leader's
 feed-forward and gravity compensation): with a = clip(action, −1, 1) and u_max the env's
@@ -39,6 +47,7 @@ from sar_gym.envs.spec import SARSpec
 SUCCESS_FRACTION = 0.05
 SUCCESS_SECONDS = 1.0
 METRICS = ("return", "rms_edge_error", "final_edge_error", "effort", "peak_lambda", "success")
+COST_METRICS = ("cost", "min_clearance")  # with collisions on only
 
 
 @dataclass
@@ -75,6 +84,19 @@ def action_effort(spec: SARSpec, obs: NDArray, actions: NDArray) -> NDArray[np.f
     return np.linalg.norm(u, axis=-1).mean(axis=1)
 
 
+def has_cost(info: dict[str, Any]) -> bool:
+    """Whether an env's ``info`` carries the collision cost (its ``collisions`` is not off)."""
+    return "cost" in info
+
+
+def collision_rate(cost: NDArray) -> float:
+    """The fraction of episodes whose episode cost (:data:`COST_METRICS`' ``cost``) is > 0."""
+    cost = np.asarray(cost, dtype=float)
+    if cost.size == 0:
+        raise ValueError("collision_rate needs at least one episode cost, got none")
+    return float(np.mean(cost > 0))
+
+
 def success_window(spec: SARSpec) -> int:
     """The samples of the success window: round(SUCCESS_SECONDS / dt), at most the episode's."""
     return max(1, min(round(SUCCESS_SECONDS / spec.dt), spec.max_episode_steps + 1))
@@ -97,6 +119,9 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
     window = np.zeros((K, B, spec.n_edges))  # a ring of the last K per-rod squared errors
     window[0] = sq
     trace: dict[str, list] = {"t": [], "Qe": [], "Qe_desired": []}
+    costed = has_cost(info)
+    if costed:  # the episode cost counts the steps' periods; the reset's state is free
+        cost, clearance = np.zeros(B), np.array(info["min_clearance"], dtype=float)
 
     def record(obs: NDArray, t: float) -> None:
         trace["t"].append(t)
@@ -118,6 +143,9 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
         peak[live] = np.maximum(peak[live], np.abs(info["multipliers"][live]).max(axis=1))
         final[live] = np.sqrt((err[live] ** 2).mean(axis=1))
         window[k % K, live] = err[live] ** 2
+        if costed:
+            cost[live] += info["cost"][live]
+            clearance[live] = np.minimum(clearance[live], info["min_clearance"][live])
         if alive[0]:
             record(obs[0], info["t"][0])
         alive &= ~(terminated | truncated)
@@ -129,4 +157,6 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
     metrics = {"return": ret, "rms_edge_error": np.sqrt(sq_sum / samples),
                "final_edge_error": final, "effort": effort / np.maximum(steps, 1),
                "peak_lambda": peak, "success": success.astype(float)}
+    if costed:
+        metrics.update(cost=cost, min_clearance=clearance)
     return Episodes(metrics, {k: np.asarray(v) for k, v in trace.items()})

@@ -3,7 +3,9 @@
 The metrics (defined in :mod:`agents.episodes`, restated in every report.md by
 :func:`metric_notes`): ``effort`` is the mean over steps and rods of ‖u_j‖, the edge input the
 policy chose (m/s²), and ``success`` is 1 for an episode that ran its full length with every
-rod's RMS edge error over the last second below 5% of its length.
+rod's RMS edge error over the last second below 5% of its length. On an env that checks
+collisions (issue 20) the summaries and tables gain ``cost`` (the episode cost),
+``collision_rate`` (the fraction of episodes with a cost > 0) and ``min_clearance`` (m).
 """
 
 from __future__ import annotations
@@ -17,12 +19,17 @@ from numpy.typing import NDArray
 
 POLICY_LABELS = {"ppo": "PPO", "ppo_residual": "PPO (residual)",
                  "ppo_robust": "PPO (robust: domain-randomised)",
+                 "ppo_lagrangian": "PPO-Lagrangian", "ppo_shielded": "PPO (shielded)",
                  "baseline": "paper controller (paper gains)",
-                 "baseline_tuned": "paper controller (tuned gains)"}
+                 "baseline_tuned": "paper controller (tuned gains)",
+                 "safety_filter": "CBF-QP safety filter (paper law nominal)"}
 POLICY_COLORS = {"ppo": "tab:blue", "ppo_residual": "tab:purple", "ppo_robust": "tab:red",
-                 "baseline": "tab:orange", "baseline_tuned": "tab:green"}
+                 "ppo_lagrangian": "tab:cyan", "ppo_shielded": "tab:olive",
+                 "baseline": "tab:orange", "baseline_tuned": "tab:green",
+                 "safety_filter": "tab:brown"}
 COLUMNS = ("return", "rms_edge_error", "worst_half_rms", "final_edge_error", "effort",
            "peak_lambda", "success")
+COST_COLUMNS = ("cost", "collision_rate", "min_clearance")  # where the env checks collisions
 
 
 def bootstrap_ci(values: NDArray, stat=np.mean, n_boot: int = 2000, level: float = 0.95,
@@ -51,13 +58,24 @@ def summarize(metrics: dict[str, NDArray]) -> dict[str, dict[str, float]]:
     rms = metrics["rms_edge_error"]
     lo, hi = bootstrap_ci(rms, stat=worst_half_mean)
     out["worst_half_rms"] = {"mean": worst_half_mean(rms), "ci_low": lo, "ci_high": hi}
+    if "cost" in metrics:  # the fraction of episodes with a collision, by the same bootstrap
+        hit = (np.asarray(metrics["cost"], dtype=float) > 0).astype(float)
+        lo, hi = bootstrap_ci(hit)
+        out["collision_rate"] = {"mean": float(hit.mean()), "ci_low": lo, "ci_high": hi}
     out["episodes"] = {"mean": float(len(rms)), "ci_low": float(len(rms)),
                        "ci_high": float(len(rms))}
     return out
 
 
+def columns(summary: dict[str, Any]) -> tuple[str, ...]:
+    """The table's columns: :data:`COLUMNS`, and :data:`COST_COLUMNS` where the summaries have
+    them (an env that checks collisions)."""
+    first = next(iter(summary.values()), {})
+    return COLUMNS + tuple(c for c in COST_COLUMNS if c in first)
+
+
 def _fmt(entry: dict[str, float], name: str) -> str:
-    if name == "success":
+    if name in ("success", "collision_rate"):
         lo, mid, hi = (100 * entry[k] for k in ("ci_low", "mean", "ci_high"))
         return f"{mid:.0f}% [{lo:.0f}, {hi:.0f}]"
     return f"{entry['mean']:.4g} [{entry['ci_low']:.4g}, {entry['ci_high']:.4g}]"
@@ -65,10 +83,11 @@ def _fmt(entry: dict[str, float], name: str) -> str:
 
 def markdown_table(summary: dict[str, Any]) -> str:
     """One row per policy, each cell "mean [95% CI]"."""
-    head = "| policy | " + " | ".join(COLUMNS) + " |"
-    lines = [head, "|" + "---|" * (len(COLUMNS) + 1)]
+    cols = columns(summary)
+    head = "| policy | " + " | ".join(cols) + " |"
+    lines = [head, "|" + "---|" * (len(cols) + 1)]
     for name, s in summary.items():
-        cells = " | ".join(_fmt(s[c], c) for c in COLUMNS)
+        cells = " | ".join(_fmt(s[c], c) for c in cols)
         lines.append(f"| {name} | {cells} |")
     return "\n".join(lines)
 
@@ -82,20 +101,29 @@ def write(out: Path, summary: dict[str, Any], meta: dict[str, Any]) -> None:
              f"{int(meta.get('episodes', 0))} held-out episodes per policy (seeds "
              f"{meta.get('seed')} onwards); each cell is the mean over episodes "
              "[95% bootstrap CI].", "", markdown_table(summary), "",
-             metric_notes(meta.get("success_fraction", 0.05))]
+             metric_notes(meta.get("success_fraction", 0.05),
+                          cost="collision_rate" in next(iter(summary.values()), {}))]
     lines += _meta_lines(meta)
     (out / "report.md").write_text("\n".join(lines) + "\n")
 
 
-def metric_notes(success_fraction: float = 0.05) -> str:
-    """The footnote that defines every column of :data:`COLUMNS`."""
+def metric_notes(success_fraction: float = 0.05, cost: bool = False) -> str:
+    """The footnote that defines every column of :data:`COLUMNS` (and, with ``cost``, of
+    :data:`COST_COLUMNS`)."""
     return ("- return: sum of rewards; rms_edge_error: RMS of ‖r_ej − r_ej,d‖ over the episode "
             "(m); worst_half_rms: mean RMS of the worst half of the episodes; final_edge_error: "
             "RMS over rods at the last step (m); effort: mean over steps and rods of ‖u_j‖, the "
             "edge input the policy chose (u_max·|a_j| for tangential actions), m/s²; "
             "peak_lambda: max |λ_j| (N/m); success: the episode ran its full length and every "
             "rod's RMS edge error over the last second is below "
-            f"{100 * success_fraction:.0f}% of its length.")
+            f"{100 * success_fraction:.0f}% of its length." + (COST_NOTES if cost else ""))
+
+
+COST_NOTES = ("\n- cost: the episode cost, the sum over steps of info[\"cost\"] (1 for a control "
+              "period in which any rod-rod or rod-obstacle clearance was negative at any RK4 "
+              "substep), Safety-Gymnasium's convention; collision_rate: the fraction of episodes "
+              "with an episode cost > 0; min_clearance: the smallest clearance of the episode "
+              "(m, negative: in contact).")
 
 
 def _meta_lines(meta: dict[str, Any]) -> list[str]:
@@ -130,7 +158,8 @@ def write_conditions(out: Path, summaries: dict[str, dict[str, Any]],
     for name, summary in summaries.items():
         lines += [f"## {name}", "", f"env kwargs: `{json.dumps(kwargs.get(name, {}))}`", "",
                   markdown_table(summary), ""]
-    lines.append(metric_notes(meta.get("success_fraction", 0.05)))
+    first = next(iter(next(iter(summaries.values()), {}).values()), {})
+    lines.append(metric_notes(meta.get("success_fraction", 0.05), cost="collision_rate" in first))
     if meta.get("robustness"):
         lines.append(f"- robustness: mean RMS edge error against each sweep's magnitude in "
                      f"{meta['robustness']['figure']} (data in {meta['robustness']['data']}).")
