@@ -14,6 +14,14 @@ episodes)); :func:`aggregate` computes
 - performance profiles: the fraction of (seed, episode) runs with RMS ≤ τ, against τ (m), with
   95% stratified-bootstrap bands.
 
+**The episode cost** (issue 20, on an env that checks collisions): each episode's cost, the sum
+over its steps of ``info["cost"]`` (:mod:`agents.episodes`), forms the same (seeds, episodes)
+matrix; :func:`aggregate_cost` gives, by the same stratified bootstrap, its ``iqm`` with ``ci``,
+its ``mean`` with ``mean_ci`` (the figure Safe RL holds against ``cost_limit``; the IQM drops the
+quarter of the episodes that cost most, which may be all that collide), ``per_seed``, and the
+``collision_rate`` (the fraction of seeds × episodes with a cost > 0) with
+``collision_rate_ci``.
+
 **Time to first beat the paper gains**, per trial (:func:`time_to_beat`): the first
 training-time evaluation (:mod:`agents.callbacks`, on the validation episodes) whose RMS is below
 the paper-gain controller's on the same episodes, at that point's ``wall_time_s`` (or, for runs
@@ -37,6 +45,7 @@ from rliable import library as rly
 from rliable import metrics
 
 SCORE = "rms_edge_error"
+COST = "cost"
 REFERENCE = "baseline_tuned"
 REPS = 2000
 TAU_POINTS = 101
@@ -116,6 +125,43 @@ def aggregate(scores: Mapping[str, Mapping[str, NDArray]], reference: str = REFE
         profiles[c] = {"tau": tau.tolist(), "policies": curves}
     return {"variants": variants, "profiles": profiles, "reference": reference, "reps": reps,
             "confidence": level}
+
+
+def _mean(x: NDArray) -> NDArray:
+    return np.array([np.mean(x)])
+
+
+def _hit_rate(x: NDArray) -> NDArray:
+    return np.array([np.mean(x > 0)])
+
+
+def aggregate_cost(costs: Mapping[str, Mapping[str, NDArray]], reps: int = REPS,
+                   level: float = 0.95, seed: int = 0) -> dict[str, dict[str, Any]]:
+    """The episode cost's statistics from costs[policy][preset], each (seeds, episodes) of
+    episode costs (see the module docstring). Returns {policy: {preset: {"cost": {"iqm", "ci",
+    "mean", "mean_ci", "per_seed"}, "collision_rate", "collision_rate_ci"}}}.
+
+    Raises:
+        ValueError: on a negative or non-finite cost (info["cost"] is 0 or 1 per step).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for p, by in costs.items():
+        out[p] = {}
+        for c, v in by.items():
+            x = np.atleast_2d(np.asarray(v, dtype=float))
+            if x.size == 0 or not np.all(np.isfinite(x)) or np.any(x < 0):
+                raise ValueError(f"episode costs of {p} under {c} must be finite and >= 0 (a "
+                                 f"sum of info['cost'] over steps), got {x.ravel()[:5]}...")
+            iqm, ci = interval(x, _iqm, reps, level, seed)
+            mean, mean_ci = interval(x, _mean, reps, level, seed)
+            rate, rate_ci = interval(x, _hit_rate, reps, level, seed)
+            out[p][c] = {"cost": {"iqm": float(iqm[0]), "ci": [float(ci[0, 0]), float(ci[1, 0])],
+                                  "mean": float(mean[0]),
+                                  "mean_ci": [float(mean_ci[0, 0]), float(mean_ci[1, 0])],
+                                  "per_seed": [float(v) for v in x.mean(axis=1)]},
+                         "collision_rate": float(rate[0]),
+                         "collision_rate_ci": [float(rate_ci[0, 0]), float(rate_ci[1, 0])]}
+    return out
 
 
 def time_to_beat(curve: Mapping[str, Any], training: Mapping[str, Any],
