@@ -3,7 +3,8 @@
     python -m agents.study --env sar_gym/TwoLink-v0 --seeds 5 \
         --variants ppo,ppo_residual,ppo_robust --total-timesteps 300000 --out runs/study \
         [--episodes 50] [--jobs 2] [--conditions all] [--no-sweeps] \
-        [--backend sequential|ray] [--address HEAD:6379] [--cpus-per-trial 1] [--quiet]
+        [--backend sequential|ray] [--address HEAD:6379] [--cpus-per-trial 1] [--quiet] \
+        [--cost-limit C]
 
 ``--seeds K`` is seeds 0 .. K−1; a comma list (``0,3,7``, or ``7,`` for seed 7 alone) names them.
 
@@ -23,6 +24,18 @@ preset -> {``iqm``, ``ci``, ``per_seed``, ...}, the analytic policies included, 
 ``profiles``, ``robustness`` and ``meta``: command, machine, wall time, budgets; no absolute
 paths), ``study.md``, ``performance_profiles.png``, ``conditions_iqm.png``, ``robustness.json``
 and ``robustness.png``.
+
+**With collisions** (an env whose ``collisions`` is not ``"off"``: the Safe ids, or
+``--env-kwargs '{"collisions": "cost"}'``; issue 20) each variant's preset entry also has
+``cost`` ({``iqm``, ``ci``, ``mean``, ``mean_ci``, ``per_seed``}: the episode cost, the sum of
+``info["cost"]`` over an episode, aggregated by the same stratified bootstrap as the score,
+:func:`agents.aggregate.aggregate_cost`), ``collision_rate`` (the fraction of seeds × episodes
+with an episode cost > 0) and ``collision_rate_ci``; ``meta.cost_limit`` is the
+``--cost-limit`` handed to the trials that train against it (``ppo_lagrangian``; default
+:func:`default_cost_limit`); the analytic policies include ``safety_filter``; study.md gets the
+cost and collision-rate tables, and ``pareto.png`` shows, per preset, every policy's IQM RMS
+edge error against its mean episode cost, each with its 95% CI as error bars, and the cost
+limit. With collisions off none of this is there and the study is as before.
 
 While it runs, stderr says which phase runs and how far along it is (:mod:`agents.progress`):
 the trials (each trial's training counted at its checkpoints), the analytic policies, the
@@ -47,7 +60,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents import progress as pg
-from agents.aggregate import REFERENCE, REPS, SCORE, aggregate, summarize_times, time_to_beat
+from agents.aggregate import (
+    COST,
+    REFERENCE,
+    REPS,
+    SCORE,
+    aggregate,
+    aggregate_cost,
+    summarize_times,
+    time_to_beat,
+)
 from agents.artifacts import portable_path
 from agents.cli import ENV_ERRORS, user_errors
 from agents.comparison import (
@@ -56,6 +78,7 @@ from agents.comparison import (
     parse_env_kwargs,
 )
 from agents.episodes import SUCCESS_FRACTION, make_eval_env
+from agents.policies import checks_collisions
 from agents.seeds import EVAL_SEED, check_training_seed
 from agents.study_report import markdown, write
 from agents.trials import TRIAL_FILE, TrialConfig, run_trial, run_trials, trial_name, trial_spec
@@ -65,6 +88,15 @@ __all__ = ["TrialConfig", "aggregate", "main", "markdown", "run_trial", "run_tri
 
 
 BACKENDS = ("sequential", "ray")
+# Safety-Gymnasium's and OmniSafe's default cost limit, 25, is for their 1000-step episodes; the
+# study scales it to the task's episode length (the same cost per step).
+SAFETY_GYM_COST_LIMIT = 25.0
+SAFETY_GYM_EPISODE_STEPS = 1000
+
+
+def default_cost_limit(max_episode_steps: int) -> float:
+    """The default ``--cost-limit``: 25 (Safety-Gymnasium's) × max_episode_steps / 1000."""
+    return SAFETY_GYM_COST_LIMIT * max_episode_steps / SAFETY_GYM_EPISODE_STEPS
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -123,6 +155,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
     p.add_argument("--eval-freq", type=int, default=None, help="train.py --eval-freq")
     p.add_argument("--config", type=Path, default=None, help="train.py --config (hyperparameters)")
     p.add_argument("--reps", type=int, default=REPS, help="bootstrap resamples")
+    p.add_argument("--cost-limit", type=float, default=None,
+                   help="on an env that checks collisions: train.py --cost-limit of the "
+                        "variants that train against it, the expected episode cost allowed "
+                        "(default: 25 x episode steps / 1000)")
     p.add_argument("--force", action="store_true", help="redo trials recorded with other settings")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--sweeps", action=argparse.BooleanOptionalAction, default=True,
@@ -160,8 +196,20 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
     # gymnasium's unknown id, a bad kwarg (TypeError), a missing config file or entry
     with user_errors(parser, f"--env {args.env} (env kwargs {json.dumps(env_kwargs)}): ",
                      ENV_ERRORS):
-        make_eval_env(args.env, 1, env_kwargs).close()
+        probe = make_eval_env(args.env, 1, env_kwargs)
+        costed = checks_collisions(probe)
+        steps = probe.sar_spec.max_episode_steps
+        probe.close()
         cfg = load_config(args.env, args.config)
+    cost_limit = None
+    if args.cost_limit is not None and not costed:
+        parser.error(f"--cost-limit needs an env that checks collisions; {args.env} with env "
+                     f"kwargs {json.dumps(env_kwargs)} has collisions off (pass "
+                     '--env-kwargs \'{"collisions": "cost"}\' or a Safe id)')
+    if costed:
+        cost_limit = default_cost_limit(steps) if args.cost_limit is None else args.cost_limit
+        if not (np.isfinite(cost_limit) and cost_limit >= 0):
+            parser.error(f"--cost-limit must be a finite episode cost >= 0, got {cost_limit}")
     total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
     for flag, value in (("--total-timesteps", total), ("--n-envs", args.n_envs),
                         ("--eval-freq", args.eval_freq)):
@@ -171,7 +219,7 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
         for s in seeds:
             check_training_seed(s, args.n_envs or cfg.n_envs)
     return {"seeds": seeds, "variants": variants, "conditions": conditions,
-            "env_kwargs": env_kwargs, "total": total}
+            "env_kwargs": env_kwargs, "total": total, "cost_limit": cost_limit}
 
 
 def _stale_trials(out: Path, env_id: str, variants: Sequence[str], seeds: Sequence[int],
@@ -215,7 +263,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
     out = args.out or Path("runs") / f"study-{args.env.split('/')[-1]}"
     config = TrialConfig(str(out.resolve()), checked["total"], args.episodes, tuple(conditions),
                          env_kwargs, args.n_envs, args.eval_freq, EVAL_SEED,
-                         str(args.config.resolve()) if args.config else None)
+                         str(args.config.resolve()) if args.config else None,
+                         cost_limit=checked["cost_limit"])
     tuned = _tuned(args.env, env_kwargs, variants, seeds, out)
     config = dataclasses.replace(config, tuned_gains={k: float(tuned[k]) for k in ("kc", "kv")})
     stale = _stale_trials(out, args.env, variants, seeds, config)
@@ -254,6 +303,16 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
         scores[name] = {c: runs[c][name].metrics[SCORE][None, :] for c in conditions}
     pg.phase(f"study: aggregating (rliable, {args.reps} bootstrap resamples)")
     stats = aggregate(scores, REFERENCE, args.reps)
+    costed = config.cost_limit is not None
+    if costed:  # the episode cost and the collision rate beside the score, same bootstrap
+        costs: dict[str, dict[str, NDArray]] = {
+            v: {c: np.array([trials[v, s]["conditions"][c][COST] for s in seeds])
+                for c in conditions} for v in variants}
+        for name in analytic:
+            costs[name] = {c: runs[c][name].metrics[COST][None, :] for c in conditions}
+        for name, by in aggregate_cost(costs, args.reps).items():
+            for c, figures in by.items():
+                stats["variants"][name]["conditions"][c].update(figures)
     for v in variants:
         entry = stats["variants"][v]
         entry["kind"] = "learned"
@@ -293,6 +352,13 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
                                     f"(rliable), {args.reps} resamples, percentile"},
              "meta": _meta(sys.argv[1:] if argv is None else list(argv), args, out, config,
                            conditions, tuned, time.perf_counter() - t0)}
+    if costed:
+        study["cost"] = {"metric": COST, "unit": "control periods in contact per episode",
+                         "lower_is_better": True, "cost_limit": config.cost_limit,
+                         "definition": "episode cost: the sum over an episode's steps of "
+                                       "info['cost'] (1 for a period with any negative "
+                                       "clearance at an RK4 substep); collision_rate: the "
+                                       "fraction of seeds x episodes with an episode cost > 0"}
     pg.phase(f"study phase {phases}/{phases}: the report (study.json, study.md"
              + ("" if args.no_plots else ", figures") + f") -> {out}")
     write(out, study, plots=not args.no_plots)
@@ -316,6 +382,7 @@ def _meta(argv: list[str], args: argparse.Namespace, out: Path, config: TrialCon
             "env_kwargs": config.env_kwargs, "eval_seed": config.eval_seed,
             "success_fraction": SUCCESS_FRACTION,
             "tuned_gains": {k: tuned[k] for k in ("kc", "kv") if k in tuned},
+            **({} if config.cost_limit is None else {"cost_limit": config.cost_limit}),
             "machine": {"platform": platform.platform(), "cpus": os.cpu_count() or 0,
                         "python": platform.python_version(), "torch": torch.__version__}}
 

@@ -1,5 +1,9 @@
 """The study's outputs: ``study.md`` (the IQM table, the P(improvement) table, the times to
-beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs)."""
+beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs).
+A study with collisions (its ``cost`` block, issue 20) adds the episode-cost and collision-rate
+tables to study.md and ``pareto.png``: per preset, every policy's IQM RMS edge error against its
+mean episode cost, with the 95% CIs of both as error bars, the non-dominated policies joined,
+and the cost limit."""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 
 def markdown(study: Mapping[str, Any]) -> str:
@@ -38,6 +43,7 @@ def markdown(study: Mapping[str, Any]) -> str:
             cells = [f"{e['p_improvement']:.2f}" if "p_improvement" in e else "–"
                      for e in v["conditions"].values()]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += cost_lines(study, presets, head, rule)
     lines += ["", "## Time to first beat the paper gains", "",
               "The first training-time evaluation (validation episodes) below the paper-gain "
               "controller's RMS; wall time of training, median over the seeds that beat it.", "",
@@ -58,10 +64,90 @@ def markdown(study: Mapping[str, Any]) -> str:
               "conditions_iqm.png (IQM and CI per condition)"
               + ("; robustness.png (mean RMS against each condition's magnitude, each "
                  "variant's seeds × episodes pooled, 95% bootstrap CI)."
-                 if study.get("robustness") else "."),
+                 if study.get("robustness") else ".")
+              + ("; pareto.png (IQM RMS edge error against mean episode cost, 95% CIs)."
+                 if study.get("cost") else ""),
               f"- command: `{meta['command']}`; study wall time {meta['wall_time_s']} s; "
               f"machine: {meta['machine']['platform']}, {meta['machine']['cpus']} CPUs."]
     return "\n".join(lines) + "\n"
+
+
+def cost_lines(study: Mapping[str, Any], presets: list[str], head: str, rule: str) -> list[str]:
+    """study.md's episode-cost and collision-rate tables (none without a ``cost`` block)."""
+    cost = study.get("cost")
+    if not cost:
+        return []
+    variants = study["variants"]
+    lines = ["", "## Episode cost (lower is better): mean [95% CI]; IQM", "",
+             f"The sum of info['cost'] over an episode (control periods with a negative "
+             f"clearance); over seeds × episodes, the same stratified bootstrap as the score. "
+             f"Cost limit (train.py --cost-limit): {cost['cost_limit']:g}.", "", head, rule]
+    for name, v in variants.items():
+        cells = [f"{e['cost']['mean']:.3g} [{e['cost']['mean_ci'][0]:.3g}, "
+                 f"{e['cost']['mean_ci'][1]:.3g}]; {e['cost']['iqm']:.3g}"
+                 for e in (v["conditions"][c] for c in presets)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "## Collision rate: the fraction of episodes with a cost > 0 [95% CI]", "",
+              head, rule]
+    for name, v in variants.items():
+        cells = [f"{100 * e['collision_rate']:.0f}% [{100 * e['collision_rate_ci'][0]:.0f}, "
+                 f"{100 * e['collision_rate_ci'][1]:.0f}]"
+                 for e in (v["conditions"][c] for c in presets)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def pareto_front(points: NDArray) -> NDArray[np.bool_]:
+    """Which of the (k, 2) points (cost, error), both lower-is-better, no other point
+    dominates (as low or lower in both and lower in one)."""
+    x = np.asarray(points, dtype=float)
+    le = np.all(x[:, None, :] <= x[None, :, :], axis=-1)  # le[i, j]: i as low as j in both
+    lt = np.any(x[:, None, :] < x[None, :, :], axis=-1)
+    return ~np.any(le & lt, axis=0)
+
+
+def pareto_plot(study: Mapping[str, Any], out: Path) -> None:
+    """pareto.png: a panel per preset, IQM RMS edge error (the score) against mean episode cost,
+    every policy with the 95% CIs of both as error bars; the non-dominated policies joined by a
+    dashed line, the cost limit dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from agents.report import POLICY_COLORS
+
+    variants = study["variants"]
+    names = list(variants)
+    presets = list(next(iter(variants.values()))["conditions"])
+    cols = min(3, len(presets))
+    rows = -(-len(presets) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 3.8 * rows), squeeze=False)
+    for ax, c in zip(axes.flat, presets, strict=False):
+        entries = [variants[n]["conditions"][c] for n in names]
+        pts = np.array([[e["cost"]["mean"], e["iqm"]] for e in entries])
+        for i, (n, e) in enumerate(zip(names, entries, strict=True)):
+            x, y = pts[i]
+            xerr = [[x - e["cost"]["mean_ci"][0]], [e["cost"]["mean_ci"][1] - x]]
+            yerr = [[y - e["ci"][0]], [e["ci"][1] - y]]
+            ax.errorbar(x, y, xerr=np.maximum(xerr, 0), yerr=np.maximum(yerr, 0), fmt="o",
+                        capsize=3, color=POLICY_COLORS.get(n, f"C{i}"), label=n)
+        front = pts[pareto_front(pts)]
+        front = front[np.argsort(front[:, 0])]
+        ax.plot(front[:, 0], front[:, 1], ls="--", color="gray", lw=0.8, zorder=0)
+        ax.axvline(study["cost"]["cost_limit"], ls=":", color="black", lw=1.0,
+                   label="cost limit" if c == presets[0] else None)
+        ax.set_xlabel("mean episode cost")
+        ax.set_ylabel("IQM RMS edge error [m]")
+        ax.set_title(c)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(presets):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{study['env_id']}: tracking error against episode cost (95% CIs)")
+    fig.tight_layout()
+    fig.savefig(out / "pareto.png", dpi=110)
+    plt.close(fig)
 
 
 def plot(study: Mapping[str, Any], out: Path) -> None:
@@ -106,6 +192,8 @@ def plot(study: Mapping[str, Any], out: Path) -> None:
                                                 xlabel_y_coordinate=-0.25)
     fig.savefig(out / "conditions_iqm.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
+    if study.get("cost"):
+        pareto_plot(study, out)
 
 
 def write(out: Path, study: Mapping[str, Any], plots: bool = True) -> None:

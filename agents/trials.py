@@ -9,6 +9,11 @@ reused; a trial killed mid-training goes on from its newest checkpoint, bit for 
 (:mod:`agents.resume`). :func:`run_trials` runs trials in a pool of processes (the
 ``sequential`` backend; :mod:`agents.tune_backend` runs the same :func:`run_trial` on Ray Tune).
 
+On an env that checks collisions (issue 20) the study sets the config's ``cost_limit``: train.py
+gets ``--cost-limit`` for the variants that train against it (:data:`COST_LIMITED`), and it is
+part of those trials' identity only; a config without one (collisions off) defines the very
+trials it did before, so the committed studies' trials are reused as they are.
+
 Every trial runs under the same thread settings, whatever process hosts it (:data:`THREAD_ENV`
 for train.py, :data:`THREADS` torch threads for the evaluation, recorded as the record's
 ``threads``): a host's own count would otherwise decide the summation order of torch's CPU
@@ -53,6 +58,9 @@ THREADS = 1  # every thread pool of a trial: one core per trial, on every backen
 # torch's intra-op threads itself, to 1)
 THREAD_ENV = {"OMP_NUM_THREADS": str(THREADS), "MKL_NUM_THREADS": str(THREADS),
               "OPENBLAS_NUM_THREADS": str(THREADS)}
+# The learned variants whose training reads the cost limit (PPO-Lagrangian's multiplier rises
+# while the rollouts' mean episode cost is above it); the others ignore it.
+COST_LIMITED = ("ppo_lagrangian",)
 
 
 @dataclass(frozen=True)
@@ -71,6 +79,7 @@ class TrialConfig:
     hyperparams: str | None = None  # train.py --config; None: hyperparams/ppo.yml
     tuned_gains: dict[str, float] = field(default_factory=dict)  # {"kc", "kv"}: train.py skips
     # its own (seeded, so identical) gain search when the study has run it once
+    cost_limit: float | None = None  # train.py --cost-limit (COST_LIMITED); None: collisions off
 
     def presets(self) -> dict[str, dict[str, Any]]:
         """The conditions by name, with their kwargs (:data:`sar_gym.conditions.CONDITIONS`)."""
@@ -81,6 +90,8 @@ class TrialConfig:
         """Everything but ``out``: what a reused trial must match (JSON-safe; the conditions
         with their kwargs, so that a changed preset is not mistaken for the old one)."""
         k = {f: v for f, v in asdict(self).items() if f != "out"}
+        if k["cost_limit"] is None:  # the key of a study without costs is as it always was
+            del k["cost_limit"]
         k["conditions"] = self.presets()
         if self.hyperparams is not None:
             k["hyperparams"] = portable_path(self.hyperparams, self.out)
@@ -92,8 +103,12 @@ def trial_name(variant: str, seed: int) -> str:
 
 
 def trial_spec(env_id: str, variant: str, seed: int, config: TrialConfig) -> dict[str, Any]:
-    """The identity of a trial, as recorded in its ``conditions.json``."""
-    return {"env_id": env_id, "variant": variant, "seed": int(seed), **config.key()}
+    """The identity of a trial, as recorded in its ``conditions.json`` (the cost limit only for
+    a variant of :data:`COST_LIMITED`)."""
+    key = config.key()
+    if variant not in COST_LIMITED:
+        key.pop("cost_limit", None)
+    return {"env_id": env_id, "variant": variant, "seed": int(seed), **key}
 
 
 def train_command(env_id: str, variant: str, seed: int, config: TrialConfig,
@@ -111,6 +126,8 @@ def train_command(env_id: str, variant: str, seed: int, config: TrialConfig,
         cmd += ["--env-kwargs", json.dumps(config.env_kwargs)]
     if config.tuned_gains:
         cmd += ["--tuned-gains", json.dumps(config.tuned_gains)]
+    if config.cost_limit is not None and variant in COST_LIMITED:
+        cmd += ["--cost-limit", repr(float(config.cost_limit))]
     return cmd
 
 
