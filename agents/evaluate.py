@@ -14,6 +14,13 @@ table per preset, and (unless ``--no-sweeps``) the robustness figure of :mod:`ag
 Metrics (:mod:`agents.episodes`): ``effort`` is the mean ‖u_j‖ the policy chose (m/s²);
 ``success`` is every rod's RMS edge error over the last second below 5% of its length.
 
+On an env that checks collisions (``collisions`` not ``"off"``: the Safe ids, or
+``--env-kwargs '{"collisions": "cost"}'``; issue 20) every table also reports the episode cost
+(the sum of ``info["cost"]`` over an episode), the collision rate (the fraction of episodes with
+an episode cost > 0) and the episode's smallest clearance, beside return and RMS edge error, and
+the analytic policies include ``safety_filter`` (the CBF-QP filter around the paper's law;
+``--policy safety_filter`` asks for it on any env).
+
 Everything is checked before anything runs: the model exists, was trained on ``--env`` (its
 ``policy.json``'s ``env_id``, and its spaces), the conditions and env kwargs parse, and the
 report would not replace train.py's; a bad input or file (an unknown ``--env``, a negative
@@ -167,7 +174,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str
     if "baseline_tuned" in want:
         saved = rllib_meta if rllib else run.meta if run is not None else None
         tuned = tuned_gains(args.env, env_kwargs, saved)
-    analytic = analytic_policies(probe, tuned)
+    analytic = analytic_policies(probe, tuned,
+                                 safety=True if args.policy == "safety_filter" else None)
     policies.update({k: v for k, v in analytic.items() if k in want})
     model = args.model / RLLIB_CHECKPOINT if rllib else run.model if run is not None else None
     meta = {"tuned_gains": tuned,

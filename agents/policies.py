@@ -3,7 +3,9 @@
 The evaluation harness steps the raw environment, so every policy sees the same observations:
 the analytic controllers read them directly, and a trained PPO model sees them through the
 VecNormalize statistics it was trained with (and, for the residual option, adds its correction
-to the paper's controller).
+to the paper's controller). On an env that checks collisions (issue 20) the analytic policies
+include ``safety_filter``: the CBF-QP filter (:class:`sar_gym.safety_filter.SafetyFilter`) with
+the paper's law, at the paper's gains, as its nominal controller.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from agents.artifacts import META_FILE, VECNORMALIZE_FILE, ModelEnvMismatch, Sav
 from agents.residual import Residual
 from sar_gym.baselines import DecentralizedController
 
-POLICY_NAMES = ("ppo", "baseline", "baseline_tuned")
+POLICY_NAMES = ("ppo", "baseline", "baseline_tuned", "safety_filter")
 
 
 class PPOPolicy:
@@ -118,9 +120,32 @@ def baseline_policy(env: Any, kc: float | None = None,
     return DecentralizedController(env, kc=kc, kv=kv)
 
 
-def analytic_policies(env: Any, tuned: dict[str, Any] | None) -> dict[str, Any]:
-    """``baseline`` (the paper's gains) and, given the tuned gains, ``baseline_tuned``."""
+def checks_collisions(env: Any) -> bool:
+    """Whether ``env`` (any face, wrapped or not) checks collisions: its ``collisions`` mode is
+    not ``"off"`` (so its ``info`` has ``cost``): the env's ``collisions``, or its config's (the
+    vector env's)."""
+    env = getattr(env, "unwrapped", env)
+    mode = getattr(env, "collisions", None) or getattr(getattr(env, "config", None),
+                                                       "collisions", "off")
+    return mode != "off"
+
+
+def safety_filter_policy(env: Any, nominal: Any = None) -> Any:
+    """The CBF-QP safety filter on ``env`` around ``nominal`` (None: the paper's law at the
+    paper's gains). Imported here, so that the rest runs without the ``[safety]`` extra."""
+    from sar_gym.safety_filter import SafetyFilter
+
+    return SafetyFilter(env, nominal=nominal)
+
+
+def analytic_policies(env: Any, tuned: dict[str, Any] | None,
+                      safety: bool | None = None) -> dict[str, Any]:
+    """``baseline`` (the paper's gains), given the tuned gains ``baseline_tuned``, and with
+    ``safety`` ``safety_filter`` (:func:`safety_filter_policy`; None: where ``env`` checks
+    collisions, :func:`checks_collisions`)."""
     policies = {"baseline": baseline_policy(env)}
     if tuned is not None:
         policies["baseline_tuned"] = baseline_policy(env, tuned["kc"], tuned["kv"])
+    if checks_collisions(env) if safety is None else safety:
+        policies["safety_filter"] = safety_filter_policy(env)
     return policies
