@@ -582,3 +582,162 @@ def test_bad_input_raises_value_errors_naming_the_fault():
                                      geometry.Obstacles(np.zeros((1, 4)), None))
     with pytest.raises(ValueError, match=r"(?i)pair"):
         geometry.clearances(Q, parents, 0.1, np.array([[0, 5]]))
+
+
+# -- the env ---------------------------------------------------------------------------------
+COLLISION_KEYS = ("cost", "min_clearance", "collisions")
+
+
+def _make(env_id="sar_gym/FiveLink-v0", **kwargs):
+    import gymnasium as gym
+
+    import sar_gym  # noqa: F401  (registers the ids)
+
+    return gym.make(env_id, **kwargs)
+
+
+def _env_reference(env) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pair clearances, obstacle clearances, parents) of the env's current state, brute force."""
+    u = env.unwrapped
+    Q = np.asarray(u.state.Q, dtype=float)
+    parents = list(u.system.tree.parents)
+    obst = u.obstacles
+    return (ref_clearances(Q, parents, u.rod_radius),
+            ref_obstacle_clearances(Q, parents, u.rod_radius, obst.spheres, obst.floor), parents)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"collisions": "off"}])
+def test_env_without_collisions_has_no_collision_info(kwargs):
+    env = _make(**kwargs)
+    _, info = env.reset(seed=0)
+    assert not set(COLLISION_KEYS) & set(info)
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert not set(COLLISION_KEYS) & set(info)
+    assert env.unwrapped.collisions == "off"
+
+
+def _check_info(env, info) -> tuple[float, int]:
+    """The per-step invariants of the collision info at the env's state; (cost, collisions)."""
+    u = env.unwrapped
+    pairs, obst, _ = _env_reference(env)
+    np.testing.assert_allclose(u.clearances(), pairs, rtol=0, atol=TOL)
+    np.testing.assert_allclose(u.obstacle_clearances(), obst, rtol=0, atol=TOL)
+    allh = np.concatenate([pairs, obst.ravel()])
+    assert info["min_clearance"] <= allh.min() + TOL  # the period's min includes its end
+    assert info["cost"] == float(info["min_clearance"] < 0)
+    assert info["collisions"] == int(np.sum(allh < 0))
+    return info["cost"], info["collisions"]
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), [
+    ("sar_gym/FiveLink-v0", {}),
+    ("sar_gym/FiveLink3D-v0", {}),
+    ("sar_gym/FiveLink-v0", {"rod_radius": 0.05,
+                             "obstacles": {"spheres": [[0.6, 0.0, 0.1]], "floor": -1.0}}),
+    ("sar_gym/RandomTree-v0", {"n_links": 6, "tree_seed": 1}),
+    ("sar_gym/RandomTree3D-v0", {"n_links": 8}),
+])
+def test_env_collision_info_matches_the_brute_force(env_id, kwargs):
+    """At every step, of random actions and of a subtree swung through another rod:
+    clearances() and obstacle_clearances() are the brute force at the env's state; info's
+    min_clearance is at most the end state's, cost is 1 exactly when it is negative, collisions
+    counts the end state's contacts."""
+    env = _make(env_id, collisions="cost", **kwargs)
+    env.action_space.seed(0)
+    u = env.unwrapped
+    _, info = env.reset(seed=0)
+    pairs, obst, parents = _env_reference(env)
+    np.testing.assert_array_equal(u.collision_pairs, brute_pairs(parents))
+    assert info["cost"] == 0.0 and info["collisions"] == 0  # starts are free
+    assert info["min_clearance"] == pytest.approx(
+        np.concatenate([pairs, obst.ravel()]).min(), abs=TOL)
+    _check_info(env, info)
+    for _ in range(30):
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        assert set(COLLISION_KEYS) <= set(info)
+        _check_info(env, info)
+        if terminated or truncated:
+            break
+    env.reset(seed=1)
+    u.set_state(*_swing_into_collision(env, speed=5.0)[:2])
+    zero = np.zeros(env.action_space.shape, dtype=env.action_space.dtype)
+    seen = np.array([_check_info(env, env.step(zero)[4]) for _ in range(12)])
+    assert seen[:, 0].max() == 1.0 and seen[:, 1].max() > 0, "the swing made contact"
+
+
+def _rotate(D: np.ndarray, axis: np.ndarray, alpha: float) -> np.ndarray:
+    """Rows of D (k, 3) turned by alpha about the unit axis (Rodrigues' formula)."""
+    return (D * np.cos(alpha) + np.cross(axis, D) * np.sin(alpha)
+            + np.outer(D @ axis, axis) * (1 - np.cos(alpha)))
+
+
+def _swing_into_collision(env, speed: float = 30.0
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A state of the env's tree, free, from which a subtree spins rigidly about its joint into
+    another rod, and the first state of that swing in collision: (Q, Qdot, Q_hit), consistent
+    with the rods' constraints (a rigid rotation keeps every rod's length). Found by sweeping
+    the rotation angle against the brute-force clearances; ``speed`` in rad/s."""
+    u = env.unwrapped
+    Q0 = np.asarray(u.state.Q, dtype=float)
+    parents = list(u.system.tree.parents)
+    r, (n, d) = u.rod_radius, Q0.shape
+    P0 = np.hstack([Q0, np.zeros((n, 3 - d))])  # in space; the plane is z = 0
+    children = {i: [k for k in range(n) if parents[k] == i] for i in range(n)}
+    axes = np.eye(3)[2:] if d == 2 else np.eye(3)
+    for joint in range(1, n):  # the subtree below a non-root joint
+        sub, stack = [], list(children[joint])
+        while stack:
+            k = stack.pop()
+            sub.append(k)
+            stack += children[k]
+        for axis, sign in itertools.product(axes if sub else [], (1.0, -1.0)):
+            prev = None
+            for alpha in np.linspace(0.0, sign * 2 * np.pi, 361)[1:]:
+                P = P0.copy()
+                P[sub] = P0[joint] + _rotate(P0[sub] - P0[joint], axis, alpha)
+                Q = P[:, :d]
+                h = ref_clearances(Q, parents, r).min()
+                if h < 0 and prev is not None:
+                    Qdot = np.zeros_like(P)
+                    Qdot[sub] = sign * speed * np.cross(axis, prev[sub] - prev[joint])
+                    return prev[:, :d].copy(), Qdot[:, :d].copy(), Q
+                prev = P if h > 0.02 else prev
+    raise AssertionError("no rigid swing of a subtree reaches another rod")
+
+
+def test_terminate_ends_the_episode_on_a_collision():
+    """Spin FiveLink's wings about their joint into the body: "terminate" ends the episode with
+    termination_reason "collision"; "cost" goes on, with cost 1 in that step."""
+    ends = {}
+    for mode in ("terminate", "cost"):
+        env = _make(collisions=mode)
+        env.reset(seed=0)
+        Q, Qdot, _ = _swing_into_collision(env)
+        env.unwrapped.set_state(Q, Qdot)
+        zero = np.zeros(env.action_space.shape, dtype=env.action_space.dtype)
+        for k in range(25):  # noqa: B007  (k: the step it ended on)
+            _, _, terminated, truncated, info = env.step(zero)
+            if info["cost"] or terminated or truncated:
+                break
+        ends[mode] = (k, terminated, info)
+    k, terminated, info = ends["terminate"]
+    assert terminated and info["termination_reason"] == "collision"
+    assert info["cost"] == 1.0 and info["min_clearance"] < 0
+    kc, terminated_c, info_c = ends["cost"]
+    assert kc == k and not terminated_c and info_c["cost"] == 1.0
+    assert "termination_reason" not in info_c
+
+
+def test_env_bad_collision_arguments():
+    with pytest.raises(ValueError, match="collisions"):
+        _make(collisions="bogus")
+    with pytest.raises(ValueError, match="rod_radius"):
+        _make(collisions="cost", rod_radius=-0.01)
+    with pytest.raises(ValueError, match="spheres"):
+        _make(collisions="cost", obstacles={"spheres": [[0.0, 1.0]]})
+    env = _make(collisions="cost")
+    env.reset(seed=0)
+    Q_hit = _swing_into_collision(env)[2]
+    with pytest.raises(ValueError, match="collision"):  # a start already in collision
+        env.unwrapped.set_state(Q_hit, np.zeros_like(Q_hit))
+    _make(collisions="off").unwrapped.set_state(Q_hit, np.zeros_like(Q_hit))  # fine when off
