@@ -505,7 +505,7 @@ nb::tuple min_clearance(nb::handle Q, nb::handle parents, double radius, nb::han
     const Shapes sh = tree_arrays(Q, parents, &q, &par);
     const int64_t ne = sh.n - 1, d = sh.d;
     const sar::Geometry geo = geometry_of(spheres, floor, radius, d);
-    std::vector<int64_t> order(static_cast<size_t>(ne));
+    std::vector<int64_t> order(static_cast<size_t>(ne + 2), -1);
     std::vector<double> box(static_cast<size_t>(2 * ne * d));
     sar::ContactScan scan;
     {
@@ -634,7 +634,7 @@ public:
             if (!(R.geo.radius >= 0.0)) fail("Contacts.rod_radius must be >= 0");
             R.safety = field<double>(contacts, co, "safety", 2, true, {B, sar::N_SAFETY}).data;
             R.rod_cost = field<double>(contacts, co, "rod_cost", 2, true, {B, ne}).data;
-            R.order = field<int64_t>(contacts, co, "order", 2, true, {B, ne}).data;
+            R.order = field<int64_t>(contacts, co, "order", 2, true, {B, ne + 2}).data;
             R.box = field<double>(contacts, co, "box", 2, true, {B, 2 * ne * d}).data;
         }
     }

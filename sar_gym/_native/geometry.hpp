@@ -15,8 +15,8 @@ namespace sar {
 
 // The closest points of segments p1 + s (q1 - p1) and p2 + t (q2 - p2), s, t in [0, 1]
 // (Ericson, Real-Time Collision Detection, section 5.1.9, ClosestPtSegmentSegment): returns the
-// squared distance and writes s and t. Degenerate segments are points; parallel ones (the
-// determinant below a relative 1e-14) take s = 0 first, which the clamps of t then correct.
+// squared distance and writes s and t. Degenerate segments are points; parallel ones take s = 0
+// first, which the clamps of t then correct.
 inline double closest_segments(const double* p1, const double* q1, const double* p2,
                                const double* q2, int64_t d, double* s_out, double* t_out) {
     double d1[3], d2[3], r[3];
@@ -41,8 +41,22 @@ inline double closest_segments(const double* p1, const double* q1, const double*
     } else if (e <= EPS) {
         s = clamp01(-c / a);
     } else {
-        const double denom = a * e - b * b;
-        s = denom > 1e-14 * a * e ? clamp01((b * f - c * e) / denom) : 0.0;
+        // a e - b² = |d1 × d2|² and b f - c e = (d1 × d2)·(d2 × r) (Lagrange's identity), formed
+        // from the cross products so that nearly parallel rods lose no digits to cancellation
+        double denom, num;
+        if (d == 2) {
+            const double w = d1[0] * d2[1] - d1[1] * d2[0], v = d2[0] * r[1] - d2[1] * r[0];
+            denom = w * w;
+            num = w * v;
+        } else {
+            const double w0 = d1[1] * d2[2] - d1[2] * d2[1], w1 = d1[2] * d2[0] - d1[0] * d2[2],
+                         w2 = d1[0] * d2[1] - d1[1] * d2[0];
+            const double v0 = d2[1] * r[2] - d2[2] * r[1], v1 = d2[2] * r[0] - d2[0] * r[2],
+                         v2 = d2[0] * r[1] - d2[1] * r[0];
+            denom = w0 * w0 + w1 * w1 + w2 * w2;
+            num = w0 * v0 + w1 * v1 + w2 * v2;
+        }
+        s = denom > 0.0 ? clamp01(num / denom) : 0.0;  // parallel: any s, the clamps of t fix it
         t = (b * s + f) / e;
         if (t < 0.0) {
             t = 0.0;
@@ -153,7 +167,10 @@ inline void pair_into(const double* Q, const int64_t* parents, int64_t d, double
 // low x; rod i is compared with the rods after it whose low x is within the window of its high
 // x, the window being the smallest distance found so far, but at least 2 r (so that no contact
 // is missed). A pair further apart in x, y or z than the window can neither be the smallest nor a
-// contact, so the result is that of the scan of all pairs. order: ne ints, box: 2 ne d doubles.
+// contact, so the result is that of the scan of all pairs. Between calls on one system the
+// state moves little (temporal coherence): the order is kept and repaired by insertion sort, and
+// the last closest pair's distance bounds the window from the start. order: ne + 2 ints (the
+// sorted rods, then the last closest pair; order[ne] < 0: none yet, sort afresh), box: 2 ne d.
 inline void sweep_and_prune(const double* Q, const int64_t* parents, int64_t ne, int64_t d,
                             double two_r, ContactScan& scan, double* rod_hit, int64_t* order,
                             double* box) {
@@ -164,17 +181,33 @@ inline void sweep_and_prune(const double* Q, const int64_t* parents, int64_t ne,
             box[(2 * j) * d + k] = std::min(p[k], q[k]);
             box[(2 * j + 1) * d + k] = std::max(p[k], q[k]);
         }
-        order[j] = j;
     }
-    std::sort(order, order + ne,
-              [box, d](int64_t a, int64_t b) { return box[2 * a * d] < box[2 * b * d]; });
+    auto low_x = [box, d](int64_t j) { return box[2 * j * d]; };
+    double bound = std::numeric_limits<double>::infinity();
+    if (order[ne] < 0) {
+        for (int64_t j = 0; j < ne; ++j) order[j] = j;
+        std::sort(order, order + ne, [&](int64_t a, int64_t b) { return low_x(a) < low_x(b); });
+    } else {
+        for (int64_t u = 1; u < ne; ++u) {  // insertion sort: O(ne) when nearly sorted
+            const int64_t j = order[u];
+            const double x = low_x(j);
+            int64_t v = u;
+            for (; v > 0 && low_x(order[v - 1]) > x; --v) order[v] = order[v - 1];
+            order[v] = j;
+        }
+        double s, t;
+        const int64_t j1 = order[ne], j2 = order[ne + 1];
+        bound = std::sqrt(closest_segments(Q + parents[j1 + 1] * d, Q + (j1 + 1) * d,
+                                           Q + parents[j2 + 1] * d, Q + (j2 + 1) * d, d, &s, &t));
+    }
+    int64_t best1 = -1, best2 = -1;
     for (int64_t u = 0; u < ne; ++u) {
         const int64_t i = order[u];
         const double* lo_i = box + 2 * i * d;
         const double* hi_i = lo_i + d;
         for (int64_t v = u + 1; v < ne; ++v) {
             const int64_t j = order[v];
-            const double window = std::max(scan.min_clearance + two_r, two_r);
+            const double window = std::max(std::min(scan.min_clearance + two_r, bound), two_r);
             const double* lo_j = box + 2 * j * d;
             if (lo_j[0] - hi_i[0] > window) break;
             const double* hi_j = lo_j + d;
@@ -182,9 +215,12 @@ inline void sweep_and_prune(const double* Q, const int64_t* parents, int64_t ne,
             for (int64_t k = 1; k < d; ++k)
                 apart = apart || lo_j[k] - hi_i[k] > window || lo_i[k] - hi_j[k] > window;
             if (apart || share_node(parents, i, j)) continue;
+            const double before = scan.min_clearance;
             pair_into(Q, parents, d, two_r, std::min(i, j), std::max(i, j), scan, rod_hit);
+            if (scan.min_clearance < before) best1 = std::min(i, j), best2 = std::max(i, j);
         }
     }
+    if (best1 >= 0) order[ne] = best1, order[ne + 1] = best2;
 }
 
 // Rod j's clearance to obstacle o (sphere o < m, else the floor), and, if grad is given, its
@@ -253,7 +289,7 @@ struct PeriodContacts {
     double* min_clearance;
     int64_t* contacts;
     double* rod_hit;  // (ne,)
-    int64_t* order;   // (ne,)
+    int64_t* order;   // (ne + 2,), kept between calls (sweep_and_prune)
     double* box;      // (2 ne d)
 };
 

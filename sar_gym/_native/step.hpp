@@ -83,7 +83,7 @@ struct StepRecords {
     double *tr_Q, *tr_Qdot, *tr_F, *tr_lam, *work;
     int64_t work_size;
     // Contacts (when params.collisions is on): the geometry, safety (B, N_SAFETY), rod_cost
-    // (B, ne) and the broad phase's scratch order (B, ne), box (B, 2 ne d)
+    // (B, ne) and the broad phase's scratch order (B, ne + 2), box (B, 2 ne d)
     Geometry geo;
     double *safety, *rod_cost, *box;
     int64_t* order;
@@ -352,7 +352,7 @@ inline PeriodContacts period_contacts(const StepRecords& R, int64_t b, const int
     for (int64_t j = 0; j < R.ne; ++j) rod_hit[j] = 0.0;
     *contacts = 0;
     return PeriodContacts{R.geo, parents, safety + MIN_CLEARANCE, contacts, rod_hit,
-                          R.order + b * R.ne, R.box + b * 2 * R.ne * R.d};
+                          R.order + b * (R.ne + 2), R.box + b * 2 * R.ne * R.d};
 }
 
 // cost: 1.0 if a clearance was negative at a substep of the period, else 0.0; the contacts at
@@ -455,6 +455,7 @@ inline void place(const StepRecords& R, int64_t b) {
     if (R.params.collisions != COLLISIONS_OFF) {  // the start's clearances, no cost yet
         int64_t contacts = 0;
         const PeriodContacts pc = period_contacts(R, b, plant_b.parents, &contacts);
+        pc.order[ne] = -1;  // a new state, perhaps a new tree: the broad phase sorts afresh
         scan_into(pc, R.Q + b * nd, ne, d);
         period_cost(R, b, contacts);
         R.safety[b * N_SAFETY + COST] = 0.0;

@@ -112,7 +112,8 @@ class SARBatch:
             self.contacts = S.Contacts(float(config.rod_radius),
                                        np.array(obstacles.spheres, dtype=float, order="C"),
                                        obstacles.floor_array(), np.zeros((num, 3)),
-                                       np.zeros((num, ne)), np.zeros((num, ne), dtype=np.int64),
+                                       np.zeros((num, ne)),
+                                       np.full((num, ne + 2), -1, dtype=np.int64),
                                        np.zeros((num, 2 * ne * d)))
         conditions = config.conditions
         self.disturbances = (Disturbances(conditions, spec, num, self.buf.actions.shape[1:])

@@ -142,7 +142,8 @@ class Contacts(NamedTuple):
     (:mod:`sar_gym.geometry`): rod_radius (m), spheres (m, d+1), floor (0,) or (1,); safety
     (B, 3): the period's smallest clearance, its cost (1.0 if a clearance was negative at a
     substep) and the contacts at its end; rod_cost (B, n-1): 1.0 for each rod that touched;
-    order (B, n-1) int64 and box (B, 2 (n-1) d): the broad phase's scratch."""
+    order (B, n+1) int64 and box (B, 2 (n-1) d): the broad phase's scratch (order keeps the
+    rods sorted between substeps, and the last closest pair; -1: sort afresh)."""
 
     rod_radius: float
     spheres: Array
