@@ -12,6 +12,13 @@
 | ``sar_gym/RandomTree3D-v0`` | a random tree in space, directions on the sphere | as RandomTree |
 | ``sar_gym/CartPendulums-v0`` | the paper's Fig. 1: two pendulums on a cart on a rail, | |
 | | the cart pushed along it | |
+| ``sar_gym/SafeFold-v0`` | a pinned bird folds its wings from over its back to | ``collisions`` |
+| | under its belly; the paper's law cuts them through the hub | (``"cost"``) |
+| ``sar_gym/SafeFold3D-v0`` | the bird in space with a fuselage across the fold | as SafeFold |
+
+Every id takes ``collisions="off"|"cost"|"terminate"``, ``rod_radius`` and ``obstacles``
+(:mod:`sar_gym.geometry`): ``"off"`` (default) everywhere but on the Safe ids, where it is
+``"cost"``, with 1 cm rods and 5 s episodes (:data:`sar_gym.scenarios.SAFE_DEFAULTS`).
 
 Every planar task also takes ``dim=3`` (the task in the vertical x-z plane of space), and every
 task ``root="free"|"pinned"|"rail"``.
@@ -38,8 +45,9 @@ import gymnasium as gym
 
 from sar_gym.envs.sar_env import SAREnv
 from sar_gym.envs.vector import SARVectorEnv
+from sar_gym.scenarios import SAFE_DEFAULTS
 
-__all__ = ["ENV_IDS", "SAREnv", "SARVectorEnv", "SB3VecEnv", "register_envs"]
+__all__ = ["ENV_IDS", "SAFE_IDS", "SAREnv", "SARVectorEnv", "SB3VecEnv", "register_envs"]
 
 ENV_IDS = {
     "sar_gym/TwoLink-v0": {"task": "two_link"},
@@ -50,7 +58,13 @@ ENV_IDS = {
     "sar_gym/FiveLink3D-v0": {"task": "five_link_3d"},
     "sar_gym/RandomTree3D-v0": {"task": "random_tree", "n_links": 5, "tree_seed": 0, "dim": 3},
     "sar_gym/CartPendulums-v0": {"task": "cart_two_pendulums"},
+    "sar_gym/SafeFold-v0": {"task": "safe_fold", "collisions": "cost",
+                            **SAFE_DEFAULTS["safe_fold"]},
+    "sar_gym/SafeFold3D-v0": {"task": "safe_fold_3d", "collisions": "cost",
+                              **SAFE_DEFAULTS["safe_fold_3d"]},
 }
+# The Safe ids: collisions between the robot's parts are their cost (issue 20).
+SAFE_IDS = ("sar_gym/SafeFold-v0", "sar_gym/SafeFold3D-v0")
 
 
 def __getattr__(name: str) -> Any:

@@ -42,6 +42,8 @@ TASKS: dict[str, Callable[..., Scenario]] = {
     "five_link_3d": lambda n_links=None, tree_seed=None, dim=3: scenarios.five_link_3d(),
     "cart_two_pendulums": lambda n_links=None, tree_seed=None, dim=2: (
         scenarios.cart_two_pendulums()),
+    "safe_fold": lambda n_links=None, tree_seed=None, dim=2: scenarios.safe_fold(dim),
+    "safe_fold_3d": lambda n_links=None, tree_seed=None, dim=3: scenarios.safe_fold_3d(),
     "chain": lambda n_links=5, tree_seed=None, dim=2: scenarios.chain(n_links, dim=dim),
     "star": lambda n_links=5, tree_seed=None, dim=2: scenarios.star(n_links, dim=dim),
     # tree_seed None: a new tree every episode (tree 0 stands in until the first reset)
@@ -49,8 +51,10 @@ TASKS: dict[str, Callable[..., Scenario]] = {
         n_links, 0 if tree_seed is None else tree_seed, dim),
 }
 # the paper's systems and the spatial flapper take no n_links
-FIXED_SIZE = ("two_link", "five_link", "five_link_3d", "cart_two_pendulums")
-FIXED_DIM = {"five_link_3d": 3, "cart_two_pendulums": 2}  # the tasks of one dimension only
+FIXED_SIZE = ("two_link", "five_link", "five_link_3d", "cart_two_pendulums", "safe_fold",
+              "safe_fold_3d")
+# the tasks of one dimension only
+FIXED_DIM = {"five_link_3d": 3, "cart_two_pendulums": 2, "safe_fold_3d": 3}
 DIMS = (2, 3)
 ONE_TREE = ("chain", "star")  # one tree per n_links: no tree_seed
 ACTION_MODES = ("tangential", "projected")
