@@ -5,6 +5,9 @@ rate and acceleration), applies eq. (proposed_future_control),
 u_j = P_j(−k_c e_c,j − k_v e_v,j + r̈_ej,d), through the kernel's own edge law, and expresses u_j
 as the env's action. It is a pure function of the observation, held over each control period
 (a zero-order hold of the paper's continuous-time law).
+
+:class:`SafetyFilter` (issue 20; it lives in :mod:`sar_gym.safety_filter`) is the analytic *safe*
+baseline: this law, or any policy, behind a CBF-QP that keeps the rods and the obstacles apart.
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ from numpy.typing import NDArray
 from sar_gym import kernel
 from sar_gym.envs.spec import SARSpec
 from sar_gym.model import LAW, edge_inputs
+from sar_gym.safety_filter import SafetyFilter
 
-__all__ = ["DecentralizedController"]
+__all__ = ["DecentralizedController", "SafetyFilter"]
 
 
 class DecentralizedController:

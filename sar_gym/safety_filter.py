@@ -1,0 +1,606 @@
+"""The analytic safe baseline: a CBF-QP safety filter, :class:`SafetyFilter`, and its wrapper
+:class:`SafetyShield` (issue 20, item 4).
+
+Each control period the filter replaces a nominal action a_nom (the paper's law,
+:class:`~sar_gym.baselines.DecentralizedController`, or any policy) by the closest action that
+keeps every clearance h (rod pairs and rods against obstacles, :mod:`sar_gym.geometry`) positive:
+
+    a* = argmin_a ‖a − a_nom‖²   s.t.   |a_i| <= a_max,   ψ_2,c(a) >= 0 for every clearance c
+    within the margin.
+
+**Exponential CBF.** The inputs are forces, so h has relative degree 2 and the constraint is an
+exponential control barrier function (Ames et al., *Control Barrier Functions: Theory and
+Applications*, ECC 2019, arXiv:1903.11199, §III-B; Nguyen & Sreenath 2016):
+
+    ψ_2 = ḧ + k_1 ḣ + k_0 h >= 0,   k_1 = p_1 + p_2,  k_0 = p_1 p_2   (``rates`` = (p_1, p_2)),
+
+the poles of ḧ + k_1 ḣ + k_0 h = 0 at −p_1, −p_2, so that h >= 0 is forward invariant while
+ψ_1 = ḣ + p_1 h >= 0 holds. With ∇h from :func:`sar_gym.geometry.constraints`,
+
+    ḣ = ⟨∇h, Q̇⟩,   ḧ = ⟨∇h, Q̈⟩ + Q̇ᵀ ∇²h Q̇,
+
+and the curvature term Q̇ᵀ∇²hQ̇ is the central difference of ∇h along Q̇,
+(⟨∇h(Q + εQ̇) − ∇h(Q − εQ̇), Q̇⟩) / 2ε.
+
+**Q̈ is affine in the action**, and it comes from the one physics kernel, not a copy of it: the
+env's force structure F = M(1 f_lᵀ/m_1 + G + HᵀU) (eq. (proposed_controller), the kernel's
+``recursive_forces``) is affine in U, U is linear in the action (the kernel's ``edge_inputs``,
+u_j = u_max a_j n̂_j), and Theorem 1's λ (eq. (Lambda)) is affine in F, so Q̈ (eq. (consensus),
+the kernel's ``accelerations``) is affine in a. One batched kernel call at the current state for
+the zero action and for each unit action gives Q̈(a) = Q̈_0 + Σ_i a_i (Q̈(e_i) − Q̈_0) exactly.
+The model is the nominal one (the masses the force structure compensates, f_l(t) fed forward
+exactly): under ``mass_range`` or a feed-forward condition the filter is as wrong as the law.
+
+**The zero-order hold.** The env holds the action over its period dt (in each rod's frame, n̂_j
+turning with the rod). Two corrections, documented so that their cost is visible:
+
+1. a *discrete-time* row: besides ψ_2 >= 0 at t, ψ_2 >= 0 at the state predicted at the end of
+   the hold with ḧ held constant (h⁺ = h + ḣ dt + ½ ḧ dt², ḣ⁺ = ḣ + ḧ dt), i.e.
+   ḧ (1 + k_1 dt + ½ k_0 dt²) + ḣ (k_1 + k_0 dt) + k_0 h >= 0, still affine in a;
+2. a *buffer* δ (m): every row uses h − δ, for what the hold's constant-ḧ model misses (the
+   turning n̂_j, the change of ∇h over the period) and for the RK4 substeps at which the env
+   checks the clearance.
+
+**The margin.** Only clearances h <= margin enter the QP. With ``margin=None`` (the default) it
+is chosen each period so that a clearance beyond it cannot make its row bind at any action in
+the box: δ + (A + k_1 v) / k_0, with v the largest speed of a node relative to another (twice the
+largest node speed relative to the leader, or the largest node speed against an obstacle) and A
+a bound on |ḧ| over the box (twice the largest |q̈_i| the affine map allows, plus v²/ℓ_min for
+the curvature).
+
+**The solver: ProxQP (proxsuite), through qpsolvers, warm-started.** Measured on FiveLink-v0 and
+SafeFold-v0 states where the constraints bind (``benchmarks/safety_filter.py`` and the issue's
+report): the QPs are tiny (one variable per rod input, a few rows, a box), so the solve time is
+the solver's Python set-up, not its iterations. Through qpsolvers 4.13 OSQP 1.1 (sparse, a new
+``OSQP`` object and a re-import of its algebra back-ends on every call) and Clarabel 0.11 (an
+interior point: no warm start, a fresh sparse KKT factorisation per call) took 2-3 ms per QP on
+this machine, over the 1 ms budget for the whole step; ProxQP's dense back-end took about
+0.1-0.2 ms and accepts the previous period's solution as its starting point (``initvals``). On
+the feasible QPs all three returned the same solution to 1e-5 and none failed; the failure rate
+that differs is on infeasible QPs, which every solver reports (None), and which the slack QP
+below handles. ``solver=`` takes any qpsolvers name for comparison.
+
+**Infeasible QPs.** With bounded inputs not every state of the safe set can be kept safe, and
+then the hard QP is infeasible. The filter then solves the *least-violating* QP: slack s_c >= 0
+on each row (rows scaled to unit norm in action space), min ‖a − a_nom‖² + ρ ‖s‖², ρ =
+``slack_penalty`` (1e6): always feasible, it gives the action in the box that violates the CBF
+rows least, closest to the nominal one among those. Should the solver fail on that too, a
+projected-gradient descent on the same objective, from the clipped nominal action, gives the
+action: always finite, never NaN. :attr:`SafetyFilter.last` says which of these acted.
+
+**Decentralized variant** (``decentralized=True``, the paper's network view): rod j solves its
+own QP over its own input only, with only the rows of its own pairs and its own obstacle
+clearances, every other input held at its nominal value; a pair's required correction is split
+equally between its two rods (as in Wang, Ames & Egerstedt, *Safety barrier certificates for
+collisions-free multirobot systems*, T-RO 2017). It needs no solver in the plane (one input per
+rod: an interval) and one 2-variable QP per constrained rod in space.
+
+| name | what |
+|---|---|
+| :class:`SafetyFilter` | ``predict(obs)`` -> (filtered action, None), SB3-style |
+| :meth:`SafetyFilter.filter` | the filtered action of a given nominal action at the env's state |
+| :meth:`SafetyFilter.acceleration_map` | Q̈ = Q̈_0 + Σ a_i B_i from the kernel |
+| :meth:`SafetyFilter.cbf_rows` | the ECBF rows G a <= b |
+| :class:`SafetyShield` | a ``gymnasium.Wrapper`` that filters every action |
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from sar_gym import geometry, kernel
+from sar_gym.model import PROJECTED, TANGENTIAL, edge_inputs
+
+__all__ = ["DEFAULT_BUFFER", "DEFAULT_RATES", "SOLVERS", "FilterReport", "SafetyFilter",
+           "SafetyShield"]
+
+Array = NDArray[np.float64]
+
+# The solvers the filter was measured with (any qpsolvers name is accepted).
+SOLVERS = ("proxqp", "osqp", "clarabel")
+# Tolerances tight enough that a solution meets its rows to ROW_TOL (the defaults leave 1e-5).
+SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
+    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True},
+    "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
+}
+# ECBF poles p_1, p_2 (1/s): k_1 = p_1 + p_2, k_0 = p_1 p_2. Measured on the Safe tasks: slower
+# poles brake earlier (safer, further from the nominal law), faster ones need more input than
+# the box has when two rods approach fast.
+DEFAULT_RATES = (8.0, 8.0)
+# The buffer δ as a fraction of the rod radius (see the module docs, the zero-order hold).
+DEFAULT_BUFFER = 0.5
+SLACK_PENALTY = 1e6
+# A row whose gradient in action space is below this (per unit action, in the row's units) is
+# out of the inputs' reach: it is left out of the QP (and counted in FilterReport.unreachable).
+REACH_TOL = 1e-9
+# Row tolerance when checking a solver's answer (rows scaled to unit norm: action units).
+ROW_TOL = 1e-6
+
+
+@dataclass
+class FilterReport:
+    """What the last :meth:`SafetyFilter.filter` did.
+
+    Attributes:
+        status: ``"nominal"`` (no row binds: the nominal action itself), ``"qp"`` (the hard QP),
+            ``"slack"`` (infeasible: the least-violating QP), ``"fallback"`` (the solver failed
+            on that too: projected gradient).
+        rows: the ECBF rows in the QP (one per clearance within the margin).
+        unreachable: rows left out because no input reaches them.
+        violation: the largest row violation of the returned action (action units, 0 when
+            feasible).
+        correction: ‖a − a_nom‖ (a_nom clipped to the box).
+        solve_time: seconds in the solver (0 when none was called).
+        margin: the margin used (m).
+    """
+
+    status: str = "nominal"
+    rows: int = 0
+    unreachable: int = 0
+    violation: float = 0.0
+    correction: float = 0.0
+    solve_time: float = 0.0
+    margin: float = 0.0
+
+
+def _check_positive(name: str, value: Any, allow_zero: bool = False) -> float:
+    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+    x = float(value) if ok else np.nan
+    if not np.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
+    return x
+
+
+class SafetyFilter:
+    """A CBF-QP safety filter in front of a nominal policy (see the module docs for the maths).
+
+    Args:
+        env: a sar_gym single env (wrapped or not). The filter reads its current state
+            (``env.unwrapped.state``), system, rod radius and obstacles at every call, so it
+            filters for the env it was given, whatever its ``collisions`` mode (with "off" it
+            still keeps the rods of ``rod_radius`` apart).
+        nominal: a policy with ``predict(obs, state, episode_start, deterministic)`` (SB3's
+            signature), or None for the paper's law with the scenario's gains
+            (:class:`~sar_gym.baselines.DecentralizedController`).
+        rates: the ECBF poles (p_1, p_2) > 0, 1/s.
+        buffer: δ, m, subtracted from every clearance; None: ``DEFAULT_BUFFER`` × rod radius.
+        margin: clearances above it (m) are left out; None: chosen each period (module docs).
+        solver: a qpsolvers solver name (``SOLVERS``: ProxQP by measurement).
+        slack_penalty: ρ of the least-violating QP.
+        decentralized: each rod filters its own input with its own constraints (module docs).
+        eps: the curvature's finite-difference step, s (Q ± eps Q̇).
+
+    Raises:
+        ValueError: on an env that is not a sar_gym single env, a nominal without ``predict``,
+            non-positive rates, a negative buffer or margin, or an unknown solver.
+    """
+
+    def __init__(self, env: Any, nominal: Any = None, *,
+                 rates: tuple[float, float] = DEFAULT_RATES, buffer: float | None = None,
+                 margin: float | None = None, solver: str = "proxqp",
+                 slack_penalty: float = SLACK_PENALTY, decentralized: bool = False,
+                 eps: float = 1e-5) -> None:
+        import qpsolvers
+
+        from sar_gym.baselines import DecentralizedController
+
+        u = getattr(env, "unwrapped", None)
+        spec = getattr(u, "sar_spec", None)
+        if spec is None or not hasattr(u, "_batch"):
+            raise ValueError(f"SafetyFilter needs a sar_gym single env (SAREnv, wrapped or not), "
+                             f"got {env!r}")
+        self.env = env
+        self.unwrapped = u
+        self.spec = spec
+        if nominal is None:
+            nominal = DecentralizedController(env)
+        if not callable(getattr(nominal, "predict", None)):
+            raise ValueError(f"nominal must be None or a policy with predict(obs), got "
+                             f"{nominal!r}")
+        self.nominal = nominal
+        try:
+            p1, p2 = rates
+        except (TypeError, ValueError):
+            raise ValueError(f"rates must be two ECBF poles (p_1, p_2) > 0 in 1/s, got "
+                             f"{rates!r}") from None
+        p1 = _check_positive("rates[0] (p_1, 1/s)", p1)
+        p2 = _check_positive("rates[1] (p_2, 1/s)", p2)
+        self.k1, self.k0 = p1 + p2, p1 * p2
+        self.rates = (p1, p2)
+        self._buffer = None if buffer is None else _check_positive("buffer (m)", buffer, True)
+        self.margin = None if margin is None else _check_positive("margin (m)", margin, True)
+        if not isinstance(solver, str) or solver not in qpsolvers.available_solvers:
+            raise ValueError(f"solver must be one of the installed qpsolvers solvers "
+                             f"{qpsolvers.available_solvers}, got {solver!r}")
+        self.solver = solver
+        self.slack_penalty = _check_positive("slack_penalty", slack_penalty)
+        if not isinstance(decentralized, bool | np.bool_):
+            raise ValueError(f"decentralized must be a bool, got {decentralized!r}")
+        self.decentralized = bool(decentralized)
+        self.eps = _check_positive("eps (s)", eps)
+        self.n_actions = int(spec.action_shape[0])
+        self.per_rod = self.n_actions // spec.n_edges
+        self.mode = PROJECTED if spec.action_mode == "projected" else TANGENTIAL
+        self.a_max = float(u.config.conditions.actuator_limit)
+        self.dt = float(spec.dt)
+        self.last = FilterReport()
+        self._warm: dict[tuple[int, int], Array] = {}
+        self._ws: _Workspace | None = None
+        self._obstacles = geometry.make_obstacles(
+            getattr(u, "obstacles", None) or u.config.obstacles, spec.dim)
+
+    # -- the env's geometry -------------------------------------------------------------------
+    @property
+    def rod_radius(self) -> float:
+        """The env's rod radius (m)."""
+        u = self.unwrapped
+        return float(getattr(u, "rod_radius", u.config.rod_radius))
+
+    @property
+    def obstacles(self) -> geometry.Obstacles:
+        """The env's obstacles."""
+        return self._obstacles
+
+    @property
+    def buffer(self) -> float:
+        """δ (m): the given buffer, or DEFAULT_BUFFER × the rod radius."""
+        return DEFAULT_BUFFER * self.rod_radius if self._buffer is None else self._buffer
+
+    def _leader_force(self) -> Array:
+        # f_l(t) at the current time, as the last step (or reset) reported it. The env keeps it
+        # in its batch only (info["leader_force"] is not seen by predict).
+        return np.array(self.unwrapped._batch.out.leader_force[0], dtype=float)
+
+    # -- the affine dynamics ------------------------------------------------------------------
+    def _workspace(self) -> _Workspace:
+        """The buffers of this episode's system (rebuilt when the env draws another tree)."""
+        system = self.unwrapped.system
+        ws = self._ws
+        if ws is None or ws.system is not system:
+            ws = self._ws = _Workspace(system, self.n_actions, self.per_rod, self.mode,
+                                       self.spec.u_max)
+        return ws
+
+    def acceleration_map(self, Q: Array, Qdot: Array, frame: Array | None = None,
+                         f_l: Array | None = None) -> tuple[Array, Array]:
+        """(Q̈_0 (n, d), B (n_actions, n, d)) with Q̈(a) = Q̈_0 + Σ_i a_i B_i at (Q, Q̇), for
+        actions a inside the box (the env clips outside it).
+
+        One batched call of each of the kernel's ``edge_inputs`` (u_j from the action),
+        ``recursive_forces`` (F, eq. (proposed_controller)) and ``accelerations`` (Theorem 1)
+        for the zero action and each unit action: exact, since Q̈ is affine in F and F in a.
+
+        Args:
+            Q, Qdot: the node positions and velocities (n, d).
+            frame: each rod's frame vector b_j (n-1, d) for tangential inputs in space.
+            f_l: the leader's force f_l(t) (d,); zero by default.
+
+        Raises:
+            ValueError: if the dynamics cannot be solved at (Q, Q̇) (a rod of zero length, a
+                non-finite state).
+        """
+        ws = self._workspace()
+        ws.Q[:] = Q
+        ws.Qdot[:] = Qdot
+        ws.inputs.frame[:] = 0.0 if frame is None else frame
+        ws.f_l[:] = 0.0 if f_l is None else f_l
+        tree = ws.system.tree
+        ws.Qe[:] = tree.edge_coordinates(np.asarray(Q, dtype=float))
+        ws.Qe_dot[:] = tree.edge_coordinates(np.asarray(Qdot, dtype=float))
+        kernel.edge_inputs(ws.inputs, ws.Qe, ws.Qe_dot, ws.lengths, ws.U)
+        kernel.recursive_forces(ws.model, ws.U, ws.f_l, ws.F)
+        kernel.accelerations(ws.model, ws.Q, ws.Qdot, ws.F, ws.Qdd, ws.lam, ws.status)
+        Qdd = ws.Qdd
+        if ws.status.any() or not np.isfinite(Qdd).all():
+            raise ValueError("the state's dynamics cannot be solved (a rod of zero length or a "
+                             "non-finite state): " + kernel.STATUS_MESSAGES[kernel.SINGULAR])
+        return Qdd[0].copy(), Qdd[1:] - Qdd[0]
+
+    # -- the ECBF rows ------------------------------------------------------------------------
+    def _auto_margin(self, Qdot: Array, A0: Array, Bm: Array) -> float:
+        """The margin beyond which no row can bind in the box (module docs)."""
+        speed = np.sqrt(np.einsum("nd,nd->n", Qdot, Qdot))
+        rel = Qdot - Qdot[0]
+        v = max(2.0 * float(np.sqrt(np.einsum("nd,nd->n", rel, rel)).max()), float(speed.max()))
+        acc = (np.sqrt(np.einsum("nd,nd->n", A0, A0))
+               + self.a_max * np.sqrt(np.einsum("ind,ind->in", Bm, Bm)).sum(0))
+        A = 2.0 * float(acc.max()) + v * v / self._workspace().shortest
+        return self.buffer + (A + self.k1 * v) / self.k0
+
+    def cbf_rows(self, Q: Array, Qdot: Array, A0: Array, Bm: Array,
+                 margin: float | None = None) -> tuple[Array, Array, NDArray[np.int64]]:
+        """The ECBF rows G a <= b at (Q, Q̇) for the affine map (A0, Bm) of
+        :meth:`acceleration_map`: one per clearance within the margin (ψ_2 >= 0 at t and at the
+        end of the hold, module docs), in m/s² per unit action; and the clearance of each row,
+        as ``who`` of :func:`sar_gym.geometry.constraints`.
+
+        Returns:
+            (G (r, n_actions), b (r,), who (r, 2)).
+        """
+        ws = self._workspace()
+        parents, pairs = ws.parents, ws.pairs
+        radius, obstacles = self.rod_radius, self.obstacles
+        m = self._auto_margin(Qdot, A0, Bm) if margin is None else margin
+        self.last.margin = m
+        h, grad, who = geometry.constraints(Q, parents, radius, obstacles, margin=m, pairs=pairs)
+        if len(h) == 0:
+            return np.zeros((0, self.n_actions)), np.zeros(0), who
+        c, nd = len(h), Q.size
+        grad = grad.reshape(c, nd)
+        qd = Qdot.reshape(nd)
+        # the curvature Q̇ᵀ∇²hQ̇: central difference of ∇h along Q̇, a step of eps × the
+        # shortest rod
+        speed = float(np.abs(qd).max())
+        eps = self.eps * ws.shortest / max(speed, 1e-12)
+        g_plus = self._gradients(Q + eps * Qdot, who, parents, radius, obstacles)
+        g_minus = self._gradients(Q - eps * Qdot, who, parents, radius, obstacles)
+        curv = (g_plus - g_minus).reshape(c, nd) @ qd / (2.0 * eps)
+        hdot = grad @ qd
+        drift = grad @ A0.reshape(nd) + curv  # ḧ at a = 0
+        beta = grad @ Bm.reshape(-1, nd).T  # ∂ḧ/∂a, (c, n_actions)
+        k0, k1, dt = self.k0, self.k1, self.dt
+        hb = h - self.buffer
+        c_end = 1.0 + k1 * dt + 0.5 * k0 * dt * dt
+        # ψ_2 >= 0 at τ = 0 and at τ = dt: c_τ ḧ + e_τ ḣ + k0 (h − δ) >= 0 with c_0 = 1,
+        # e_0 = k1, c_dt = c_end, e_dt = k1 + k0 dt. Both rows are ḧ = drift + β a >= a bound
+        # (the same direction), so one row with the larger bound holds both:
+        # −β a <= drift + min(k1 ḣ + k0 (h − δ), ((k1 + k0 dt) ḣ + k0 (h − δ)) / c_end)
+        bound = np.minimum(k1 * hdot + k0 * hb, ((k1 + k0 * dt) * hdot + k0 * hb) / c_end)
+        return -beta, drift + bound, who
+
+    @staticmethod
+    def _gradients(Q: Array, who: NDArray[np.int64], parents: Any, radius: float,
+                   obstacles: geometry.Obstacles) -> Array:
+        """∇h (c, n, d) at Q of the clearances ``who`` (rod pairs, then rods × obstacles)."""
+        pair = who[:, 1] >= 0
+        if pair.all():
+            return geometry.clearance_gradients(Q, parents, radius, who)[1]
+        out = np.empty((len(who), *Q.shape))
+        if pair.any():
+            out[pair] = geometry.clearance_gradients(Q, parents, radius, who[pair])[1]
+        go = geometry.obstacle_gradients(Q, parents, radius, obstacles)[1]
+        rows = who[~pair]
+        out[~pair] = go[rows[:, 0], -1 - rows[:, 1]]
+        return out
+
+    # -- the QP ------------------------------------------------------------------------------
+    def filter(self, a_nom: NDArray, obs: NDArray | None = None) -> NDArray[np.float64]:
+        """The filtered action at the env's current state for the nominal action ``a_nom``
+        (n_actions,): the solution of the ECBF-QP (module docs), a_nom itself (clipped to the
+        box) when no row binds. :attr:`last` reports what was done.
+
+        Args:
+            a_nom: the nominal action.
+            obs: the env's observation, for the rods' frames in space (default: the env's).
+
+        Raises:
+            ValueError: on an action of the wrong shape or not finite.
+        """
+        a = np.asarray(a_nom)
+        if a.shape != (self.n_actions,) or a.dtype.kind not in "iuf":
+            raise ValueError(f"the nominal action must be a real array of shape "
+                             f"({self.n_actions},), got {a.dtype} {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"the nominal action must be finite, got {a!r}")
+        a_nom = np.clip(a.astype(np.float64), -self.a_max, self.a_max)
+        u = self.unwrapped
+        state = u.state
+        frame = None
+        if self.spec.obs.frame:
+            o = u.observation() if obs is None else obs
+            frame = self.spec.obs.field(np.asarray(o, dtype=float), "frame")
+        A0, Bm = self.acceleration_map(state.Q, state.Qdot, frame, self._leader_force())
+        G, b, who = self.cbf_rows(state.Q, state.Qdot, A0, Bm, self.margin)
+        margin = self.last.margin
+        self.last = FilterReport(margin=margin)
+        # scale every row to unit norm in action space; drop rows no input reaches
+        norm = np.linalg.norm(G, axis=1)
+        reach = norm > REACH_TOL
+        self.last.unreachable = int(np.count_nonzero(~reach))
+        G, b, who = G[reach] / norm[reach, None], b[reach] / norm[reach], who[reach]
+        self.last.rows = len(b)
+        if len(b) == 0 or np.all(G @ a_nom <= b):
+            return a_nom  # the QP's unconstrained minimiser is feasible: the nominal action
+        if self.decentralized:
+            out = self._decentralized(G, b, who, a_nom)
+        else:
+            out = self._solve(G, b, a_nom, key=(0, self.n_actions))
+        self.last.violation = float(max(0.0, np.max(G @ out - b)))
+        self.last.correction = float(np.linalg.norm(out - a_nom))
+        return out
+
+    def _solve(self, G: Array, b: Array, a_nom: Array, key: tuple[int, int]) -> Array:
+        """min ‖a − a_nom‖² s.t. G a <= b, |a| <= a_max; the least-violating action when that
+        is infeasible. ``key`` names the warm start (the slice of inputs solved for)."""
+        import qpsolvers
+
+        k = len(a_nom)
+        lb, ub = np.full(k, -self.a_max), np.full(k, self.a_max)
+        P = np.eye(k)
+        t0 = time.perf_counter()
+        x = self._qp(qpsolvers, P, -a_nom, G, b, lb, ub, self._warm.get(key))
+        if x is not None and np.all(G @ x <= b + ROW_TOL):
+            self.last.status = "qp"
+        else:  # infeasible (or a failed solve): slack s >= 0 per row, ρ ‖s‖²
+            r = len(b)
+            P2 = np.diag(np.r_[np.ones(k), np.full(r, self.slack_penalty)])
+            G2 = np.hstack([G, -np.eye(r)])
+            lb2, ub2 = np.r_[lb, np.zeros(r)], np.r_[ub, np.full(r, np.inf)]
+            z = self._qp(qpsolvers, P2, np.r_[-a_nom, np.zeros(r)], G2, b, lb2, ub2, None)
+            if z is not None:
+                x, self.last.status = z[:k], "slack"
+            else:
+                x, self.last.status = self._projected_gradient(G, b, a_nom), "fallback"
+        self.last.solve_time += time.perf_counter() - t0
+        x = np.clip(x, lb, ub)
+        self._warm[key] = x
+        return x
+
+    def _qp(self, qpsolvers: Any, P: Array, q: Array, G: Array, b: Array, lb: Array, ub: Array,
+            init: Array | None) -> Array | None:
+        kwargs: dict[str, Any] = dict(SOLVER_SETTINGS.get(self.solver, {}))
+        if init is not None and self.solver != "clarabel":  # Clarabel takes no warm start
+            kwargs["initvals"] = init
+        if self.solver not in qpsolvers.dense_solvers:  # OSQP, Clarabel: CSC matrices
+            import scipy.sparse as sp
+
+            P, G = sp.csc_matrix(P), sp.csc_matrix(G)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a solver's complaint becomes a None here
+            try:
+                x = qpsolvers.solve_qp(P, q, G, b, lb=lb, ub=ub, solver=self.solver, **kwargs)
+            except Exception:  # a solver error counts as a failed solve
+                return None
+        if x is None or not np.all(np.isfinite(x)):
+            return None
+        return np.asarray(x, dtype=float)
+
+    def _projected_gradient(self, G: Array, b: Array, a_nom: Array, iters: int = 500) -> Array:
+        """The least-violating QP's objective, ‖a − a_nom‖²/ρ + ‖max(0, G a − b)‖², by
+        projected gradient descent in the box from a_nom: finite whatever the rows."""
+        a = a_nom.copy()
+        step = 1.0 / (float(np.linalg.norm(G, 2)) ** 2 + 1.0 / self.slack_penalty)
+        for _ in range(iters):
+            grad = (a - a_nom) / self.slack_penalty + G.T @ np.maximum(0.0, G @ a - b)
+            a = np.clip(a - step * grad, -self.a_max, self.a_max)
+        return a
+
+    def _decentralized(self, G: Array, b: Array, who: NDArray[np.int64],
+                       a_nom: Array) -> Array:
+        """Each rod's own QP: its input only, its own rows, a pair's correction split between
+        its two rods (module docs)."""
+        out = a_nom.copy()
+        k = self.per_rod
+        deficit = G @ a_nom - b  # > 0: the row is violated by the nominal action
+        # each rod of a pair takes the share of the correction that its reach gives it,
+        # |G_r,j|² / (|G_r,j1|² + |G_r,j2|²): the least-norm split between the two
+        reach = np.sum(G.reshape(len(b), -1, k) ** 2, axis=2)  # (rows, n_edges)
+        rows = np.arange(len(b))
+        mine = reach[rows, who[:, 0]]
+        theirs = np.where(who[:, 1] >= 0, reach[rows, np.maximum(who[:, 1], 0)], 0.0)
+        total = mine + theirs
+        for j in range(self.spec.n_edges):
+            own = (who[:, 0] == j) | (who[:, 1] == j)
+            if not own.any():
+                continue
+            sl = slice(k * j, k * (j + 1))
+            Gj = G[own, sl]
+            share = np.where(total[own] > 0, reach[own, j] / np.where(total[own] > 0,
+                                                                     total[own], 1.0), 0.5)
+            # G_r[j] (a_j − a_nom_j) <= −share · deficit_r
+            bj = Gj @ a_nom[sl] - share * deficit[own]
+            if np.all(Gj @ a_nom[sl] <= bj):
+                continue
+            norm = np.linalg.norm(Gj, axis=1)
+            keep = norm > REACH_TOL
+            if not keep.any():
+                continue
+            Gj, bj = Gj[keep] / norm[keep, None], bj[keep] / norm[keep]
+            out[sl] = (self._interval(Gj[:, 0], bj, a_nom[sl][0]) if k == 1
+                       else self._solve(Gj, bj, a_nom[sl], key=(k * j, k * (j + 1))))
+        if self.last.status == "nominal":
+            self.last.status = "qp"
+        return out
+
+    def _interval(self, g: Array, b: Array, a0: float) -> Array:
+        """min (a − a0)² s.t. g a <= b, |a| <= a_max in one variable: the interval's closest
+        point, or, when it is empty, the point of least squared violation."""
+        lo, hi = -self.a_max, self.a_max
+        up = g > 0
+        hi_c = np.min(b[up] / g[up]) if up.any() else hi
+        lo_c = np.max(b[~up] / g[~up]) if (~up).any() else lo
+        lo2, hi2 = max(lo, lo_c), min(hi, hi_c)
+        if lo2 <= hi2:
+            return np.array([min(max(a0, lo2), hi2)])
+        self.last.status = "slack"
+        # least squares of the violations (rows at unit norm, so |g| = 1): a piecewise
+        # quadratic, minimised at the mean of the two bounds it is torn between
+        return np.array([min(max(0.5 * (lo_c + hi_c), lo), hi)])
+
+    # -- the policy ---------------------------------------------------------------------------
+    def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
+        """SB3's policy interface: ``(filtered action, None)`` for the env's current
+        observation, (obs size,) or (1, obs size); ``nominal.predict`` gets the same
+        arguments.
+
+        Raises:
+            ValueError: on an observation of the wrong shape or not finite.
+        """
+        size = self.spec.obs.size
+        obs = np.asarray(observation)
+        if obs.shape not in ((size,), (1, size)) or obs.dtype.kind not in "iuf":
+            raise ValueError(f"observation must be a real array of shape ({size},) or (1, {size})"
+                             f" (the filter acts on its env's one state), got {obs.dtype} "
+                             f"{obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observation must be finite")
+        a_nom, _ = self.nominal.predict(obs, state, episode_start, deterministic)
+        a = self.filter(np.asarray(a_nom, dtype=float).reshape(self.n_actions))
+        a32 = a.astype(np.float32)
+        return (a32 if obs.ndim == 1 else a32[None]), None
+
+
+class SafetyShield(gym.Wrapper):
+    """A ``gymnasium.Wrapper`` that replaces every action by :class:`SafetyFilter`'s filtered
+    one (the action as nominal): the agent keeps its own action, the env receives the safe one.
+
+    ``info`` gains ``shield_status`` (:attr:`FilterReport.status`) and ``shield_correction``
+    (‖a_safe − clip(a)‖). Args are :class:`SafetyFilter`'s (less ``nominal``).
+    """
+
+    def __init__(self, env: gym.Env, **filter_kwargs: Any) -> None:
+        super().__init__(env)
+        if "nominal" in filter_kwargs:
+            raise ValueError("SafetyShield filters the agent's actions: it takes no nominal")
+        self.safety_filter = SafetyFilter(env, _NoNominal(), **filter_kwargs)
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        f = self.safety_filter
+        a = np.asarray(action)
+        safe = f.filter(a.reshape(f.n_actions) if a.size == f.n_actions else a)
+        obs, reward, terminated, truncated, info = self.env.step(safe.reshape(a.shape))
+        info["shield_status"] = f.last.status
+        info["shield_correction"] = f.last.correction
+        return obs, reward, terminated, truncated, info
+
+
+class _Workspace:
+    """The kernel's records and buffers for :meth:`SafetyFilter.acceleration_map` on one
+    system: row 0 the zero action, row 1 + i the unit action e_i (u_max · e_i in m/s²)."""
+
+    def __init__(self, system: Any, n_actions: int, per_rod: int, mode: int,
+                 u_max: float) -> None:
+        n, d, ne = system.n_nodes, system.dim, system.n_edges
+        B = n_actions + 1
+        self.system = system
+        self.model = system.model
+        self.lengths = np.ascontiguousarray(system.lengths, dtype=float)
+        self.parents = np.ascontiguousarray(system.tree.parents, dtype=np.int64)
+        self.shortest = float(np.min(system.lengths))
+        self.pairs = geometry.collision_pairs(self.parents)
+        W = np.zeros((B, n_actions))
+        W[1:] = np.eye(n_actions) * u_max
+        self.inputs = edge_inputs(mode, ne, d, w=W.reshape(B, ne, per_rod),
+                                  frame=np.zeros((B, ne, d)), batch=(B,))
+        self.Q, self.Qdot, self.F, self.Qdd = (np.zeros((B, n, d)) for _ in range(4))
+        self.Qe, self.Qe_dot, self.U = (np.zeros((B, ne, d)) for _ in range(3))
+        self.f_l = np.zeros((B, d))
+        self.lam = np.zeros((B, ne))
+        self.status = np.zeros(B, dtype=np.int64)
+
+
+class _NoNominal:
+    """The shield's stand-in nominal policy: the shield passes the agent's action itself."""
+
+    def predict(self, *args: Any, **kwargs: Any) -> None:
+        raise RuntimeError("SafetyShield filters the agent's action; call filter(a) instead")

@@ -1,0 +1,230 @@
+"""The CBF-QP safety filter (sar_gym/safety_filter.py, issue 20 item 4).
+
+Everything runs on real envs: the affine map Q̈(a) is checked against the env's own step, the QP's
+answer against its rows and against random feasible actions, and the filter against the paper's
+law on a chain whose last rod swings into its first.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import sar_gym  # noqa: F401  (registers the ids)
+from sar_gym import geometry
+from sar_gym.baselines import DecentralizedController, SafetyFilter
+from sar_gym.safety_filter import SafetyShield
+
+ROW_TOL = 1e-6
+
+
+def chain_env(**kwargs):
+    """Chain-v0 with three rods (rods 0 and 2 are a pair), no leader force, 1 cm rods."""
+    return gym.make("sar_gym/Chain-v0", n_links=3, collisions="cost", rod_radius=0.01,
+                    leader_force="none", **kwargs)
+
+
+def fold_state(env, angles, rates):
+    """(Q, Q̇) of the chain with its rods at planar ``angles`` turning at ``rates`` (rad/s)."""
+    system = env.unwrapped.system
+    ell = system.lengths[:, None]
+    angles, rates = np.asarray(angles, float), np.asarray(rates, float)
+    r = np.stack([np.cos(angles), np.sin(angles)], -1)
+    r_dot = rates[:, None] * np.stack([-np.sin(angles), np.cos(angles)], -1)
+    return (system.tree.nodes_from_edges(ell * r), system.tree.nodes_from_edges(ell * r_dot))
+
+
+# Rod 0 along +x, rod 1 up, rod 2 pointing down-left from the top and turning towards rod 0 at
+# 3 rad/s: the law's shortest rotation back to the level chain sweeps rod 2 through rod 0.
+APPROACH = ([0.0, np.pi / 2, 3.6], [0.0, 0.0, 3.0])
+
+
+def run(env, policy, steps, state=APPROACH):
+    """Episode cost and smallest clearance of ``policy`` from ``state`` over ``steps`` steps."""
+    env.reset(seed=0)
+    env.unwrapped.set_state(*fold_state(env, *state))
+    obs = env.unwrapped.observation()
+    cost, smallest = 0.0, np.inf
+    for _ in range(steps):
+        a, _ = policy.predict(obs)
+        obs, _, terminated, truncated, info = env.step(a)
+        cost += info["cost"]
+        smallest = min(smallest, info["min_clearance"])
+        assert not (terminated or truncated)
+    return cost, smallest
+
+
+@pytest.fixture(scope="module")
+def chain():
+    return chain_env()
+
+
+# -- the dynamics come from the kernel -----------------------------------------------------------
+@pytest.mark.parametrize("kwargs", [{}, {"dim": 3}, {"action_mode": "projected"},
+                                    {"root": "pinned"}])
+def test_acceleration_map_is_the_env_step(kwargs):
+    """Q̈_0 + Σ a_i B_i equals the env's own (Q̇(t + dt) − Q̇(t)) / dt over a tiny period, in the
+    plane, in space (on the rods' frames), with projected inputs and with a pinned root."""
+    dt = 1e-4
+    env = gym.make("sar_gym/FiveLink-v0", dt=dt, substeps=1, **kwargs)
+    obs, _ = env.reset(seed=3)
+    f = SafetyFilter(env)
+    u = env.unwrapped
+    s0 = u.state
+    frame = u.sar_spec.obs.field(obs.astype(float), "frame") if u.sar_spec.obs.frame else None
+    A0, B = f.acceleration_map(s0.Q, s0.Qdot, frame, f._leader_force())
+    a = np.random.default_rng(0).uniform(-1, 1, env.action_space.shape)
+    predicted = A0 + np.einsum("i,ind->nd", a, B)
+    env.step(a)
+    measured = (u.state.Qdot - s0.Qdot) / dt
+    # the difference quotient is first order: its error is about |jerk| dt / 2
+    assert np.abs(measured - predicted).max() < 2e-4 * np.abs(predicted).max() + 2e-3
+
+
+# -- the QP ---------------------------------------------------------------------------------------
+def test_no_active_constraint_returns_the_nominal_action_exactly():
+    """Far from any collision, predict is the paper's law bitwise, and filter(a) is a."""
+    env = gym.make("sar_gym/FiveLink-v0", collisions="cost")
+    f, law = SafetyFilter(env), DecentralizedController(env)
+    obs, _ = env.reset(seed=1, options={"initial_state": "paper"})
+    for _ in range(20):
+        a, _ = f.predict(obs)
+        assert f.last.status == "nominal"
+        np.testing.assert_array_equal(a, law.predict(obs)[0])
+        obs, *_ = env.step(a)
+    a_nom = np.linspace(-0.9, 0.9, 5)
+    np.testing.assert_array_equal(f.filter(a_nom), a_nom)
+
+
+def binding_state(env):
+    """The approach state a few steps in, where the filter's rows bind."""
+    env.reset(seed=0)
+    env.unwrapped.set_state(*fold_state(env, *APPROACH))
+    return env.unwrapped.observation()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3),
+       st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3))
+def test_qp_solution_satisfies_the_rows_and_is_the_closest(chain, a_nom, other):
+    """The solution meets every ECBF row and the box, and no feasible action is closer to the
+    nominal one (here: a random action pulled into the feasible set along a segment)."""
+    binding_state(chain)
+    f = SafetyFilter(chain)
+    a_nom = np.array(a_nom)
+    a = f.filter(a_nom)
+    u = chain.unwrapped
+    s = u.state
+    A0, B = f.acceleration_map(s.Q, s.Qdot, None, f._leader_force())
+    G, b, who = f.cbf_rows(s.Q, s.Qdot, A0, B)
+    assert len(b) >= 1 and np.all(who[:, 1] >= 0)  # the pair (0, 2) is within the margin
+    scale = np.linalg.norm(G, axis=1)
+    assert np.all(np.abs(a) <= 1.0)
+    assert f.last.status in ("nominal", "qp")
+    assert np.all((G @ a - b) / scale <= ROW_TOL)
+    # every feasible point on the segment from a to another action is no closer to a_nom
+    y = np.array(other)
+    for t in np.linspace(0.0, 1.0, 11):
+        z = (1 - t) * a + t * y
+        if np.all((G @ z - b) / scale <= 0):
+            assert np.linalg.norm(z - a_nom) >= np.linalg.norm(a - a_nom) - 1e-6
+
+
+def test_filter_keeps_two_approaching_rods_apart_where_the_law_collides(chain):
+    """Rod 2 swings into rod 0: the paper's law collides, the filter (and its decentralized
+    variant) keep every clearance positive over the same 2 s."""
+    cost, smallest = run(chain, DecentralizedController(chain), 100)
+    assert cost > 0 and smallest < 0
+    for kwargs in ({}, {"decentralized": True}):
+        cost, smallest = run(chain, SafetyFilter(chain, **kwargs), 100)
+        assert cost == 0 and smallest > 0, kwargs
+
+
+def test_infeasible_start_gives_the_least_violating_finite_action(chain):
+    """4 mm apart and closing at 0.2 m/s no input in the box can avoid contact: the filter falls
+    back on the slack QP and returns a finite action in the box (never NaN)."""
+    chain.reset(seed=0)
+    chain.unwrapped.set_state(*fold_state(chain, [0.0, np.pi / 2, 4.0], [0.0, 0.0, 3.0]))
+    f = SafetyFilter(chain)
+    a = f.filter(np.zeros(3))
+    assert f.last.status == "slack"
+    assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+    assert f.last.violation > 0
+    # the projected-gradient fallback: rows a_0 <= -2 and a_0 >= 0.5 cannot both hold; the
+    # least squared violation, (a_0 + 2)² + (0.5 - a_0)², is least at a_0 = -0.75
+    G = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    out = f._projected_gradient(G, np.array([-2.0, -0.5]), np.zeros(3))
+    assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= 1.0)
+    np.testing.assert_allclose(out, [-0.75, 0.0, 0.0], atol=1e-3)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "clarabel"])
+def test_other_solvers_agree(chain, solver):
+    """OSQP and Clarabel (through qpsolvers) give ProxQP's solution at a binding state."""
+    binding_state(chain)
+    a_nom = np.array([0.3, -0.2, 0.5])
+    ref = SafetyFilter(chain).filter(a_nom)
+    other = SafetyFilter(chain, solver=solver)
+    np.testing.assert_allclose(other.filter(a_nom), ref, atol=1e-5)
+    assert other.last.status == "qp"
+
+
+def test_geometry_rows_are_the_contracts_clearances(chain):
+    """The filter's rows are the clearances of sar_gym.geometry.constraints within the margin."""
+    binding_state(chain)
+    f = SafetyFilter(chain, margin=1.0)
+    s = chain.unwrapped.state
+    A0, B = f.acceleration_map(s.Q, s.Qdot)
+    _, _, who = f.cbf_rows(s.Q, s.Qdot, A0, B, margin=1.0)
+    np.testing.assert_array_equal(who, geometry.collision_pairs(
+        chain.unwrapped.system.tree.parents))
+
+
+# -- the wrapper ----------------------------------------------------------------------------------
+def test_shield_sends_the_filtered_action(chain):
+    """SafetyShield steps the env with filter(a) and reports what it did."""
+    shielded = SafetyShield(chain_env())
+    binding_state(shielded)
+    twin = chain_env()
+    binding_state(twin)
+    a = np.array([1.0, -1.0, 1.0], dtype=np.float32)
+    expected = SafetyFilter(twin).filter(a)
+    _, _, _, _, info = shielded.step(a)
+    twin.step(expected)
+    np.testing.assert_array_equal(shielded.unwrapped.state.Q, twin.unwrapped.state.Q)
+    assert info["shield_status"] == "qp" and info["shield_correction"] > 0
+
+
+# -- bad input ------------------------------------------------------------------------------------
+def test_bad_input_raises_value_error(chain):
+    with pytest.raises(ValueError, match="sar_gym single env"):
+        SafetyFilter(gym.make("CartPole-v1"))
+    with pytest.raises(ValueError, match="nominal"):
+        SafetyFilter(chain, nominal=object())
+    with pytest.raises(ValueError, match="rates"):
+        SafetyFilter(chain, rates=(-1.0, 2.0))
+    with pytest.raises(ValueError, match="rates"):
+        SafetyFilter(chain, rates=3.0)
+    with pytest.raises(ValueError, match="buffer"):
+        SafetyFilter(chain, buffer=-0.01)
+    with pytest.raises(ValueError, match="solver"):
+        SafetyFilter(chain, solver="cvxopt_typo")
+    with pytest.raises(ValueError, match="decentralized"):
+        SafetyFilter(chain, decentralized="yes")
+    with pytest.raises(ValueError, match="nominal"):
+        SafetyShield(chain_env(), nominal=None)
+    f = SafetyFilter(chain)
+    obs, _ = chain.reset(seed=0)
+    with pytest.raises(ValueError, match="observation must be"):
+        f.predict(obs[:-1])
+    with pytest.raises(ValueError, match="observation must be"):
+        f.predict(np.stack([obs, obs]))
+    with pytest.raises(ValueError, match="finite"):
+        f.predict(np.full_like(obs, np.nan))
+    with pytest.raises(ValueError, match="shape"):
+        f.filter(np.zeros(4))
+    with pytest.raises(ValueError, match="finite"):
+        f.filter(np.array([0.0, np.inf, 0.0]))
