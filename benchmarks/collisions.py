@@ -10,6 +10,11 @@ same env with ``collisions="off"``, and the broad phase of :func:`sar_gym.geomet
   <= 1.5. A random 1000-rod tree's start has crossing rods, which the env refuses at any radius
   > 0 (a state must start free); the row then runs at ``rod_radius=0.0`` (rods that cross touch
   with clearance 0, not < 0) and says so in its label and ``details``;
+* ``collisions.Chain-v0.n1000``: the same on ``sar_gym/Chain-v0`` with ``n_links=1000``
+  (a sparse 1000-rod robot whose rods do not cross: what the broad phase is for), target <= 1.5.
+  The random tree above is a hairball (depth about log n, so 1000 rods of 0.1-0.3 m within
+  about a metre, each crossing dozens of others): its every scan has tens of thousands of
+  overlapping boxes, and it stays the harder row;
 * ``collisions.min_clearance.<2d|3d>``: one call of ``geometry.min_clearance`` at the start of
   a 1000-rod random tree (the task's default radius), the broad phase (sweep and prune) vs every
   pair (``broad_phase=False``): sar_gym = broad-phase µs, peer = all-pairs µs, ratio = broad /
@@ -46,6 +51,9 @@ def run(quick: bool) -> list[Row]:
                 TARGETS["five"])])
             + attempt(f"collisions.RandomTree-v0.n{N_TREE}", lambda: [_overhead(
                 f"collisions.RandomTree-v0.n{N_TREE}", "sar_gym/RandomTree-v0",
+                {"n_links": N_TREE}, size["tree"], TARGETS["tree"])])
+            + attempt(f"collisions.Chain-v0.n{N_TREE}", lambda: [_overhead(
+                f"collisions.Chain-v0.n{N_TREE}", "sar_gym/Chain-v0",
                 {"n_links": N_TREE}, size["tree"], TARGETS["tree"])])
             + attempt("collisions.min_clearance", lambda: _broad_phase(size["calls"]))
             + attempt("collisions.min_clearance.agreement",
