@@ -304,9 +304,11 @@ def _links(n_links: int) -> int:
 SAFE_FOLD = {"arm": 0.15, "forearm": 0.22, "fold": 1.2, "flap": 0.15, "flap_hz": 0.5,
              "body": 0.2}
 # The env kwargs of each Safe task (its registered id reads them): rods of radius 1 cm (7% of an
-# arm, 5% of a forearm), no static obstacle (the hazard is the robot itself), 5 s
-# episodes (the law's transient is over in about 2 s) and u_max = 2 k_c max_j l_j, the env's
-# default scale, with which the unfold-then-refold way finishes in about 1.5 s.
+# arm, 5% of a forearm), no static obstacle (the hazard is the robot itself), 5 s episodes and
+# u_max = 2 k_c max_j l_j, the env's default scale. Measured on 50 random starts: the law with the
+# tuned gains (320, 80) holds the reference within 5% of each rod from about 1.3 s, the paper's
+# (10, 10) from about 4.5 s, and unfolding-then-refolding (the law through a waypoint, gains 40,
+# 12) from about 1.9 s.
 SAFE_DEFAULTS = {
     "safe_fold": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0, "u_max": 4.4},
     "safe_fold_3d": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0,
