@@ -197,12 +197,17 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `observe_tree` | None | add the tree's fields to every rod's row (None: iff the tree varies) |
     | `dim` | the task's | 3: the task in space (a planar task in the x-z plane) |
     | `root` | the task's | `"free"`, `"pinned"` or `"rail"` (along x; the cart's) |
+    | `collisions` | `"off"` | `"off"`, `"cost"` or `"terminate"` (Safe ids: `"cost"`) (3) |
+    | `rod_radius` | 5% of the shortest rod | the rods' capsule radius, m (Safe ids: 0.01) |
+    | `obstacles` | None | `{"spheres": [[*centre, radius], ...], "floor": height}` |
     | `render_mode` | None | `"human"` or `"rgb_array"` |
     | `draw_forces` | True | draw force arrows when rendering |
 
     (1) Checked at construction: every mass it can draw, m_i and 1/m_i, must be finite and
     positive (`mass_range=(5e-324, 5e-324)` draws 0 kg: a `ValueError` naming `mass_range`).
     (2) At most `max_episode_steps` - 1: a longer delay would apply no action in an episode.
+    (3) See "Collisions" below; a task with nothing that can collide (every two rods share a
+    node, no obstacle: TwoLink, Star) refuses it, as it does a start already in collision.
 
     `u_max` is sized so that the paper's controller never saturates on TwoLink and FiveLink from
     the paper's start (its peak |u_j| there is 1.0 and 3.36 m/s²). From random starts it
@@ -231,6 +236,29 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     at reset, after the start and the leader force: a seed gives the same start under every
     condition.
 
+    ## Collisions
+
+    The paper leaves "avoiding inter-component collisions" to future work; `collisions` makes
+    them a safety constraint (`sar_gym.geometry`). Rods are capsules of radius `rod_radius`; a
+    pair of rods that share no node (`env.unwrapped.collision_pairs`, (k, 2)) has the
+    clearance segment distance − 2 `rod_radius` (`env.unwrapped.clearances()`, (k,)), and each
+    rod has one to each obstacle (`env.unwrapped.obstacle_clearances()`: discs or spheres, a
+    floor on the vertical axis). The compiled step checks them after every RK4 substep
+    (a sweep-and-prune broad phase from 24 rods) and `info` gains, as Safety-Gymnasium's cost:
+
+    | key | meaning |
+    |---|---|
+    | `cost` | 1.0 if any clearance was negative at any substep of the period, else 0.0 |
+    | `min_clearance` | the smallest clearance over pairs, obstacles and substeps, m (1e9: none) |
+    | `collisions` | the pairs and rod-obstacle contacts in contact at the end of the period |
+
+    `"cost"` only reports; `"terminate"` also ends the episode, with `termination_reason`
+    `"collision"`. Random starts are drawn again until free, and `set_state` refuses a state
+    in collision. With `"off"` (the default but on the Safe ids) nothing is checked and the
+    env is bitwise as before. `sar_gym.wrappers.SafetyStep` gives Safety-Gymnasium's 6-tuple;
+    rods in contact are drawn red. `sar_gym/SafeFold-v0` and `sar_gym/SafeFold3D-v0` are tasks
+    where the paper's law collides: see `sar_gym.scenarios.safe_fold`.
+
     ## Morphology randomisation
 
     With `tree_seed=None` (RandomTree only) each reset first draws a tree from the env's
@@ -249,7 +277,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     * v0: Initial version. Later additions, all off by default: the conditions, `Star-v0`,
       `observe_tree`, per-episode trees (`tree_seed=None`; it was tree 0 before), and `dim`,
-      `root`, `FiveLink3D-v0`, `RandomTree3D-v0` and `CartPendulums-v0`.
+      `root`, `FiveLink3D-v0`, `RandomTree3D-v0` and `CartPendulums-v0`; `collisions`,
+      `rod_radius`, `obstacles` and the Safe ids `SafeFold-v0`, `SafeFold3D-v0`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
