@@ -48,3 +48,11 @@ sar_gym/RandomTree3D-v0:
 sar_gym/CartPendulums-v0:
   <<: *defaults
   n_timesteps: !!float 3e5  # two rods, as TwoLink
+
+sar_gym/SafeFold-v0:  # issue 20: the folding bird; the cost is in info (collisions="cost")
+  <<: *defaults
+  n_timesteps: !!float 3e5
+
+sar_gym/SafeFold3D-v0:
+  <<: *defaults
+  n_timesteps: !!float 3e5
