@@ -34,12 +34,12 @@ NO_COST = ("the env reports no info['cost']: make it with collisions='cost' (or 
 
 
 def _check_collisions(env: Any, what: str) -> None:
-    """ValueError for a sar_gym env made with ``collisions="off"`` (no cost to return); an env
-    without the attribute (not a sar_gym env) is checked at its first step instead."""
-    try:
-        mode = getattr(env.unwrapped, "collisions", None)
-    except AttributeError:  # a wrapper chain that does not reach an env
-        mode = None
+    """ValueError for a sar_gym env made with ``collisions="off"`` (no cost to return): its
+    ``collisions``, or its config's (the vector env's). An env with neither (not a sar_gym env)
+    is checked at its first step instead."""
+    u = getattr(env, "unwrapped", env)
+    mode = getattr(u, "collisions", None) or getattr(getattr(u, "config", None), "collisions",
+                                                     None)
     if isinstance(mode, str) and mode == "off":
         raise ValueError(f"{what} needs a cost, but the env has collisions='off': {NO_COST}")
 
