@@ -5,6 +5,8 @@
         --out runs/fivelink
     python train.py --env sar_gym/RandomTree-v0 --env-kwargs '{"tree_seed": null}' --policy rod
         # one shared network per rod, on a new random tree every episode: it acts on any tree
+    python train.py --env sar_gym/SafeFold-v0 --variant ppo_lagrangian --cost-limit 5
+        # safe RL (issue 20): PPO-Lagrangian under episode cost <= 5 (agents/lagrangian.py)
 
 What happens, in order:
 1. read the env's entry of hyperparams/ppo.yml (rl-zoo3 format);
@@ -26,6 +28,14 @@ those; ``--progress-bar`` is SB3's own bar over training (default on a terminal)
 
 Seeds: training uses ``--seed`` + i for its i-th env; tuning, validation and the final
 comparison use their own disjoint ranges (agents/seeds.py).
+
+On an env that checks collisions (a ``sar_gym/Safe*`` id, or ``--env-kwargs
+'{"collisions": "cost"}'``; issue 20) PPO trains on r − w c (``--cost-penalty`` w, default
+``agents.ppo.DEFAULT_COST_PENALTY``; 0: the task's reward alone), except ``--variant
+ppo_lagrangian``, which trains against ``--cost-limit`` (default: 25 per 1000 steps of episode,
+as agents.study), and ``--variant ppo_shielded`` acts through the CBF-QP filter in training and
+in the comparison. report.json's ``meta.training`` records the cost limit, the penalty, the
+final multiplier and the training episodes' mean cost.
 """
 
 from __future__ import annotations
@@ -52,7 +62,8 @@ from agents.callbacks import CompareCallback
 from agents.cli import ENV_ERRORS, fail, user_errors
 from agents.comparison import parse_json_object, run_comparison
 from agents.episodes import make_eval_env
-from agents.policies import PPOPolicy, analytic_policies
+from agents.lagrangian import PPOLagrangian, as_lagrangian, default_cost_limit
+from agents.policies import PPOPolicy, analytic_policies, checks_collisions
 from agents.ppo import (
     DEFAULT_CONFIG,
     POLICIES,
@@ -88,6 +99,8 @@ class Args:
     checkpoint_freq: int | None = None  # default: eval_freq
     resume_fallback: bool = False  # --resume past incomplete or damaged checkpoints
     quiet: bool = False  # no progress on stderr (agents/progress.py); stdout is the same
+    cost_limit: float | None = None  # ppo_lagrangian's; default: 25 per 1000 episode steps
+    cost_penalty: float | None = None  # w of r - w c where the env has costs; default: config's
 
 
 PROG = "train.py"
@@ -112,7 +125,16 @@ def parse_args(argv: list[str] | None = None) -> Args:
                    help="render a GIF of each policy")
     p.add_argument("--variant", choices=LEARNED, default=None,
                    help="ppo: plain PPO; ppo_residual: the residual option; ppo_robust: plain PPO "
-                        "trained under the 'all' conditions (default: the config as it is)")
+                        "trained under the 'all' conditions; ppo_lagrangian: PPO-Lagrangian "
+                        "against --cost-limit; ppo_shielded: PPO through the CBF-QP filter "
+                        "(default: the config as it is)")
+    p.add_argument("--cost-limit", type=float, default=None,
+                   help="ppo_lagrangian: the allowed mean episode cost (default: 25 per 1000 "
+                        "steps of episode, Safety-Gymnasium's)")
+    p.add_argument("--cost-penalty", type=float, default=None,
+                   help="where the env checks collisions: PPO's reward is r - w c for this w "
+                        "(every variant but ppo_lagrangian; 0: off; default: "
+                        "agents.ppo.DEFAULT_COST_PENALTY)")
     p.add_argument("--policy", choices=POLICIES, default=Args.policy,
                    help="mlp: the config's network; rod: one network shared by every rod "
                         "(agents/rod_policy.py), which acts on trees of any size")
@@ -138,6 +160,12 @@ def parse_args(argv: list[str] | None = None) -> Args:
         p.error("--resume-fallback needs --resume")
     if a.checkpoint_freq is not None and a.checkpoint_freq < 1:
         p.error(f"--checkpoint-freq must be a positive integer, got {a.checkpoint_freq}")
+    for flag, value in (("--cost-limit", a.cost_limit), ("--cost-penalty", a.cost_penalty)):
+        if value is not None and not (np.isfinite(value) and value >= 0):
+            p.error(f"{flag} must be a finite number >= 0, got {value}")
+    if a.cost_limit is not None and a.variant != "ppo_lagrangian":
+        p.error("--cost-limit is ppo_lagrangian's constraint: pass --variant ppo_lagrangian "
+                "(the other variants put the cost in the reward: --cost-penalty)")
     env_kwargs, tuned = (_json_object(p, flag, text) for flag, text in
                          (("--env-kwargs", a.env_kwargs), ("--tuned-gains", a.tuned_gains)))
     if tuned is not None:
@@ -147,7 +175,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
                 p.error(f"--tuned-gains needs positive numbers kc and kv, got {a.tuned_gains!r}")
     return Args(a.env, a.total_timesteps, a.n_envs, a.seed, a.out, a.config, a.device,
                 a.eval_episodes, a.eval_freq, a.progress_bar, a.gifs, a.variant, env_kwargs,
-                tuned, a.policy, a.resume, a.checkpoint_freq, a.resume_fallback, a.quiet)
+                tuned, a.policy, a.resume, a.checkpoint_freq, a.resume_fallback, a.quiet,
+                a.cost_limit, a.cost_penalty)
 
 
 def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -> dict | None:
@@ -186,9 +215,19 @@ def _main(args: Args) -> dict:
     if args.policy == "rod":  # the per-rod network reads the tree from the observation
         env_kwargs = {"observe_tree": True, **env_kwargs}
     with user_errors(PROG, f"--env {args.env}: ", ENV_ERRORS):
+        probe = make_eval_env(args.env, 1, env_kwargs)
+        costed = checks_collisions(probe)
+        cost_limit = args.cost_limit
+        if args.variant == "ppo_lagrangian" and cost_limit is None:
+            cost_limit = default_cost_limit(probe.sar_spec.max_episode_steps)
         cfg, train_kwargs = variant_setup(load_config(args.env, args.config), args.variant,
-                                          env_kwargs)
-        cfg = with_policy(cfg, args.policy, make_eval_env(args.env, 1, env_kwargs).sar_spec.dim)
+                                          env_kwargs, cost_limit=cost_limit,
+                                          cost_penalty=args.cost_penalty)
+        cfg = with_policy(cfg, args.policy, probe.sar_spec.dim)
+    if cfg.lagrangian is not None and not costed:
+        fail(PROG, f"--variant ppo_lagrangian needs an env with a cost: {args.env} has "
+                   "collisions off (use a sar_gym/Safe* id, or pass --env-kwargs "
+                   '\'{"collisions": "cost"}\')')
     variant = args.variant or variant_name(cfg)
     eval_kwargs = env_kwargs  # every variant is compared on the nominal task
     total = cfg.n_timesteps if args.total_timesteps is None else args.total_timesteps
@@ -216,8 +255,18 @@ def _main(args: Args) -> dict:
 
     # -- 2. PPO on the native batched env
     set_random_seed(args.seed)
-    venv = make_vec_env(cfg, n_envs, args.seed, train_kwargs)
+    with user_errors(PROG, f"--variant {variant}: ", (ImportError,)):
+        venv = make_vec_env(cfg, n_envs, args.seed, train_kwargs)
     eval_freq = args.eval_freq or max(total // 10, n_envs)
+    penalty = cfg.penalty(venv)
+    # the safe-RL settings, where they apply (a run without them keeps its identity as before)
+    safety = {k: v for k, v in (
+        ("cost_limit", cfg.lagrangian.cost_limit if cfg.lagrangian else None),
+        ("lagrangian", cfg.lagrangian.kwargs() if cfg.lagrangian else None),
+        ("cost_penalty", penalty), ("shield", cfg.shield)) if v is not None}
+    if safety:
+        print("safe RL: " + ", ".join(f"{k} {v}" for k, v in safety.items()
+                                      if k != "lagrangian"))
 
     def compare() -> CompareCallback:
         return CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
@@ -227,7 +276,7 @@ def _main(args: Args) -> dict:
     run = json.loads(json.dumps(
         {"env_id": args.env, "variant": variant, "policy": args.policy, "seed": args.seed,
          "total_timesteps": total, "n_envs": n_envs, "eval_freq": eval_freq,
-         "env_kwargs": train_kwargs, "hyperparams": cfg.raw}, default=str))
+         "env_kwargs": train_kwargs, "hyperparams": cfg.raw, **safety}, default=str))
 
     def warn(message: str) -> None:
         print(f"{PROG}: warning: {message}", file=sys.stderr)
@@ -242,6 +291,8 @@ def _main(args: Args) -> dict:
         model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
     else:
         model, start = resumed
+        if cfg.lagrangian is not None:  # agents.resume loads with PPO.load
+            model = as_lagrangian(model)
         print(f"resumed from {start.name} ({model.num_timesteps} of {total} steps)")
     checkpoints = ResumableCheckpoint(out, args.checkpoint_freq or eval_freq, run,
                                       {"compare": compare_cb}, warn)
@@ -264,15 +315,19 @@ def _main(args: Args) -> dict:
                env_kwargs=eval_kwargs, train_env_kwargs=train_kwargs, policy=args.policy)
 
     # -- 4. the fair comparison on held-out episodes of the raw env (agents/comparison.py)
+    # (a ppo_shielded run, its policy.json says so, acts through the filter it trained behind)
     policies = {"ppo": PPOPolicy.load(out, args.env, device=args.device, env_kwargs=eval_kwargs),
                 **analytic_policies(make_eval_env(args.env, 1, eval_kwargs), tuned)}
+    if isinstance(model, PPOLagrangian):
+        safety["lagrangian_multiplier"] = model.lagrangian_multiplier
+        safety["train_ep_cost_mean"] = model.ep_cost_mean
     meta = {
         "tuned_gains": tuned,
         "training": {"variant": variant, "policy": args.policy, "env_kwargs": train_kwargs,
                      "total_timesteps": total, "n_envs": n_envs, "seed": args.seed,
                      "wall_time_s": round(train_seconds, 1),
                      "residual_scale": cfg.residual.scale if cfg.residual else None,
-                     "config": portable_path(args.config, out)},
+                     "config": portable_path(args.config, out), **safety},
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count() or 0,
                     "python": platform.python_version(), "torch": torch.__version__},
         "learning_curve": compare_cb.to_dict(),

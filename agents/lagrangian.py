@@ -24,8 +24,9 @@ alternating, once per rollout (OmniSafe's ``PPOLag._update``):
 
 OmniSafe's defaults (``configs/on-policy/PPOLag.yaml``) are kept: ``lagrangian_multiplier_init``
 0.001, ``lambda_lr`` 0.035, Adam, ``cost_gamma`` = γ and ``cost_gae_lambda`` = GAE λ (0.99 and
-0.95 there). The cost limit's default here, :data:`DEFAULT_COST_LIMIT`, is ours: OmniSafe's 25
-is for Safety-Gym's 1000-step episodes.
+0.95 there). OmniSafe's (and Safety-Gymnasium's) cost limit, 25, is for 1000-step episodes;
+:func:`default_cost_limit` scales it to the task's episode length (the same cost per step, as
+``agents.study`` does): 12.5 for sar_gym's 500-step episodes (:data:`DEFAULT_COST_LIMIT`).
 
 Where this differs from OmniSafe, and why:
 
@@ -78,10 +79,17 @@ from agents.rod_policy import RodPolicy
 
 __all__ = ["DEFAULT_COST_LIMIT", "CostActorCriticPolicy", "CostCriticMixin", "CostRodPolicy",
            "CostRolloutBuffer", "LagrangianSettings", "PPOLagrangian", "as_lagrangian",
-           "episode_costs"]
+           "default_cost_limit", "episode_costs"]
 
-# Steps in contact allowed per episode on average: 1% of a 10 s episode at dt = 0.02 s.
-DEFAULT_COST_LIMIT = 5.0
+SAFETY_GYM_COST_LIMIT, SAFETY_GYM_EPISODE_STEPS = 25.0, 1000
+
+
+def default_cost_limit(max_episode_steps: int) -> float:
+    """25 (Safety-Gymnasium's and OmniSafe's cost limit) × max_episode_steps / 1000."""
+    return SAFETY_GYM_COST_LIMIT * max_episode_steps / SAFETY_GYM_EPISODE_STEPS
+
+
+DEFAULT_COST_LIMIT = default_cost_limit(500)  # a 10 s episode at dt = 0.02 s
 # OmniSafe's PPOLag.yaml lagrange_cfgs
 LAGRANGIAN_MULTIPLIER_INIT = 0.001
 LAMBDA_LR = 0.035

@@ -5,6 +5,18 @@
 hyperparams/ppo.yml``. Keys read here: ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``,
 ``env_wrapper`` (the residual option, :class:`ResidualSettings`) and ``policy_kwargs`` (parsed,
 never evaluated: :mod:`agents.kwargs_parser`); the rest go to PPO as they are.
+
+On an env that checks collisions (issue 20: ``collisions`` not ``"off"``, so its ``info`` has
+``cost``; the ``sar_gym/Safe*`` ids) the safe-RL settings of :class:`PPOConfig` apply (they are
+not in the yml, which stays rl-zoo3's; ``train.py`` and :mod:`agents.variants` set them):
+
+| setting | what |
+|---|---|
+| ``cost_penalty`` | w: PPO's reward is r − w c (:class:`CostPenaltyVecEnv`, c = ``info["cost"]``) |
+| | for every variant but ``ppo_lagrangian``; 0 turns it off (:data:`DEFAULT_COST_PENALTY`) |
+| ``lagrangian`` | ``ppo_lagrangian``: :class:`agents.lagrangian.PPOLagrangian`, these settings |
+| ``shield`` | ``ppo_shielded``: every action through the CBF-QP filter |
+| | (:class:`sar_gym.safety_filter.SafetyShield`, these kwargs) on each training env |
 """
 
 from __future__ import annotations
@@ -15,13 +27,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import numpy as np
 import yaml
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    VecEnv,
+    VecEnvWrapper,
+    VecMonitor,
+    VecNormalize,
+)
 
 import sar_gym  # noqa: F401  (registers the envs)
 from agents.kwargs_parser import parse_policy_kwargs
+from agents.lagrangian import LagrangianSettings, PPOLagrangian, episode_costs
 from agents.residual import ResidualSettings, ResidualVecEnv
+from agents.resume import WRAPPER_STATE
 from sar_gym.envs import SB3VecEnv
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "hyperparams" / "ppo.yml"
@@ -29,6 +51,9 @@ RESIDUAL_WRAPPER = "agents.residual.ResidualActionWrapper"
 # train.py --policy: the config's own network (``mlp``) or the per-rod one (agents/rod_policy.py)
 POLICIES = ("mlp", "rod")
 ROD_POLICY_KWARGS = {"hidden": 64, "message_rounds": 2}  # + the config's log_std_init, ortho_init
+# w of r - w c: one control period in contact weighs as much as a quarter of the worst tracking
+# term (4, a rod pointing opposite to its target) and 10-1000x a tracking period's usual cost
+DEFAULT_COST_PENALTY = 1.0
 
 
 @dataclass(frozen=True)
@@ -43,6 +68,24 @@ class PPOConfig:
     residual: ResidualSettings | None = None  # None: plain PPO
     ppo_kwargs: dict[str, Any] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
+    # issue 20, where the env checks collisions (the module docstring)
+    cost_penalty: float = DEFAULT_COST_PENALTY  # w of r - w c; not with ppo_lagrangian
+    lagrangian: LagrangianSettings | None = None  # ppo_lagrangian: PPOLagrangian's settings
+    shield: dict[str, Any] | None = None  # ppo_shielded: SafetyShield's kwargs
+
+    def __post_init__(self) -> None:
+        w = self.cost_penalty
+        if isinstance(w, bool) or not isinstance(w, int | float) or not np.isfinite(w) or w < 0:
+            raise ValueError(f"cost_penalty must be a finite number >= 0, got {w!r}")
+        if self.lagrangian is not None and self.shield is not None:
+            raise ValueError("a config is ppo_lagrangian or ppo_shielded, not both")
+
+    def penalty(self, venv: VecEnv) -> float | None:
+        """The w of r − w c that trains on ``venv``: None where the env has no cost, for
+        ``ppo_lagrangian`` (its multiplier weighs the cost) and for w = 0."""
+        if self.lagrangian is not None or not self.cost_penalty or collisions_mode(venv) == "off":
+            return None
+        return float(self.cost_penalty)
 
 
 def load_config(env_id: str, path: str | Path | None = None) -> PPOConfig:
@@ -105,14 +148,74 @@ def _residual(wrapper: Any) -> ResidualSettings | None:
     return settings
 
 
+def collisions_mode(venv: VecEnv) -> str:
+    """The collisions mode of a training VecEnv of sar_gym envs (its first sub-env's config),
+    ``"off"`` for one that has none."""
+    try:
+        config = venv.get_attr("config", [0])[0]
+    except AttributeError:
+        return "off"
+    return str(getattr(config, "collisions", "off"))
+
+
+class CostPenaltyVecEnv(VecEnvWrapper):
+    """PPO's reward with the cost in it: r − w c per step, c = ``info["cost"]`` (Safety-Gym's
+    penalty method; w = ``weight``). ``info`` is unchanged, so the cost is still there.
+
+    Raises:
+        ValueError: a step whose info has no cost (collisions off), or a weight < 0.
+    """
+
+    def __init__(self, venv: VecEnv, weight: float) -> None:
+        if not (np.isfinite(weight) and weight >= 0):
+            raise ValueError(f"the cost penalty weight must be finite and >= 0, got {weight!r}")
+        super().__init__(venv)
+        self.weight = float(weight)
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        costs = episode_costs(infos)
+        return obs, (rewards - self.weight * costs).astype(rewards.dtype), dones, infos
+
+
+# agents.resume checkpoints a training chain wrapper by wrapper: this one carries no state
+WRAPPER_STATE.setdefault("CostPenaltyVecEnv", ())
+
+
+def _shielded_env(env_id: str, env_kwargs: dict[str, Any], shield: dict[str, Any]) -> gym.Env:
+    try:
+        from sar_gym.safety_filter import SafetyShield
+    except ImportError as e:  # the [safety] extra: qpsolvers
+        raise ImportError(f"ppo_shielded trains through sar_gym.safety_filter.SafetyShield, "
+                          f"which needs the [safety] extra (pip install -e '.[safety]'): {e}"
+                          ) from e
+    return SafetyShield(gym.make(env_id, **env_kwargs), **shield)
+
+
 def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None,
                  normalize: bool = True) -> VecEnv:
-    """The training env: the native batch through its SB3 adapter, the residual option if the
-    config asks for it, episode statistics (VecMonitor) and VecNormalize where configured."""
-    venv: VecEnv = SB3VecEnv(cfg.env_id, num_envs=n_envs, seed=seed, **(env_kwargs or {}))
+    """The training env: the native batch through its SB3 adapter (``ppo_shielded``: single
+    envs, each behind its CBF-QP shield, in a DummyVecEnv, sub-env i seeded ``seed + i`` as the
+    batch's), the residual option if the config asks for it, episode statistics (VecMonitor),
+    the cost penalty where the env has costs (:meth:`PPOConfig.penalty`; VecMonitor's returns
+    stay the task's) and VecNormalize where configured."""
+    kwargs = dict(env_kwargs or {})
+    if cfg.shield is not None:
+        shield = dict(cfg.shield)
+        venv: VecEnv = DummyVecEnv([lambda: _shielded_env(cfg.env_id, kwargs, shield)
+                                    for _ in range(n_envs)])
+        venv.seed(seed)
+    else:
+        venv = SB3VecEnv(cfg.env_id, num_envs=n_envs, seed=seed, **kwargs)
     if cfg.residual is not None:
         venv = ResidualVecEnv(venv, cfg.residual)
     venv = VecMonitor(venv)
+    weight = cfg.penalty(venv)
+    if weight is not None:
+        venv = CostPenaltyVecEnv(venv, weight)
     if normalize and cfg.normalize is not None:
         kwargs = dict(cfg.normalize)
         kwargs.setdefault("gamma", cfg.ppo_kwargs.get("gamma", 0.99))
@@ -122,9 +225,13 @@ def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, A
 
 def make_model(cfg: PPOConfig, venv: VecEnv, seed: int, device: str = "auto",
                tensorboard_log: str | None = None, verbose: int = 0) -> PPO:
-    """PPO with the configured hyperparameters."""
-    model = PPO(cfg.policy, venv, seed=seed, device=device, tensorboard_log=tensorboard_log,
-                verbose=verbose, **cfg.ppo_kwargs)
+    """PPO with the configured hyperparameters (:class:`~agents.lagrangian.PPOLagrangian` for
+    ``ppo_lagrangian``)."""
+    algo, extra = PPO, {}
+    if cfg.lagrangian is not None:
+        algo, extra = PPOLagrangian, cfg.lagrangian.kwargs()
+    model = algo(cfg.policy, venv, seed=seed, device=device, tensorboard_log=tensorboard_log,
+                 verbose=verbose, **extra, **cfg.ppo_kwargs)
     frame = getattr(model.policy, "frame", None)  # RodPolicy: the layout it read, in the zip
     if frame is not None:
         model.policy_kwargs = {**model.policy_kwargs, "frame": frame}

@@ -1,15 +1,25 @@
-"""The policies a study compares: three learned variants and two analytic ones.
+"""The policies a study compares: five learned variants and three analytic ones.
 
 | variant | what it is |
 |---|---|
 | ``ppo`` | plain PPO from scratch (``hyperparams/ppo.yml`` without ``env_wrapper``) |
 | ``ppo_residual`` | the paper's law + a learned correction (:mod:`agents.residual`) |
 | ``ppo_robust`` | plain PPO trained under :data:`ROBUST_TRAINING` (domain randomisation) |
+| ``ppo_lagrangian`` | PPO under the constraint episode cost <= ``cost_limit``, a Lagrange |
+| | multiplier as OmniSafe's PPOLag (:mod:`agents.lagrangian`); needs an env with costs |
+| ``ppo_shielded`` | plain PPO acting through the CBF-QP filter, in training and evaluation |
+| | (:class:`sar_gym.safety_filter.SafetyShield`, the filter's defaults: :data:`SHIELD`) |
 | ``baseline`` | the paper's controller with the paper's gains |
 | ``baseline_tuned`` | the paper's controller, gains tuned for the reward (:mod:`agents.tuning`) |
+| ``safety_filter`` | the CBF-QP filter around the paper's law, where the env checks collisions |
+| | (:class:`sar_gym.safety_filter.SafetyFilter`, :func:`agents.policies.analytic_policies`) |
 
 Every variant is evaluated on the same nominal (or preset) episodes; ``ppo_robust`` differs from
-``ppo`` only in its training env's kwargs.
+``ppo`` only in its training env's kwargs. On an env that checks collisions (issue 20: a
+``sar_gym/Safe*`` id, or ``collisions="cost"``) every learned variant but ``ppo_lagrangian``
+trains on r − w c, the cost penalty of :class:`agents.ppo.PPOConfig` (``cost_penalty``,
+default :data:`agents.ppo.DEFAULT_COST_PENALTY`; ``train.py --cost-penalty``); ``ppo_lagrangian``
+weighs the cost with its multiplier instead (``train.py --cost-limit``).
 
 :func:`variant_setup` turns a variant name into what ``train.py`` trains: a PPO config and the
 training env's kwargs. A trial of a study is a pure function of (env, variant, seed, config).
@@ -20,11 +30,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from agents.lagrangian import DEFAULT_COST_LIMIT, LagrangianSettings
 from agents.ppo import PPOConfig
 from agents.residual import ResidualSettings
 
-LEARNED = ("ppo", "ppo_residual", "ppo_robust")
-ANALYTIC = ("baseline", "baseline_tuned")
+LEARNED = ("ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded")
+ANALYTIC = ("baseline", "baseline_tuned", "safety_filter")  # safety_filter: with collisions on
 # ppo_robust's training distribution: the disturbances that are drawn per episode or step
 # (masses, the uncommunicated leader force, noise, pushes) around the nominal task, milder than
 # the `all` preset. Measured on TwoLink at 300k steps (plain PPO's settings): under the whole
@@ -36,24 +47,40 @@ ROBUST_TRAINING: dict[str, Any] = {"mass_range": (0.9, 1.1), "leader_feedforward
                                    "obs_noise": 0.05, "push_force": 1.0, "push_prob": 0.05}
 # The residual option's settings when the config names none (those of the committed results).
 RESIDUAL = ResidualSettings(scale=1.0)
+# ppo_shielded's SafetyShield kwargs: the filter's own defaults (those of safety_filter)
+SHIELD: dict[str, Any] = {}
 
 
 def variant_name(cfg: PPOConfig) -> str:
-    """The variant a config trains as it is: ``ppo_residual`` with an ``env_wrapper``, else
-    ``ppo``."""
+    """The variant a config trains: ``ppo_lagrangian`` or ``ppo_shielded`` where it has their
+    settings, ``ppo_residual`` with an ``env_wrapper``, else ``ppo``."""
+    if cfg.lagrangian is not None:
+        return "ppo_lagrangian"
+    if cfg.shield is not None:
+        return "ppo_shielded"
     return "ppo_residual" if cfg.residual is not None else "ppo"
 
 
 def variant_setup(cfg: PPOConfig, variant: str | None,
-                  env_kwargs: dict[str, Any] | None = None) -> tuple[PPOConfig, dict[str, Any]]:
+                  env_kwargs: dict[str, Any] | None = None, *, cost_limit: float | None = None,
+                  cost_penalty: float | None = None) -> tuple[PPOConfig, dict[str, Any]]:
     """(the PPO config, the training env's kwargs) of ``variant`` on top of ``cfg`` and the
     user's ``env_kwargs`` (task kwargs, used for evaluation too). ``None`` keeps the config as
-    it is. ``ppo_residual`` uses the config's residual settings, or :data:`RESIDUAL`.
+    it is. ``ppo_residual`` uses the config's residual settings, or :data:`RESIDUAL`;
+    ``ppo_lagrangian`` OmniSafe's settings with ``cost_limit`` (None:
+    :data:`agents.lagrangian.DEFAULT_COST_LIMIT`); ``ppo_shielded`` :data:`SHIELD`.
+    ``cost_penalty`` (None: the config's) is the w of r − w c where the env has costs.
 
     Raises:
-        ValueError: on an unknown variant.
+        ValueError: on an unknown variant, a ``cost_limit`` for another variant than
+            ``ppo_lagrangian``, or a bad cost limit or penalty.
     """
     env_kwargs = dict(env_kwargs or {})
+    if cost_limit is not None and variant != "ppo_lagrangian":
+        raise ValueError(f"cost_limit is ppo_lagrangian's constraint; variant {variant!r} "
+                         "trains without one (its cost is in the reward: cost_penalty)")
+    if cost_penalty is not None:
+        cfg = dataclasses.replace(cfg, cost_penalty=cost_penalty)
     if variant is None:
         return cfg, env_kwargs
     if variant not in LEARNED:
@@ -63,4 +90,10 @@ def variant_setup(cfg: PPOConfig, variant: str | None,
     cfg = dataclasses.replace(cfg, residual=None)
     if variant == "ppo_robust":
         return cfg, {**ROBUST_TRAINING, **env_kwargs}
+    if variant == "ppo_lagrangian":
+        limit = DEFAULT_COST_LIMIT if cost_limit is None else cost_limit
+        return dataclasses.replace(cfg, lagrangian=LagrangianSettings(cost_limit=limit)), \
+            env_kwargs
+    if variant == "ppo_shielded":
+        return dataclasses.replace(cfg, shield=dict(SHIELD)), env_kwargs
     return cfg, env_kwargs

@@ -3,7 +3,11 @@
 #   python -m rl_zoo3.train --algo ppo --env sar_gym/TwoLink-v0 --gym-packages sar_gym -conf hyperparams/ppo.yml
 # Plain PPO (the `ppo` variant). `train.py --variant ppo_residual` adds the residual option (action =
 # the paper's controller + a learned correction, agents/residual.py); `--variant ppo_robust` trains
-# under the `all` conditions (sar_gym/conditions.py).
+# under the `all` conditions (sar_gym/conditions.py). On the Safe ids (collisions cost the robot's
+# parts' contacts, issue 20) `--variant ppo_lagrangian` trains PPO-Lagrangian (agents/lagrangian.py)
+# and `--variant ppo_shielded` PPO behind the CBF-QP filter, with these same hyperparameters; the
+# safe-RL settings (cost limit, cost penalty) are train.py's flags, not keys here, which rl-zoo3
+# would hand to PPO.
 sar_gym/TwoLink-v0: &defaults
   n_envs: 16
   n_timesteps: !!float 3e5
@@ -56,3 +60,11 @@ sar_gym/SafeFold-v0:  # issue 20: the folding bird; the cost is in info (collisi
 sar_gym/SafeFold3D-v0:
   <<: *defaults
   n_timesteps: !!float 3e5
+
+sar_gym/SafeFold-v0:
+  <<: *defaults
+  n_timesteps: !!float 5e5  # four rods, as FiveLink's five
+
+sar_gym/SafeFold3D-v0:
+  <<: *defaults
+  n_timesteps: !!float 1e6  # space, as FiveLink3D

@@ -190,3 +190,155 @@ def test_env_without_cost_is_refused():
     model = PPOLagrangian("MlpPolicy", venv(with_cost=False), **KW)
     with pytest.raises(ValueError, match="collisions='cost'"):
         model.learn(32)
+
+
+def test_resumed_from_plain_ppo_load_it_goes_on_bit_for_bit(tmp_path):
+    """agents.resume loads a checkpoint with PPO.load; as_lagrangian makes it go on exactly as
+    the uninterrupted PPOLagrangian (env and generators restored as a checkpoint does)."""
+    import copy
+    import random
+
+    env = venv()
+    model = PPOLagrangian("MlpPolicy", env, cost_limit=0.0, **KW).learn(320)
+    model.save(tmp_path / "m.zip")
+    saved_env = copy.deepcopy(env)
+    rng = (random.getstate(), np.random.get_state(), th.get_rng_state())  # noqa: NPY002
+    model.learn(320, reset_num_timesteps=False)
+    again = as_lagrangian(PPO.load(tmp_path / "m.zip", env=saved_env, force_reset=False))
+    random.setstate(rng[0])
+    np.random.set_state(rng[1])  # noqa: NPY002
+    th.set_rng_state(rng[2])
+    again.learn(320, reset_num_timesteps=False)
+    assert again.lagrangian_multiplier == model.lagrangian_multiplier
+    for a, b in zip(again.policy.state_dict().values(), model.policy.state_dict().values(),
+                    strict=True):
+        assert th.equal(a, b)
+
+
+# -- the safe-RL variants through agents.ppo, agents.variants and train.py (issue 20, item 5) --
+
+SAFE = "sar_gym/SafeFold-v0"
+TRAIN = ["--total-timesteps", "512", "--n-envs", "2", "--eval-episodes", "2", "--eval-freq",
+         "512", "--no-gifs", "--no-progress-bar", "--quiet", "--tuned-gains",
+         '{"kc": 40, "kv": 20}']
+
+
+def _chain(env):
+    names = []
+    while env is not None:
+        names.append(type(env).__name__)
+        env = getattr(env, "venv", None)
+    return names
+
+
+def test_variants_set_up_the_safe_configs():
+    from agents.ppo import DEFAULT_COST_PENALTY, load_config
+    from agents.variants import LEARNED, SHIELD, variant_name, variant_setup
+
+    assert {"ppo_lagrangian", "ppo_shielded"} <= set(LEARNED)
+    cfg = load_config(SAFE)
+    assert cfg.cost_penalty == DEFAULT_COST_PENALTY and variant_name(cfg) == "ppo"
+    lag, kw = variant_setup(cfg, "ppo_lagrangian", {"dt": 0.02}, cost_limit=3.0)
+    assert lag.lagrangian == LagrangianSettings(cost_limit=3.0) and kw == {"dt": 0.02}
+    assert variant_name(lag) == "ppo_lagrangian" and lag.residual is None
+    shielded, _ = variant_setup(cfg, "ppo_shielded")
+    assert shielded.shield == SHIELD and variant_name(shielded) == "ppo_shielded"
+    assert variant_setup(cfg, "ppo", cost_penalty=0.5)[0].cost_penalty == 0.5
+    with pytest.raises(ValueError, match="cost_limit"):
+        variant_setup(cfg, "ppo", cost_limit=1.0)
+    with pytest.raises(ValueError, match="cost_penalty"):
+        variant_setup(cfg, "ppo", cost_penalty=-1.0)
+
+
+def test_ppo_trains_on_the_reward_less_the_weighted_cost_where_there_is_one():
+    from agents.ppo import load_config, make_vec_env
+    from agents.variants import variant_setup
+    from sar_gym.baselines import DecentralizedController
+    from sar_gym.envs import SB3VecEnv
+
+    cfg, _ = variant_setup(load_config(SAFE), "ppo", cost_penalty=0.5)
+    penalised = make_vec_env(cfg, 2, seed=0, normalize=False)
+    assert _chain(penalised) == ["CostPenaltyVecEnv", "VecMonitor", "SB3VecEnv"]
+    raw = SB3VecEnv(SAFE, num_envs=2, seed=0)
+    law = DecentralizedController(raw)
+    obs, _ = penalised.reset(), raw.reset()
+    paid = 0.0
+    for _ in range(30):
+        a = law.predict(obs)[0]
+        obs, r_pen, _, infos = penalised.step(a)
+        _, r_raw, _, _ = raw.step(a)
+        costs = np.array([i["cost"] for i in infos])
+        assert np.array_equal(r_pen, r_raw - 0.5 * costs)
+        paid += costs.sum()
+    assert paid > 0  # the paper's law collides: the penalty was paid
+    # no penalty: collisions off, ppo_lagrangian (its multiplier weighs the cost), w = 0
+    five = load_config("sar_gym/FiveLink-v0")
+    assert "CostPenaltyVecEnv" not in _chain(make_vec_env(five, 2, 0, normalize=False))
+    for variant, w in (("ppo_lagrangian", None), ("ppo", 0.0)):
+        c, _ = variant_setup(load_config(SAFE), variant, cost_penalty=w)
+        assert "CostPenaltyVecEnv" not in _chain(make_vec_env(c, 2, 0, normalize=False))
+
+
+def test_shielded_training_env_acts_through_the_filter():
+    pytest.importorskip("qpsolvers")
+    from agents.ppo import load_config, make_vec_env
+    from agents.variants import variant_setup
+    from sar_gym.baselines import DecentralizedController
+    from sar_gym.safety_filter import SafetyShield
+
+    cfg, _ = variant_setup(load_config(SAFE), "ppo_shielded", cost_penalty=0.0)
+    venv = make_vec_env(cfg, 2, seed=0, normalize=False)
+    assert _chain(venv) == ["VecMonitor", "DummyVecEnv"]
+    assert all(isinstance(e, SafetyShield) for e in venv.venv.envs)
+    law = DecentralizedController(venv.venv.envs[0])
+    obs = venv.reset()
+    corrected = 0.0
+    for _ in range(30):  # the paper's law as the agent: it would cut a rod through another
+        obs, _, _, infos = venv.step(law.predict(obs)[0])
+        corrected += sum(i["shield_correction"] for i in infos)
+        assert all("shield_status" in i for i in infos)
+    assert corrected > 0
+
+
+def test_lagrangian_with_the_per_rod_policy():
+    from agents.lagrangian import CostRodPolicy
+    from agents.rod_policy import RodPolicy
+    from sar_gym.envs import SB3VecEnv
+
+    env = SB3VecEnv(SAFE, num_envs=2, seed=0, observe_tree=True)
+    model = PPOLagrangian(RodPolicy, env, policy_kwargs={"dim": 2}, **KW).learn(64)
+    assert isinstance(model.policy, CostRodPolicy)
+    assert isinstance(model.policy.cost_critic, RodPolicy)
+    assert model.lagrangian_multiplier >= 0.0
+
+
+def test_train_ppo_lagrangian_on_a_safe_id_records_the_constraint(tmp_path):
+    import json
+
+    import train
+
+    train.main(["--env", SAFE, "--variant", "ppo_lagrangian", "--cost-limit", "2", *TRAIN,
+                "--out", str(tmp_path)])
+    training = json.loads((tmp_path / "report.json").read_text())["meta"]["training"]
+    assert training["variant"] == "ppo_lagrangian" and training["cost_limit"] == 2.0
+    assert training["lagrangian"]["lambda_lr"] == LAMBDA_LR
+    assert training["lagrangian_multiplier"] >= 0 and training["train_ep_cost_mean"] >= 0
+    assert "cost_penalty" not in training  # the multiplier weighs the cost instead
+    assert json.loads((tmp_path / "policy.json").read_text())["variant"] == "ppo_lagrangian"
+    model = PPOLagrangian.load(tmp_path / "model.zip")
+    assert model.cost_limit == 2.0
+    assert model.lagrangian_multiplier == training["lagrangian_multiplier"]
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--env", "sar_gym/FiveLink-v0", "--variant", "ppo_lagrangian"], "collisions off"),
+    (["--env", SAFE, "--variant", "ppo", "--cost-limit", "3"], "--cost-limit"),
+    (["--env", SAFE, "--variant", "ppo_lagrangian", "--cost-limit", "nan"], "--cost-limit"),
+    (["--env", SAFE, "--cost-penalty", "-1"], "--cost-penalty"),
+])
+def test_train_refuses_bad_safe_rl_flags(argv, message, capsys, tmp_path):
+    import train
+
+    with pytest.raises(SystemExit):
+        train.main([*argv, *TRAIN, "--out", str(tmp_path)])
+    assert message in capsys.readouterr().err
