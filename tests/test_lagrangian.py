@@ -148,7 +148,8 @@ def test_lambda_and_episode_cost_are_logged(tmp_path):
     model = PPOLagrangian("MlpPolicy", venv(), cost_limit=0.0, **KW)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(320)
-    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    with open(tmp_path / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
     lam = [float(r["train/lagrangian_multiplier"]) for r in rows
            if r.get("train/lagrangian_multiplier")]
     cost = [float(r["rollout/ep_cost_mean"]) for r in rows if r.get("rollout/ep_cost_mean")]
