@@ -34,10 +34,12 @@ holds it within 5% of its length through the last second does.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector import SyncVectorEnv
 from numpy.typing import NDArray
 
 import sar_gym  # noqa: F401  (registers the envs)
@@ -65,6 +67,65 @@ def make_eval_env(env_id: str, episodes: int, env_kwargs: dict[str, Any] | None 
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point",
                        **(env_kwargs or {}))
     return env.unwrapped
+
+
+class SingleEnvs(SyncVectorEnv):
+    """``num_envs`` single envs of ``env_id`` stepped together (gymnasium's ``SyncVectorEnv``,
+    ``NEXT_STEP`` autoreset as the native vector env's), with the attributes
+    :func:`run_episodes` reads from the native vector env: the same episodes, one single env
+    per sub-env, for the policies that act through their env's state."""
+
+    def __init__(self, env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None = None
+                 ) -> None:
+        make = partial(gym.make, env_id, disable_env_checker=True, **(env_kwargs or {}))
+        super().__init__([make] * num_envs)
+
+    @property
+    def sar_spec(self) -> SARSpec:
+        return self.envs[0].unwrapped.sar_spec
+
+    @property
+    def lengths(self) -> NDArray[np.float64]:
+        """Every sub-env's rod lengths ℓ_j this episode, (num_envs, n-1)."""
+        return np.stack([np.asarray(e.unwrapped.system.lengths, dtype=float) for e in self.envs])
+
+
+class BoundBatch:
+    """One bound policy per sub-env of a :class:`SingleEnvs`: row b of a batch of observations
+    is acted on by policy b (each reads its own env's state)."""
+
+    def __init__(self, policies: list[Any]) -> None:
+        self.policies = policies
+
+    def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
+        obs = np.asarray(observation)
+        if obs.ndim != 2 or obs.shape[0] != len(self.policies):
+            raise ValueError(f"expected a batch of {len(self.policies)} observations, got shape "
+                             f"{obs.shape}")
+        rows = [np.asarray(p.predict(o, deterministic=deterministic)[0], dtype=np.float32)
+                for p, o in zip(self.policies, obs, strict=True)]
+        return np.stack(rows), None
+
+
+def bind_policy(env: Any, policy: Any) -> tuple[Any, Any, bool]:
+    """(the env to run, the policy to run on it, whether that env is new): ``env`` and
+    ``policy`` as they are, unless the policy acts through its env's state
+    (``acts_through_env``): then a :class:`SingleEnvs` of the same task and size (from
+    ``env.spec``, or ``env`` itself if it is one) and a :class:`BoundBatch` of
+    ``policy.bind(e)`` for each of its envs."""
+    if not getattr(policy, "acts_through_env", False):
+        return env, policy, False
+    made = not isinstance(env, SingleEnvs)
+    if made:
+        spec = getattr(env, "spec", None)
+        if spec is None:
+            raise ValueError(f"{policy!r} acts through its env's state; the env it should run "
+                             f"on has no spec to make single envs from: {env!r}")
+        kwargs = {k: v for k, v in spec.kwargs.items()
+                  if k not in ("num_envs", "vectorization_mode")}
+        env = SingleEnvs(spec.id, env.num_envs, kwargs)
+    return env, BoundBatch([policy.bind(e) for e in env.envs]), made
 
 
 def action_effort(spec: SARSpec, obs: NDArray, actions: NDArray) -> NDArray[np.float64]:
@@ -103,7 +164,17 @@ def success_window(spec: SARSpec) -> int:
 
 
 def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
-    """Run one episode per sub-env of ``env`` (seeded seed + i) under ``policy``."""
+    """Run one episode per sub-env of ``env`` (seeded seed + i) under ``policy`` (one that acts
+    through its env's state on single envs of the same episodes, :func:`bind_policy`)."""
+    env, policy, made = bind_policy(env, policy)
+    try:
+        return _run_episodes(env, policy, seed)
+    finally:
+        if made:
+            env.close()
+
+
+def _run_episodes(env: Any, policy: Any, seed: int) -> Episodes:
     spec = env.unwrapped.sar_spec
     B = env.num_envs
     obs, info = env.reset(seed=seed)

@@ -5,7 +5,10 @@ the analytic controllers read them directly, and a trained PPO model sees them t
 VecNormalize statistics it was trained with (and, for the residual option, adds its correction
 to the paper's controller). On an env that checks collisions (issue 20) the analytic policies
 include ``safety_filter``: the CBF-QP filter (:class:`sar_gym.safety_filter.SafetyFilter`) with
-the paper's law, at the paper's gains, as its nominal controller.
+the paper's law, at the paper's gains, as its nominal controller; a PPO run trained behind the
+filter (``ppo_shielded``: a ``shield`` in its ``policy.json``) acts through it too. Both read
+the state of the env they act on, so they are ``acts_through_env`` policies:
+:func:`agents.episodes.bind_policy` binds them (``bind(env)``) to each single env they act on.
 """
 
 from __future__ import annotations
@@ -39,10 +42,25 @@ class PPOPolicy:
     """
 
     def __init__(self, model: PPO, vecnormalize: VecNormalize | None = None,
-                 residual: Residual | None = None) -> None:
+                 residual: Residual | None = None, shield: dict[str, Any] | None = None
+                 ) -> None:
         self.model = model
         self.vecnormalize = vecnormalize
         self.residual = residual
+        self.shield = shield
+
+    @property
+    def acts_through_env(self) -> bool:
+        """A shielded run's actions go through the filter, which reads its env's state."""
+        return self.shield is not None
+
+    def bind(self, env: Any) -> Any:
+        """The run as it acts on the single env ``env``: behind the CBF-QP filter with the
+        run's ``shield`` settings, this policy (unshielded) as its nominal one."""
+        if self.shield is None:
+            return self
+        return safety_filter_policy(env, PPOPolicy(self.model, self.vecnormalize, self.residual),
+                                    **self.shield)
 
     def normalize(self, obs: NDArray) -> NDArray[np.float32]:
         if self.vecnormalize is None:
@@ -51,6 +69,9 @@ class PPOPolicy:
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
+        if self.shield is not None:
+            raise ValueError("a shielded PPO run acts through its env's state: bind(env) it "
+                             "first (agents.episodes.bind_policy)")
         a, _ = self.model.predict(self.normalize(observation), deterministic=deterministic)
         if self.residual is not None:
             a = self.residual.action(observation, a)
@@ -78,7 +99,7 @@ class PPOPolicy:
             except ValueError as e:
                 raise ModelEnvMismatch(str(e)) from e
             residual = Residual(probe, run.residual) if run.residual is not None else None
-            return cls(model, None, residual)
+            return cls(model, None, residual, _shield(run))
         if run.vecnormalize is None and run.norm_obs:  # raw observations would be silently wrong
             raise FileNotFoundError(
                 f"{run.folder / VECNORMALIZE_FILE} is missing: the model was trained on "
@@ -102,7 +123,25 @@ class PPOPolicy:
                                  f"({type(e).__name__}: {e})") from e
             vn.training = False
         residual = Residual(probe, run.residual) if run.residual is not None else None
-        return cls(model, vn, residual)
+        return cls(model, vn, residual, _shield(run))
+
+
+def _shield(run: SavedRun) -> dict[str, Any] | None:
+    """The filter settings a ``ppo_shielded`` run trained behind: its ``policy.json``'s
+    ``shield``, or for a run of variant ``ppo_shielded`` without one the variant's
+    (:data:`agents.variants.SHIELD`); None for any other run. ValueError naming the file if
+    ``shield`` is not an object."""
+    shield = run.meta.get("shield")
+    if shield is None and run.meta.get("variant") == "ppo_shielded":
+        from agents.variants import SHIELD
+
+        shield = SHIELD
+    if shield is None:
+        return None
+    if not isinstance(shield, dict):
+        raise ValueError(f"{run.folder / META_FILE}: shield must be an object of SafetyFilter "
+                         f"settings, got {shield!r}")
+    return dict(shield)
 
 
 def _check_fits(run: SavedRun, env_id: str, model: PPO, env: gym.Env) -> None:
@@ -130,12 +169,37 @@ def checks_collisions(env: Any) -> bool:
     return mode != "off"
 
 
-def safety_filter_policy(env: Any, nominal: Any = None) -> Any:
-    """The CBF-QP safety filter on ``env`` around ``nominal`` (None: the paper's law at the
-    paper's gains). Imported here, so that the rest runs without the ``[safety]`` extra."""
+def safety_filter_policy(env: Any, nominal: Any = None, **settings: Any) -> Any:
+    """The CBF-QP safety filter on the single env ``env`` around ``nominal`` (None: the paper's
+    law at the scenario's, the paper's, gains), with SafetyFilter's ``settings``. Imported here,
+    so that the rest runs without the ``[safety]`` extra."""
     from sar_gym.safety_filter import SafetyFilter
 
-    return SafetyFilter(env, nominal=nominal)
+    return SafetyFilter(env, nominal=nominal, **settings)
+
+
+class SafetyFilterPolicy:
+    """``safety_filter`` for the evaluation harness: the CBF-QP filter around ``nominal`` (None:
+    the paper's law), made for each single env it acts on (:meth:`bind`), since it reads that
+    env's state. Its module is imported on construction, so a missing ``[safety]`` extra shows
+    before anything runs."""
+
+    acts_through_env = True
+
+    def __init__(self, nominal: Any = None, **settings: Any) -> None:
+        import sar_gym.safety_filter  # noqa: F401  (qpsolvers and its solvers, now)
+
+        self.nominal = nominal
+        self.settings = settings
+
+    def bind(self, env: Any) -> Any:
+        """The filter acting on ``env`` (a single sar_gym env)."""
+        return safety_filter_policy(env, self.nominal, **self.settings)
+
+    def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
+        raise ValueError("safety_filter acts through its env's state: bind(env) it first "
+                         "(agents.episodes.bind_policy)")
 
 
 def analytic_policies(env: Any, tuned: dict[str, Any] | None,
@@ -147,5 +211,5 @@ def analytic_policies(env: Any, tuned: dict[str, Any] | None,
     if tuned is not None:
         policies["baseline_tuned"] = baseline_policy(env, tuned["kc"], tuned["kv"])
     if checks_collisions(env) if safety is None else safety:
-        policies["safety_filter"] = safety_filter_policy(env)
+        policies["safety_filter"] = SafetyFilterPolicy()
     return policies

@@ -236,6 +236,8 @@ def gif(env_id: str, policy: Any, path: Path, seed: int, seconds: float = 4.0,
     from PIL import Image
 
     env = gym.make(env_id, render_mode="rgb_array", **(env_kwargs or {}))
+    if getattr(policy, "acts_through_env", False):  # the CBF-QP filter reads this env's state
+        policy = policy.bind(env)
     obs, _ = env.reset(seed=seed)
     frames = []
     dt = env.unwrapped.sar_spec.dt
