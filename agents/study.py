@@ -32,10 +32,11 @@ and ``robustness.png``.
 :func:`agents.aggregate.aggregate_cost`), ``collision_rate`` (the fraction of seeds × episodes
 with an episode cost > 0) and ``collision_rate_ci``; ``meta.cost_limit`` is the
 ``--cost-limit`` handed to the trials that train against it (``ppo_lagrangian``; default
-:func:`default_cost_limit`); the analytic policies include ``safety_filter``; study.md gets the
-cost and collision-rate tables, and ``pareto.png`` shows, per preset, every policy's IQM RMS
-edge error against its mean episode cost, each with its 95% CI as error bars, and the cost
-limit. With collisions off none of this is there and the study is as before.
+train.py's, :func:`agents.lagrangian.default_cost_limit`: Safety-Gymnasium's 25 per 1000 steps
+of episode, 6.25 on the 250-step Safe ids); the analytic policies include ``safety_filter``;
+study.md gets the cost and collision-rate tables, and ``pareto.png`` shows, per preset, every
+policy's IQM RMS edge error against its mean episode cost, each with its 95% CI as error bars,
+and the cost limit. With collisions off none of this is there and the study is as before.
 
 While it runs, stderr says which phase runs and how far along it is (:mod:`agents.progress`):
 the trials (each trial's training counted at its checkpoints), the analytic policies, the
@@ -78,25 +79,17 @@ from agents.comparison import (
     parse_env_kwargs,
 )
 from agents.episodes import SUCCESS_FRACTION, make_eval_env
+from agents.lagrangian import default_cost_limit  # train.py's: 25 per 1000 episode steps
 from agents.policies import checks_collisions
 from agents.seeds import EVAL_SEED, check_training_seed
 from agents.study_report import markdown, write
 from agents.trials import TRIAL_FILE, TrialConfig, run_trial, run_trials, trial_name, trial_spec
 
-__all__ = ["TrialConfig", "aggregate", "main", "markdown", "run_trial", "run_trials",
-           "summarize_times", "time_to_beat", "trial_name", "trial_spec", "write"]
+__all__ = ["TrialConfig", "aggregate", "default_cost_limit", "main", "markdown", "run_trial",
+           "run_trials", "summarize_times", "time_to_beat", "trial_name", "trial_spec", "write"]
 
 
 BACKENDS = ("sequential", "ray")
-# Safety-Gymnasium's and OmniSafe's default cost limit, 25, is for their 1000-step episodes; the
-# study scales it to the task's episode length (the same cost per step).
-SAFETY_GYM_COST_LIMIT = 25.0
-SAFETY_GYM_EPISODE_STEPS = 1000
-
-
-def default_cost_limit(max_episode_steps: int) -> float:
-    """The default ``--cost-limit``: 25 (Safety-Gymnasium's) × max_episode_steps / 1000."""
-    return SAFETY_GYM_COST_LIMIT * max_episode_steps / SAFETY_GYM_EPISODE_STEPS
 
 
 def parse_seeds(text: str) -> list[int]:

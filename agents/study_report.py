@@ -63,10 +63,10 @@ def markdown(study: Mapping[str, Any]) -> str:
               "- figures: performance_profiles.png (fraction of runs with RMS ≤ τ), "
               "conditions_iqm.png (IQM and CI per condition)"
               + ("; robustness.png (mean RMS against each condition's magnitude, each "
-                 "variant's seeds × episodes pooled, 95% bootstrap CI)."
-                 if study.get("robustness") else ".")
-              + ("; pareto.png (IQM RMS edge error against mean episode cost, 95% CIs)."
-                 if study.get("cost") else ""),
+                 "variant's seeds × episodes pooled, 95% bootstrap CI)"
+                 if study.get("robustness") else "")
+              + ("; pareto.png (IQM RMS edge error against mean episode cost, both with "
+                 "their 95% CIs)" if study.get("cost") else "") + ".",
               f"- command: `{meta['command']}`; study wall time {meta['wall_time_s']} s; "
               f"machine: {meta['machine']['platform']}, {meta['machine']['cpus']} CPUs."]
     return "\n".join(lines) + "\n"
@@ -144,7 +144,8 @@ def pareto_plot(study: Mapping[str, Any], out: Path) -> None:
     for ax in list(axes.flat)[len(presets):]:
         ax.set_visible(False)
     axes.flat[0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{study['env_id']}: tracking error against episode cost (95% CIs)")
+    fig.suptitle(f"{study['env_id']}\nRMS edge error against episode cost, 95% CIs",
+                 fontsize="medium")
     fig.tight_layout()
     fig.savefig(out / "pareto.png", dpi=110)
     plt.close(fig)
