@@ -60,11 +60,3 @@ sar_gym/SafeFold-v0:  # issue 20: the folding bird; the cost is in info (collisi
 sar_gym/SafeFold3D-v0:
   <<: *defaults
   n_timesteps: !!float 3e5
-
-sar_gym/SafeFold-v0:
-  <<: *defaults
-  n_timesteps: !!float 5e5  # four rods, as FiveLink's five
-
-sar_gym/SafeFold3D-v0:
-  <<: *defaults
-  n_timesteps: !!float 1e6  # space, as FiveLink3D
