@@ -29,7 +29,7 @@ def test_variant_setup_builds_each_variant():
     assert variant_setup(cfg, None) == (cfg, {})
     with pytest.raises(ValueError, match="unknown variant"):
         variant_setup(cfg, "ppo_magic")
-    assert set(LEARNED) == {"ppo", "ppo_residual", "ppo_robust"}
+    assert set(LEARNED) == {"ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded"}
 
 
 @pytest.mark.parametrize(("flag", "value"), [
