@@ -116,8 +116,11 @@ SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
 # the box has when two rods approach fast.
 DEFAULT_RATES = (8.0, 8.0)
 # The buffer δ as a fraction of the rod radius (see the module docs, the zero-order hold).
-DEFAULT_BUFFER = 0.5
+DEFAULT_BUFFER = 0.2
 SLACK_PENALTY = 1e6
+# Rounds of the decentralized variant after its first, split pass (each rod in turn, given its
+# neighbours' latest inputs: a Gauss-Seidel sweep over the rods).
+DECENTRALIZED_SWEEPS = 5
 # A row whose gradient in action space is below this (per unit action, in the row's units) is
 # out of the inputs' reach: it is left out of the QP (and counted in FilterReport.unreachable).
 REACH_TOL = 1e-9
@@ -134,7 +137,7 @@ class FilterReport:
             ``"slack"`` (infeasible: the least-violating QP), ``"fallback"`` (the solver failed
             on that too: projected gradient).
         rows: the ECBF rows in the QP (one per clearance within the margin).
-        unreachable: rows left out because no input reaches them.
+        unreachable: clearances within the margin left out because no input reaches them.
         violation: the largest row violation of the returned action (action units, 0 when
             feasible).
         correction: ‖a − a_nom‖ (a_nom clipped to the box).
@@ -173,7 +176,8 @@ class SafetyFilter:
             (:class:`~sar_gym.baselines.DecentralizedController`).
         rates: the ECBF poles (p_1, p_2) > 0, 1/s.
         buffer: δ, m, subtracted from every clearance; None: ``DEFAULT_BUFFER`` × rod radius.
-        margin: clearances above it (m) are left out; None: chosen each period (module docs).
+        margin: clearances above it (m) are left out (inf: none); None: chosen each period
+            (module docs).
         solver: a qpsolvers solver name (``SOLVERS``: ProxQP by measurement).
         slack_penalty: ρ of the least-violating QP.
         decentralized: each rod filters its own input with its own constraints (module docs).
@@ -217,7 +221,11 @@ class SafetyFilter:
         self.k1, self.k0 = p1 + p2, p1 * p2
         self.rates = (p1, p2)
         self._buffer = None if buffer is None else _check_positive("buffer (m)", buffer, True)
-        self.margin = None if margin is None else _check_positive("margin (m)", margin, True)
+        if margin is not None and not (isinstance(margin, int | float | np.integer | np.floating)
+                                       and not isinstance(margin, bool) and margin >= 0):
+            raise ValueError(f"margin must be None or a number >= 0 (m; inf: every clearance), "
+                             f"got {margin!r}")
+        self.margin = None if margin is None else float(margin)
         if not isinstance(solver, str) or solver not in qpsolvers.available_solvers:
             raise ValueError(f"solver must be one of the installed qpsolvers solvers "
                              f"{qpsolvers.available_solvers}, got {solver!r}")
@@ -235,15 +243,13 @@ class SafetyFilter:
         self.last = FilterReport()
         self._warm: dict[tuple[int, int], Array] = {}
         self._ws: _Workspace | None = None
-        self._obstacles = geometry.make_obstacles(
-            getattr(u, "obstacles", None) or u.config.obstacles, spec.dim)
+        self._obstacles = geometry.make_obstacles(u.obstacles, spec.dim)
 
     # -- the env's geometry -------------------------------------------------------------------
     @property
     def rod_radius(self) -> float:
         """The env's rod radius (m)."""
-        u = self.unwrapped
-        return float(getattr(u, "rod_radius", u.config.rod_radius))
+        return float(self.unwrapped.rod_radius)
 
     @property
     def obstacles(self) -> geometry.Obstacles:
@@ -293,9 +299,9 @@ class SafetyFilter:
         ws.Qdot[:] = Qdot
         ws.inputs.frame[:] = 0.0 if frame is None else frame
         ws.f_l[:] = 0.0 if f_l is None else f_l
-        tree = ws.system.tree
-        ws.Qe[:] = tree.edge_coordinates(np.asarray(Q, dtype=float))
-        ws.Qe_dot[:] = tree.edge_coordinates(np.asarray(Qdot, dtype=float))
+        tails = ws.parents[1:]  # r_ej = q_(j+1) − q_(parents[j+1]): Q_e = DᵀQ, eq. (Qe)
+        ws.Qe[:] = Q[1:] - Q[tails]
+        ws.Qe_dot[:] = Qdot[1:] - Qdot[tails]
         kernel.edge_inputs(ws.inputs, ws.Qe, ws.Qe_dot, ws.lengths, ws.U)
         kernel.recursive_forces(ws.model, ws.U, ws.f_l, ws.F)
         kernel.accelerations(ws.model, ws.Q, ws.Qdot, ws.F, ws.Qdd, ws.lam, ws.status)
@@ -308,69 +314,104 @@ class SafetyFilter:
     # -- the ECBF rows ------------------------------------------------------------------------
     def _auto_margin(self, Qdot: Array, A0: Array, Bm: Array) -> float:
         """The margin beyond which no row can bind in the box (module docs)."""
-        speed = np.sqrt(np.einsum("nd,nd->n", Qdot, Qdot))
-        rel = Qdot - Qdot[0]
-        v = max(2.0 * float(np.sqrt(np.einsum("nd,nd->n", rel, rel)).max()), float(speed.max()))
-        acc = (np.sqrt(np.einsum("nd,nd->n", A0, A0))
-               + self.a_max * np.sqrt(np.einsum("ind,ind->in", Bm, Bm)).sum(0))
+        # |ḣ| <= v: a pair's closest points move at most 2 max_i |q̇_i| apart (|·|_1 >= |·|_2)
+        v = 2.0 * float(np.abs(Qdot).sum(1).max())
+        # |ḧ| <= A: twice the largest |q̈_i| over the box, and the curvature, at most v²/ℓ_min
+        acc = np.abs(A0).sum(1) + self.a_max * np.abs(Bm).sum(axis=(0, 2))
         A = 2.0 * float(acc.max()) + v * v / self._workspace().shortest
         return self.buffer + (A + self.k1 * v) / self.k0
+
+    def clearances(self, Q: Array, Qdot: Array, margin: float = np.inf
+                   ) -> tuple[Array, Array, Array, NDArray[np.int64], NDArray[np.int64]]:
+        """The smooth clearances within ``margin`` behind the rows (module docs, the features):
+        (h (c,), ∇h (c, n, d), Q̇ᵀ∇²hQ̇ (c,), what (c, 3), who (c, 2)). ``what`` rows are
+        (0, j, k) for rod j against node k (an endpoint of a rod it pairs with), (1, j1, j2)
+        for a rod pair's own clearance where its closest points are inside both rods, and
+        (2, j, o) for rod j against obstacle o (the floor last); ``who`` the pair (j1, j2) or
+        rod-obstacle (j, -1 - o) each belongs to, as in :func:`sar_gym.geometry.constraints`
+        (a feature shared by several pairs names the first).
+
+        One :func:`sar_gym.geometry.clearance_gradients` call evaluates every pair and every
+        endpoint feature at Q and at Q ± εQ̇ (the curvature's central difference), on a tree of
+        six copies of the nodes (:class:`_Workspace`); obstacles take one
+        :func:`~sar_gym.geometry.obstacle_gradients` call at each of the three.
+        """
+        ws = self._workspace()
+        n, k, m = ws.n, len(ws.pairs), len(ws.pairs) + len(ws.feats)
+        nd = Q.size
+        qd = Qdot.reshape(nd)
+        eps = self.eps * ws.shortest / max(float(np.abs(qd).max()), 1e-12)
+        stack = ws.stack  # (3, 2, n, d): Q, Q + εQ̇, Q − εQ̇, each twice
+        stack[:, :] = Q
+        stack[1] += eps * Qdot
+        stack[2] -= eps * Qdot
+        radius = self.rod_radius
+        hs, gs = geometry.clearance_gradients(ws.stack_flat, ws.parents_stack, radius,
+                                              ws.stack_pairs)
+        # fold each block's gradient (a node and its copy) back onto the n nodes
+        gs = gs.reshape(3, m, 3, 2, n, Q.shape[1])
+        g0 = gs[0, :, 0, 0] + gs[0, :, 0, 1]
+        g_diff = (gs[1, :, 1, 0] + gs[1, :, 1, 1]) - (gs[2, :, 2, 0] + gs[2, :, 2, 1])
+        curv = g_diff.reshape(m, nd) @ qd / (2.0 * eps)
+        hp, hf = hs[:k], hs[k:m]
+        inner = hp <= margin
+        if k:  # a pair's own clearance only where it is below all four endpoint features
+            inner &= hp < hf[ws.feat_map].min(1) - 1e-12
+        sel = np.concatenate([hf <= margin, inner])  # features first, then the pairs' own
+        order = ws.row_order[sel]
+        h, grad, cv = hs[order], g0[order], curv[order]
+        what, who = ws.row_what[sel], ws.row_who[sel]
+        obstacles = self.obstacles
+        if obstacles.count:
+            ho, go = geometry.obstacle_gradients(Q, ws.parents, radius, obstacles)
+            j, o = np.nonzero(ho <= margin)
+            if len(j):
+                gp = geometry.obstacle_gradients(stack[1, 0], ws.parents, radius,
+                                                 obstacles)[1][j, o]
+                gm = geometry.obstacle_gradients(stack[2, 0], ws.parents, radius,
+                                                 obstacles)[1][j, o]
+                h = np.concatenate([h, ho[j, o]])
+                grad = np.concatenate([grad, go[j, o]])
+                cv = np.concatenate([cv, (gp - gm).reshape(len(j), nd) @ qd / (2.0 * eps)])
+                what = np.concatenate([what, np.stack([np.full(len(j), 2), j, o], 1)])
+                who = np.concatenate([who, np.stack([j, -1 - o], 1)])
+        return h, grad, cv, what, who
 
     def cbf_rows(self, Q: Array, Qdot: Array, A0: Array, Bm: Array,
                  margin: float | None = None) -> tuple[Array, Array, NDArray[np.int64]]:
         """The ECBF rows G a <= b at (Q, Q̇) for the affine map (A0, Bm) of
-        :meth:`acceleration_map`: one per clearance within the margin (ψ_2 >= 0 at t and at the
-        end of the hold, module docs), in m/s² per unit action; and the clearance of each row,
-        as ``who`` of :func:`sar_gym.geometry.constraints`.
+        :meth:`acceleration_map`, in m/s² per unit action: one per smooth clearance of
+        :meth:`clearances` within the margin that an input reaches (ψ_2 >= 0 at t and at the
+        end of the hold, module docs); and for each row the rod pair (j1, j2) or rod-obstacle
+        (j, -1 - o) it belongs to, as ``who`` of :func:`sar_gym.geometry.constraints` (a rod
+        pair has up to five rows).
 
         Returns:
             (G (r, n_actions), b (r,), who (r, 2)).
         """
-        ws = self._workspace()
-        parents, pairs = ws.parents, ws.pairs
-        radius, obstacles = self.rod_radius, self.obstacles
         m = self._auto_margin(Qdot, A0, Bm) if margin is None else margin
         self.last.margin = m
-        h, grad, who = geometry.constraints(Q, parents, radius, obstacles, margin=m, pairs=pairs)
-        if len(h) == 0:
-            return np.zeros((0, self.n_actions)), np.zeros(0), who
-        c, nd = len(h), Q.size
-        grad = grad.reshape(c, nd)
+        h, grad, curv, _, who = self.clearances(Q, Qdot, m)
+        nd = Q.size
+        grad = grad.reshape(len(h), nd)
+        beta = grad @ Bm.reshape(-1, nd).T  # ∂ḧ/∂a, (c, n_actions)
+        # a row no input reaches (say, two joints that a rod holds apart) is left out
+        reach = np.einsum("ci,ci->c", beta, beta) > REACH_TOL ** 2
+        self.last.unreachable = len(h) - int(np.count_nonzero(reach))
+        if not reach.all():
+            h, grad, curv, who, beta = h[reach], grad[reach], curv[reach], who[reach], beta[reach]
         qd = Qdot.reshape(nd)
-        # the curvature Q̇ᵀ∇²hQ̇: central difference of ∇h along Q̇, a step of eps × the
-        # shortest rod
-        speed = float(np.abs(qd).max())
-        eps = self.eps * ws.shortest / max(speed, 1e-12)
-        g_plus = self._gradients(Q + eps * Qdot, who, parents, radius, obstacles)
-        g_minus = self._gradients(Q - eps * Qdot, who, parents, radius, obstacles)
-        curv = (g_plus - g_minus).reshape(c, nd) @ qd / (2.0 * eps)
         hdot = grad @ qd
         drift = grad @ A0.reshape(nd) + curv  # ḧ at a = 0
-        beta = grad @ Bm.reshape(-1, nd).T  # ∂ḧ/∂a, (c, n_actions)
         k0, k1, dt = self.k0, self.k1, self.dt
         hb = h - self.buffer
         c_end = 1.0 + k1 * dt + 0.5 * k0 * dt * dt
         # ψ_2 >= 0 at τ = 0 and at τ = dt: c_τ ḧ + e_τ ḣ + k0 (h − δ) >= 0 with c_0 = 1,
-        # e_0 = k1, c_dt = c_end, e_dt = k1 + k0 dt. Both rows are ḧ = drift + β a >= a bound
-        # (the same direction), so one row with the larger bound holds both:
+        # e_0 = k1, c_dt = c_end, e_dt = k1 + k0 dt. Both rows are ḧ = drift + β a >= a lower
+        # bound (the same direction), so one row with the tighter bound holds both:
         # −β a <= drift + min(k1 ḣ + k0 (h − δ), ((k1 + k0 dt) ḣ + k0 (h − δ)) / c_end)
         bound = np.minimum(k1 * hdot + k0 * hb, ((k1 + k0 * dt) * hdot + k0 * hb) / c_end)
         return -beta, drift + bound, who
-
-    @staticmethod
-    def _gradients(Q: Array, who: NDArray[np.int64], parents: Any, radius: float,
-                   obstacles: geometry.Obstacles) -> Array:
-        """∇h (c, n, d) at Q of the clearances ``who`` (rod pairs, then rods × obstacles)."""
-        pair = who[:, 1] >= 0
-        if pair.all():
-            return geometry.clearance_gradients(Q, parents, radius, who)[1]
-        out = np.empty((len(who), *Q.shape))
-        if pair.any():
-            out[pair] = geometry.clearance_gradients(Q, parents, radius, who[pair])[1]
-        go = geometry.obstacle_gradients(Q, parents, radius, obstacles)[1]
-        rows = who[~pair]
-        out[~pair] = go[rows[:, 0], -1 - rows[:, 1]]
-        return out
 
     # -- the QP ------------------------------------------------------------------------------
     def filter(self, a_nom: NDArray, obs: NDArray | None = None) -> NDArray[np.float64]:
@@ -399,16 +440,15 @@ class SafetyFilter:
             o = u.observation() if obs is None else obs
             frame = self.spec.obs.field(np.asarray(o, dtype=float), "frame")
         A0, Bm = self.acceleration_map(state.Q, state.Qdot, frame, self._leader_force())
+        self.last = FilterReport()
         G, b, who = self.cbf_rows(state.Q, state.Qdot, A0, Bm, self.margin)
-        margin = self.last.margin
-        self.last = FilterReport(margin=margin)
-        # scale every row to unit norm in action space; drop rows no input reaches
-        norm = np.linalg.norm(G, axis=1)
-        reach = norm > REACH_TOL
-        self.last.unreachable = int(np.count_nonzero(~reach))
-        G, b, who = G[reach] / norm[reach, None], b[reach] / norm[reach], who[reach]
         self.last.rows = len(b)
-        if len(b) == 0 or np.all(G @ a_nom <= b):
+        if len(b) == 0:
+            return a_nom
+        # every row at unit norm in action space (rows no input reaches are already out)
+        norm = np.sqrt(np.einsum("ci,ci->c", G, G))
+        G, b = G / norm[:, None], b / norm
+        if np.all(G @ a_nom <= b):
             return a_nom  # the QP's unconstrained minimiser is feasible: the nominal action
         if self.decentralized:
             out = self._decentralized(G, b, who, a_nom)
@@ -476,39 +516,48 @@ class SafetyFilter:
 
     def _decentralized(self, G: Array, b: Array, who: NDArray[np.int64],
                        a_nom: Array) -> Array:
-        """Each rod's own QP: its input only, its own rows, a pair's correction split between
-        its two rods (module docs)."""
+        """Each rod's own QP: its input only, its own rows; first a pair's correction split
+        between its two rods, then :data:`DECENTRALIZED_SWEEPS` rounds in which each rod in turn
+        meets its rows given its neighbours' latest inputs (module docs)."""
         out = a_nom.copy()
-        k = self.per_rod
-        deficit = G @ a_nom - b  # > 0: the row is violated by the nominal action
+        k, ne = self.per_rod, self.spec.n_edges
+        Gr = G.reshape(len(b), ne, k)
         # each rod of a pair takes the share of the correction that its reach gives it,
         # |G_r,j|² / (|G_r,j1|² + |G_r,j2|²): the least-norm split between the two
-        reach = np.sum(G.reshape(len(b), -1, k) ** 2, axis=2)  # (rows, n_edges)
+        reach = np.sum(Gr ** 2, axis=2)  # (rows, n_edges)
         rows = np.arange(len(b))
         mine = reach[rows, who[:, 0]]
         theirs = np.where(who[:, 1] >= 0, reach[rows, np.maximum(who[:, 1], 0)], 0.0)
-        total = mine + theirs
-        for j in range(self.spec.n_edges):
-            own = (who[:, 0] == j) | (who[:, 1] == j)
-            if not own.any():
-                continue
-            sl = slice(k * j, k * (j + 1))
-            Gj = G[own, sl]
-            share = np.where(total[own] > 0, reach[own, j] / np.where(total[own] > 0,
-                                                                     total[own], 1.0), 0.5)
-            # G_r[j] (a_j − a_nom_j) <= −share · deficit_r
-            bj = Gj @ a_nom[sl] - share * deficit[own]
-            if np.all(Gj @ a_nom[sl] <= bj):
-                continue
-            norm = np.linalg.norm(Gj, axis=1)
-            keep = norm > REACH_TOL
-            if not keep.any():
-                continue
-            Gj, bj = Gj[keep] / norm[keep, None], bj[keep] / norm[keep]
-            out[sl] = (self._interval(Gj[:, 0], bj, a_nom[sl][0]) if k == 1
-                       else self._solve(Gj, bj, a_nom[sl], key=(k * j, k * (j + 1))))
-        if self.last.status == "nominal":
-            self.last.status = "qp"
+        total = np.where(mine + theirs > 0, mine + theirs, 1.0)
+        deficit = G @ a_nom - b  # > 0: the row is violated by the nominal action
+        owned = [(who[:, 0] == j) | (who[:, 1] == j) for j in range(ne)]
+        for sweep in range(1 + DECENTRALIZED_SWEEPS):
+            for j in range(ne):
+                own = owned[j]
+                if not own.any():
+                    continue
+                sl = slice(k * j, k * (j + 1))
+                Gj = Gr[own, j]
+                if sweep == 0:  # G_r,j (a_j − a_nom,j) <= −share_r,j · deficit_r
+                    bj = Gj @ a_nom[sl] - reach[own, j] / total[own] * deficit[own]
+                else:  # G_r,j a_j <= b_r − Σ_(i≠j) G_r,i a_i, the others' latest inputs
+                    bj = b[own] - G[own] @ out + Gj @ out[sl]
+                # the split pass starts from the nominal input, the sweeps from the latest one
+                # (so that a sweep only moves a rod as far as its rows need)
+                start = a_nom[sl] if sweep == 0 else out[sl]
+                if np.all(Gj @ start <= bj):
+                    out[sl] = start
+                    continue
+                norm = np.linalg.norm(Gj, axis=1)
+                keep = norm > REACH_TOL
+                if not keep.any():
+                    continue
+                Gj, bj = Gj[keep] / norm[keep, None], bj[keep] / norm[keep]
+                out[sl] = (self._interval(Gj[:, 0], bj, start[0]) if k == 1
+                           else self._solve(Gj, bj, start, key=(k * j, k * (j + 1))))
+            if np.all(G @ out <= b + ROW_TOL):
+                break
+        self.last.status = "qp" if np.all(G @ out <= b + ROW_TOL) else "slack"
         return out
 
     def _interval(self, g: Array, b: Array, a0: float) -> Array:
@@ -588,6 +637,8 @@ class _Workspace:
         self.parents = np.ascontiguousarray(system.tree.parents, dtype=np.int64)
         self.shortest = float(np.min(system.lengths))
         self.pairs = geometry.collision_pairs(self.parents)
+        self.n = n
+        self._stack_tree(n)
         W = np.zeros((B, n_actions))
         W[1:] = np.eye(n_actions) * u_max
         self.inputs = edge_inputs(mode, ne, d, w=W.reshape(B, ne, per_rod),
@@ -597,6 +648,54 @@ class _Workspace:
         self.f_l = np.zeros((B, d))
         self.lam = np.zeros((B, ne))
         self.status = np.zeros(B, dtype=np.int64)
+
+    def _stack_tree(self, n: int) -> None:
+        """The tree that :meth:`SafetyFilter.clearances` evaluates in one geometry call.
+
+        A rod pair's clearance h = min over its closest features is not smooth: where the
+        closest points move from one feature to another (an endpoint of one rod to an endpoint
+        of the other, say), ḣ jumps, and a CBF on h alone is blind to the feature about to
+        become the closest. Each pair's four endpoint features (an endpoint of one rod against
+        the other rod: a point to a segment, C¹ outside it) are the segment clearance of the
+        rod against a rod of *zero length* at that node. The tree has six blocks of n nodes:
+        Q, a copy of Q with node n + k hung from node k (rod n - 1 + k: zero length at node
+        k), then the same two blocks at Q + εQ̇ and at Q − εQ̇ (their roots hung from node 0;
+        the rods that join the blocks are never paired). Rod j of block 2b is rod 2bn + j, its
+        zero-length rods 2bn + n - 1 + k.
+        """
+        p = self.parents
+        parents = np.empty(6 * n, dtype=np.int64)
+        for blk in (0, 2, 4):
+            parents[blk * n:(blk + 1) * n] = p + blk * n
+            parents[(blk + 1) * n:(blk + 2) * n] = np.arange(n) + blk * n
+            parents[blk * n] = 0 if blk else -1
+        self.parents_stack = parents
+        self.stack = np.zeros((3, 2, n, self.system.dim))
+        self.stack_flat = self.stack.reshape(6 * n, self.system.dim)  # a view: one buffer
+        # each pair's four endpoint features (rod j, node k), once each (a node may end several
+        # rods): feat_what (f, 3) rows (0, j, k); feat_map (pairs, 4) into them
+        j1, j2 = self.pairs[:, 0], self.pairs[:, 1]
+        every = np.stack([np.stack([j1, p[j2 + 1]], 1), np.stack([j1, j2 + 1], 1),
+                          np.stack([j2, p[j1 + 1]], 1), np.stack([j2, j1 + 1], 1)],
+                         1).reshape(-1, 2)
+        feats, first, inverse = np.unique(every, axis=0, return_index=True,
+                                          return_inverse=True)
+        self.feats = feats
+        self.feat_map = inverse.reshape(-1, 4)
+        feat_owner = np.repeat(self.pairs, 4, axis=0)[first]  # the first pair of each
+        rows = []
+        for blk in (0, 2, 4):
+            base = blk * n
+            rows += [self.pairs + base,
+                     np.c_[feats[:, 0] + base, feats[:, 1] + base + n - 1]]
+        self.stack_pairs = np.ascontiguousarray(np.concatenate(rows), dtype=np.int64)
+        # the rows clearances() may return, features first then the pairs' own: where each
+        # is in a block of stack_pairs, what it is and whose
+        k, f = len(self.pairs), len(feats)
+        self.row_order = np.r_[k + np.arange(f), np.arange(k)].astype(np.int64)
+        self.row_what = np.concatenate([np.c_[np.zeros(f, np.int64), feats],
+                                        np.c_[np.ones(k, np.int64), self.pairs]])
+        self.row_who = np.concatenate([feat_owner, self.pairs]).astype(np.int64)
 
 
 class _NoNominal:

@@ -144,10 +144,10 @@ def test_filter_keeps_two_approaching_rods_apart_where_the_law_collides(chain):
 
 
 def test_infeasible_start_gives_the_least_violating_finite_action(chain):
-    """4 mm apart and closing at 0.2 m/s no input in the box can avoid contact: the filter falls
+    """4 mm apart and closing at 0.4 m/s no input in the box can avoid contact: the filter falls
     back on the slack QP and returns a finite action in the box (never NaN)."""
     chain.reset(seed=0)
-    chain.unwrapped.set_state(*fold_state(chain, [0.0, np.pi / 2, 4.0], [0.0, 0.0, 3.0]))
+    chain.unwrapped.set_state(*fold_state(chain, [0.0, np.pi / 2, 4.0], [0.0, 0.0, 6.0]))
     f = SafetyFilter(chain)
     a = f.filter(np.zeros(3))
     assert f.last.status == "slack"
@@ -163,24 +163,61 @@ def test_infeasible_start_gives_the_least_violating_finite_action(chain):
 
 @pytest.mark.parametrize("solver", ["osqp", "clarabel"])
 def test_other_solvers_agree(chain, solver):
-    """OSQP and Clarabel (through qpsolvers) give ProxQP's solution at a binding state."""
+    """OSQP and Clarabel (through qpsolvers) give ProxQP's solution at a binding state (to
+    1e-4: OSQP's ADMM stops short of the tolerance it is given here)."""
     binding_state(chain)
     a_nom = np.array([0.3, -0.2, 0.5])
     ref = SafetyFilter(chain).filter(a_nom)
     other = SafetyFilter(chain, solver=solver)
-    np.testing.assert_allclose(other.filter(a_nom), ref, atol=1e-5)
+    np.testing.assert_allclose(other.filter(a_nom), ref, atol=1e-4)
     assert other.last.status == "qp"
 
 
-def test_geometry_rows_are_the_contracts_clearances(chain):
-    """The filter's rows are the clearances of sar_gym.geometry.constraints within the margin."""
-    binding_state(chain)
-    f = SafetyFilter(chain, margin=1.0)
-    s = chain.unwrapped.state
-    A0, B = f.acceleration_map(s.Q, s.Qdot)
-    _, _, who = f.cbf_rows(s.Q, s.Qdot, A0, B, margin=1.0)
-    np.testing.assert_array_equal(who, geometry.collision_pairs(
-        chain.unwrapped.system.tree.parents))
+def point_segment(p, a, b):
+    """|p − the closest point of segment ab|, in numpy (independent of sar_gym.geometry)."""
+    t = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+    return float(np.linalg.norm(a + t * (b - a) - p))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_clearances_are_the_pairs_smooth_features(dim):
+    """SafetyFilter.clearances: each endpoint feature is a numpy point-to-segment distance
+    minus 2 r; the smallest row of each pair is geometry's clearance of the pair; the gradient
+    and the curvature Q̇ᵀ∇²hQ̇ match central differences of h along a straight-line motion."""
+    r = 0.01
+    env = gym.make("sar_gym/Chain-v0", n_links=4, dim=dim, rod_radius=r)
+    f = SafetyFilter(env)
+    parents = env.unwrapped.system.tree.parents
+    pairs = geometry.collision_pairs(parents)
+    rng = np.random.default_rng(dim)
+    for _ in range(10):
+        Q = rng.normal(scale=0.1, size=(len(parents), dim))
+        V = rng.normal(size=Q.shape)
+        h, grad, curv, what, who = f.clearances(Q, V)
+        for (kind, j, k), hk in zip(what, h, strict=True):
+            if kind == 0:
+                assert hk == pytest.approx(
+                    point_segment(Q[k], Q[parents[j + 1]], Q[j + 1]) - 2 * r, abs=1e-12)
+        h_pairs = geometry.clearances(Q, parents, r, pairs)
+        for pair, hp in zip(pairs, h_pairs, strict=True):
+            assert h[np.all(who == pair, axis=1)].min() >= hp - 1e-12
+        assert h.min() == pytest.approx(h_pairs.min(), abs=1e-12)
+        # a margin keeps exactly the rows at or below it
+        margin = float(np.median(h))
+        h_m, _, _, what_m, _ = f.clearances(Q, V, margin)
+        assert np.all(h_m <= margin) and len(h_m) == np.count_nonzero(h <= margin)
+        np.testing.assert_array_equal(what_m, what[h <= margin])
+        # along Q + τV: ḣ = ⟨∇h, V⟩ and ḧ = Vᵀ∇²hV (while the closest features stay put)
+        tau = 1e-4
+        hp_, *_ = f.clearances(Q + tau * V, V)
+        hm_, *_ = f.clearances(Q - tau * V, V)
+        # (crossing rods, h = −2r, have no normal: left out)
+        if len(hp_) == len(h) == len(hm_):
+            apart = h > -2 * r + 1e-9
+            np.testing.assert_allclose(np.einsum("cnd,nd->c", grad, V)[apart],
+                                       ((hp_ - hm_) / (2 * tau))[apart], rtol=1e-4, atol=1e-4)
+            np.testing.assert_allclose(curv[apart], ((hp_ - 2 * h + hm_) / tau**2)[apart],
+                                       rtol=1e-3, atol=1e-3)
 
 
 # -- the wrapper ----------------------------------------------------------------------------------
