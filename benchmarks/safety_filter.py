@@ -13,10 +13,11 @@ and buys, and the measurement behind its solver (ProxQP, through qpsolvers).
 * ``safety_filter.solver.<name>``: the median time of one hard QP, min ‖a − a_nom‖² s.t. the
   ECBF rows and the box, through ``qpsolvers.solve_qp`` with ``osqp``, ``clarabel`` and
   ``proxqp``, warm-started from the previous QP's solution where the solver takes one (Clarabel
-  takes none), over the same QPs: every binding QP recorded along SafeFold-v0 and SafeFold3D-v0
-  episodes of the filter. ``details`` hold the failure rate (no answer, or an answer off its rows
-  by more than 1e-6 in action units, on QPs that some solver solved) and the largest distance
-  to the other solvers' answers. This is the measurement that picked ProxQP.
+  takes none; ``proxqp_cold`` is ProxQP without it), over the same QPs: binding QPs recorded in
+  order along SafeFold-v0 and SafeFold3D-v0 episodes of the filter (half on each).
+  ``details`` hold the failure rate (no answer, or an answer off its rows by more than 1e-6 in
+  action units, on QPs that some solver solved) and the largest distance to the other
+  solvers' answers. This is the measurement that picked ProxQP.
 * ``safety_filter.collision_rate.<id>``: the fraction of episodes of the filter (paper's law as
   nominal) with any cost on each Safe id, from seeds 1000, 1001, ...: target <= 0.05 (issue 20);
   ``details`` give the paper's law's rate from the same seeds, the RMS edge errors and the
@@ -38,6 +39,10 @@ from benchmarks.harness import Row, Target, attempt
 
 SAFE_IDS = ("sar_gym/SafeFold-v0", "sar_gym/SafeFold3D-v0")
 SOLVERS = ("proxqp", "osqp", "clarabel")
+# (row name, solver, warm start): Clarabel takes no warm start; ProxQP also cold, to show what
+# the warm start buys
+RUNS = (("proxqp", "proxqp", True), ("osqp", "osqp", True), ("clarabel", "clarabel", False),
+        ("proxqp_cold", "proxqp", False))
 SIZES = {True: {"five_steps": 300, "fold_steps": 150, "episodes": 5, "qps": 60},
          False: {"five_steps": 1000, "fold_steps": 500, "episodes": 20, "qps": 300}}
 FILTER_TARGET_US = 1000.0
@@ -151,7 +156,7 @@ def _solvers(n: int) -> list[Row]:
     qps = record_qps(n)
     answers: dict[str, list[np.ndarray | None]] = {}
     times: dict[str, list[float]] = {}
-    for solver in SOLVERS:
+    for name, solver, warm in RUNS:
         settings = SOLVER_SETTINGS.get(solver, {})
         sparse = solver not in qpsolvers.dense_solvers
         prev, out, ts = None, [], []
@@ -159,7 +164,7 @@ def _solvers(n: int) -> list[Row]:
             k = len(a_nom)
             P, Gm = np.eye(k), G
             kwargs = dict(settings)
-            if prev is not None and solver != "clarabel":
+            if warm and prev is not None and len(prev) == k:
                 kwargs["initvals"] = prev
             t0 = time.perf_counter()
             if sparse:  # what the filter passes them
@@ -175,22 +180,27 @@ def _solvers(n: int) -> list[Row]:
             ok = x is not None and np.all(np.isfinite(x)) and np.all(G @ x <= b + ROW_TOL)
             out.append(np.asarray(x) if ok else None)
             prev = np.asarray(x) if ok else prev
-        answers[solver], times[solver] = out, ts
-    solvable = [i for i in range(len(qps)) if any(answers[s][i] is not None for s in SOLVERS)]
+        answers[name], times[name] = out, ts
+    names = [r[0] for r in RUNS]
+    solvable = [i for i in range(len(qps)) if any(answers[s][i] is not None for s in names)]
     rows = []
-    for solver in SOLVERS:
-        fails = sum(answers[solver][i] is None for i in solvable)
-        gaps = [float(np.max(np.abs(answers[solver][i] - answers[o][i])))
-                for i in solvable for o in SOLVERS
-                if o != solver and answers[solver][i] is not None and answers[o][i] is not None]
-        us = statistics.median(times[solver]) * 1e6
+    for name, solver, warm in RUNS:
+        fails = sum(answers[name][i] is None for i in solvable)
+        gap_to = {o: max((float(np.max(np.abs(answers[name][i] - answers[o][i])))
+                          for i in solvable
+                          if answers[name][i] is not None and answers[o][i] is not None),
+                         default=None)
+                  for o in names if o != name}
+        gaps = [g for g in gap_to.values() if g is not None]
+        us = statistics.median(times[name]) * 1e6
         rows.append(Row(
-            f"safety_filter.solver.{solver}",
-            f"one binding ECBF-QP through qpsolvers, `{solver}` (median)", "us", us,
+            f"safety_filter.solver.{name}",
+            f"one binding ECBF-QP through qpsolvers, `{solver}` "
+            f"({'warm' if warm else 'cold'} start, median)", "us", us,
             details={"qps": len(qps), "solvable": len(solvable),
                      "failure_rate": fails / max(len(solvable), 1), "failures": fails,
-                     "max_gap_to_others": max(gaps) if gaps else None,
-                     "us": _quantiles(times[solver]), "warm_start": solver != "clarabel",
+                     "max_gap_to_others": max(gaps) if gaps else None, "max_gap_to": gap_to,
+                     "us": _quantiles(times[name]), "warm_start": warm,
                      "settings": SOLVER_SETTINGS.get(solver, {})}))
     return rows
 

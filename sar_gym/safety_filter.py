@@ -15,12 +15,26 @@ Applications*, ECC 2019, arXiv:1903.11199, §III-B; Nguyen & Sreenath 2016):
     ψ_2 = ḧ + k_1 ḣ + k_0 h >= 0,   k_1 = p_1 + p_2,  k_0 = p_1 p_2   (``rates`` = (p_1, p_2)),
 
 the poles of ḧ + k_1 ḣ + k_0 h = 0 at −p_1, −p_2, so that h >= 0 is forward invariant while
-ψ_1 = ḣ + p_1 h >= 0 holds. With ∇h from :func:`sar_gym.geometry.constraints`,
+ψ_1 = ḣ + p_1 h >= 0 holds. With ∇h from :mod:`sar_gym.geometry`,
 
     ḣ = ⟨∇h, Q̇⟩,   ḧ = ⟨∇h, Q̈⟩ + Q̇ᵀ ∇²h Q̇,
 
 and the curvature term Q̇ᵀ∇²hQ̇ is the central difference of ∇h along Q̇,
-(⟨∇h(Q + εQ̇) − ∇h(Q − εQ̇), Q̇⟩) / 2ε.
+⟨∇h(Q + εQ̇) − ∇h(Q − εQ̇), Q̇⟩ / 2ε.
+
+**Smooth features.** A rod pair's clearance (segment distance − 2r) is a min over the closest
+features of the two rods, and it is not smooth where the closest points move from one feature
+to another: there ḣ jumps down, and a CBF on the pair's clearance alone lets the rods into
+contact (measured on SafeFold-v0 with no buffer: −2.5 mm in every episode). So each pair gives a
+row per feature: each endpoint of one rod against the other rod (a point to a segment, C¹
+outside it), and the pair's own clearance only where it is below all four (closest points
+inside both rods: crossing rods in space). h >= 0 holds where every feature's does (a min of
+barrier functions: Glotfelter, Cortés & Egerstedt, *Nonsmooth barrier functions with
+applications to multi-robot systems*, IEEE L-CSS 2017). All of them, at Q and at Q ± εQ̇, come
+from one :func:`sar_gym.geometry.clearance_gradients` call (an endpoint is a rod of zero length
+there; see ``_Workspace._stack_tree``). Rod-obstacle clearances are geometry's
+(:func:`~sar_gym.geometry.obstacle_gradients`): a rod to a sphere is C¹, the floor's min over a
+rod's two endpoints keeps its kink.
 
 **Q̈ is affine in the action**, and it comes from the one physics kernel, not a copy of it: the
 env's force structure F = M(1 f_lᵀ/m_1 + G + HᵀU) (eq. (proposed_controller), the kernel's
@@ -29,57 +43,73 @@ u_j = u_max a_j n̂_j), and Theorem 1's λ (eq. (Lambda)) is affine in F, so Q̈
 the kernel's ``accelerations``) is affine in a. One batched kernel call at the current state for
 the zero action and for each unit action gives Q̈(a) = Q̈_0 + Σ_i a_i (Q̈(e_i) − Q̈_0) exactly.
 The model is the nominal one (the masses the force structure compensates, f_l(t) fed forward
-exactly): under ``mass_range`` or a feed-forward condition the filter is as wrong as the law.
+exactly): under ``mass_range`` or a feed-forward condition the filter is as wrong as the law,
+and it does not see the pushes.
 
 **The zero-order hold.** The env holds the action over its period dt (in each rod's frame, n̂_j
-turning with the rod). Two corrections, documented so that their cost is visible:
+turning with the rod). Two corrections:
 
-1. a *discrete-time* row: besides ψ_2 >= 0 at t, ψ_2 >= 0 at the state predicted at the end of
-   the hold with ḧ held constant (h⁺ = h + ḣ dt + ½ ḧ dt², ḣ⁺ = ḣ + ḧ dt), i.e.
-   ḧ (1 + k_1 dt + ½ k_0 dt²) + ḣ (k_1 + k_0 dt) + k_0 h >= 0, still affine in a;
-2. a *buffer* δ (m): every row uses h − δ, for what the hold's constant-ḧ model misses (the
-   turning n̂_j, the change of ∇h over the period) and for the RK4 substeps at which the env
-   checks the clearance.
+1. a *discrete-time* condition: besides ψ_2 >= 0 at t, ψ_2 >= 0 at the state predicted at the
+   end of the hold with ḧ held constant (h⁺ = h + ḣ dt + ½ ḧ dt², ḣ⁺ = ḣ + ḧ dt), i.e.
+   ḧ (1 + k_1 dt + ½ k_0 dt²) + ḣ (k_1 + k_0 dt) + k_0 h >= 0. Both are bounds on ḧ, which is
+   affine in a, so one row, the tighter bound, holds both;
+2. a *buffer* δ (m, ``DEFAULT_BUFFER`` = 0.2 rod radius): every row uses h − δ, for what the
+   constant-ḧ model misses (n̂_j turning, ∇h changing over the period) and for the RK4 substeps
+   at which the env checks. Measured over 20 episodes of each Safe id (rod radius 1 cm): δ = 0
+   collides in every episode, by at most 0.2 mm (the filter parks the forearm against the
+   constraint, h -> δ, and the hold's error then crosses 0); δ = 1 mm and 2 mm collide in none,
+   the smallest clearance 0.8 mm and 1.8 mm.
 
 **The margin.** Only clearances h <= margin enter the QP. With ``margin=None`` (the default) it
 is chosen each period so that a clearance beyond it cannot make its row bind at any action in
-the box: δ + (A + k_1 v) / k_0, with v the largest speed of a node relative to another (twice the
-largest node speed relative to the leader, or the largest node speed against an obstacle) and A
-a bound on |ḧ| over the box (twice the largest |q̈_i| the affine map allows, plus v²/ℓ_min for
-the curvature).
+the box: δ + (A + k_1 v) / k_0, with v = 2 max_i |q̇_i|₁ a bound on |ḣ| and A a bound on |ḧ|
+over the box (twice the largest |q̈_i|₁ the affine map allows, plus v²/ℓ_min for the
+curvature). On FiveLink and SafeFold it covers the whole robot; it matters for large trees.
 
-**The solver: ProxQP (proxsuite), through qpsolvers, warm-started.** Measured on FiveLink-v0 and
-SafeFold-v0 states where the constraints bind (``benchmarks/safety_filter.py`` and the issue's
-report): the QPs are tiny (one variable per rod input, a few rows, a box), so the solve time is
-the solver's Python set-up, not its iterations. Through qpsolvers 4.13 OSQP 1.1 (sparse, a new
-``OSQP`` object and a re-import of its algebra back-ends on every call) and Clarabel 0.11 (an
-interior point: no warm start, a fresh sparse KKT factorisation per call) took 2-3 ms per QP on
-this machine, over the 1 ms budget for the whole step; ProxQP's dense back-end took about
-0.1-0.2 ms and accepts the previous period's solution as its starting point (``initvals``). On
-the feasible QPs all three returned the same solution to 1e-5 and none failed; the failure rate
-that differs is on infeasible QPs, which every solver reports (None), and which the slack QP
-below handles. ``solver=`` takes any qpsolvers name for comparison.
+**The poles.** ``DEFAULT_RATES`` = (8, 8) 1/s. Measured on 20 episodes of each Safe id: (5, 5),
+(8, 8), (12, 12), (15, 15) and (20, 20) all collide in none; (4, 4) collided in 1 of 20 on
+SafeFold (its ψ_1 >= 0 asks for braking from further away than a random start leaves).
+
+**The solver: ProxQP (proxsuite), through qpsolvers.** The QPs are tiny (one variable per rod
+input, a few rows, a box), so a solve costs the solver's set-up, not its iterations. Measured
+by ``benchmarks/safety_filter.py`` on 300 binding QPs recorded along SafeFold-v0 and
+SafeFold3D-v0 episodes of this filter (4 and 12 variables), on the loaded 2-core development
+machine, median per QP through ``qpsolvers.solve_qp``: ProxQP 0.27 ms (dense back-end),
+OSQP 2.2 ms and Clarabel 3.5 ms (both sparse: OSQP 1.1's Python interface builds a new solver
+and looks up its algebra back-ends on every call, Clarabel factors a fresh KKT system and takes
+no warm start), so only ProxQP leaves room in the 1 ms budget for a whole step. Failures
+(no answer, or rows violated by more than 1e-6, on the 299 QPs some solver solved): ProxQP 0,
+OSQP 1, Clarabel 0. With ``SOLVER_SETTINGS`` (tolerances 1e-9; ProxQP also checking its duality
+gap, without which its answers were up to 7e-5 from the optimum) all three agree to 1.4e-7. The
+previous period's solution is passed as ProxQP's (and OSQP's) warm start (``initvals``); it
+buys nothing measurable here (cold 0.28 ms, warm 0.27 ms), as ProxQP converges in a few
+iterations on these QPs. ``solver=`` takes any installed qpsolvers name.
 
 **Infeasible QPs.** With bounded inputs not every state of the safe set can be kept safe, and
 then the hard QP is infeasible. The filter then solves the *least-violating* QP: slack s_c >= 0
 on each row (rows scaled to unit norm in action space), min ‖a − a_nom‖² + ρ ‖s‖², ρ =
 ``slack_penalty`` (1e6): always feasible, it gives the action in the box that violates the CBF
-rows least, closest to the nominal one among those. Should the solver fail on that too, a
-projected-gradient descent on the same objective, from the clipped nominal action, gives the
-action: always finite, never NaN. :attr:`SafetyFilter.last` says which of these acted.
+rows least (in the squared sense), closest to the nominal one among those. Should the solver
+fail on that too, a projected-gradient descent on the same objective from the clipped nominal
+action gives the action: always finite, never NaN. :attr:`SafetyFilter.last` says which acted.
 
-**Decentralized variant** (``decentralized=True``, the paper's network view): rod j solves its
-own QP over its own input only, with only the rows of its own pairs and its own obstacle
-clearances, every other input held at its nominal value; a pair's required correction is split
-equally between its two rods (as in Wang, Ames & Egerstedt, *Safety barrier certificates for
-collisions-free multirobot systems*, T-RO 2017). It needs no solver in the plane (one input per
-rod: an interval) and one 2-variable QP per constrained rod in space.
+**Decentralized variant** (``decentralized=True``, the paper's network view): rod j chooses its
+own input only, from the rows of its own pairs and obstacles only. First every rod meets its
+share of each of its rows' required correction at once, a pair's correction split between its
+two rods in proportion to |G_r,j|² (the least-norm split; as Wang, Ames & Egerstedt, *Safety
+barrier certificates for collisions-free multirobot systems*, T-RO 2017, split theirs), every
+other input at its nominal value; then ``DECENTRALIZED_SWEEPS`` rounds in which each rod in
+turn meets its rows given its neighbours' latest inputs (a Gauss-Seidel sweep: rods upstream of
+a pair move it too, which the split cannot see). In the plane a rod's problem is an interval
+(no solver), in space a 2-variable QP. It is not the centralized QP's optimum, and where the
+sweeps end with a row still violated :attr:`SafetyFilter.last` says ``"slack"``.
 
 | name | what |
 |---|---|
 | :class:`SafetyFilter` | ``predict(obs)`` -> (filtered action, None), SB3-style |
 | :meth:`SafetyFilter.filter` | the filtered action of a given nominal action at the env's state |
 | :meth:`SafetyFilter.acceleration_map` | Q̈ = Q̈_0 + Σ a_i B_i from the kernel |
+| :meth:`SafetyFilter.clearances` | the smooth clearances, gradients and curvatures |
 | :meth:`SafetyFilter.cbf_rows` | the ECBF rows G a <= b |
 | :class:`SafetyShield` | a ``gymnasium.Wrapper`` that filters every action |
 """
@@ -107,7 +137,10 @@ Array = NDArray[np.float64]
 SOLVERS = ("proxqp", "osqp", "clarabel")
 # Tolerances tight enough that a solution meets its rows to ROW_TOL (the defaults leave 1e-5).
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
-    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
+    # ProxQP stops on its residuals alone unless told to check the duality gap too: without it
+    # its answers were up to 7e-5 off the optimum (feasible, but not the closest action)
+    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True,
+               "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 0.0},
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True},
     "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
 }
@@ -136,7 +169,8 @@ class FilterReport:
         status: ``"nominal"`` (no row binds: the nominal action itself), ``"qp"`` (the hard QP),
             ``"slack"`` (infeasible: the least-violating QP), ``"fallback"`` (the solver failed
             on that too: projected gradient).
-        rows: the ECBF rows in the QP (one per clearance within the margin).
+        rows: the ECBF rows in the QP (one per smooth clearance within the margin that an
+            input reaches: :meth:`SafetyFilter.cbf_rows`).
         unreachable: clearances within the margin left out because no input reaches them.
         violation: the largest row violation of the returned action (action units, 0 when
             feasible).
