@@ -6,13 +6,14 @@ u_j = P_j(−k_c e_c,j − k_v e_v,j + r̈_ej,d), through the kernel's own edge 
 as the env's action. It is a pure function of the observation, held over each control period
 (a zero-order hold of the paper's continuous-time law).
 
-:class:`SafetyFilter` (issue 20; it lives in :mod:`sar_gym.safety_filter`) is the analytic *safe*
-baseline: this law, or any policy, behind a CBF-QP that keeps the rods and the obstacles apart.
+:class:`SafetyFilter` (issue 20; it lives in :mod:`sar_gym.safety_filter`, imported on first use
+here, as it needs the [safety] extra, qpsolvers) is the analytic *safe* baseline: this law, or
+any policy, behind a CBF-QP that keeps the rods and the obstacles apart.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,7 +21,9 @@ from numpy.typing import NDArray
 from sar_gym import kernel
 from sar_gym.envs.spec import SARSpec
 from sar_gym.model import LAW, edge_inputs
-from sar_gym.safety_filter import SafetyFilter
+
+if TYPE_CHECKING:
+    from sar_gym.safety_filter import SafetyFilter
 
 __all__ = ["DecentralizedController", "SafetyFilter"]
 
@@ -122,3 +125,13 @@ class DecentralizedController:
             raise ValueError("observation must be finite")
         a = self.actions(obs)
         return (a[0] if obs.ndim == 1 else a), None
+
+
+def __getattr__(name: str) -> Any:
+    """``SafetyFilter`` on first use (:mod:`sar_gym.safety_filter` needs qpsolvers, the [safety]
+    extra, which the rest of this module does not)."""
+    if name == "SafetyFilter":
+        from sar_gym.safety_filter import SafetyFilter
+
+        return SafetyFilter
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -125,6 +125,13 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+try:
+    import qpsolvers
+except ImportError as e:  # the [safety] extra
+    raise ImportError("sar_gym.safety_filter needs qpsolvers and its solvers, the [safety] extra: "
+                      f"pip install 'sar-gym[safety]' (or -e '.[safety]' in a checkout): {e}"
+                      ) from e
+
 from sar_gym import geometry, kernel
 from sar_gym.model import PROJECTED, TANGENTIAL, edge_inputs
 
@@ -227,8 +234,6 @@ class SafetyFilter:
                  margin: float | None = None, solver: str = "proxqp",
                  slack_penalty: float = SLACK_PENALTY, decentralized: bool = False,
                  eps: float = 1e-5) -> None:
-        import qpsolvers
-
         from sar_gym.baselines import DecentralizedController
 
         u = getattr(env, "unwrapped", None)
@@ -495,13 +500,11 @@ class SafetyFilter:
     def _solve(self, G: Array, b: Array, a_nom: Array, key: tuple[int, int]) -> Array:
         """min ‖a − a_nom‖² s.t. G a <= b, |a| <= a_max; the least-violating action when that
         is infeasible. ``key`` names the warm start (the slice of inputs solved for)."""
-        import qpsolvers
-
         k = len(a_nom)
         lb, ub = np.full(k, -self.a_max), np.full(k, self.a_max)
         P = np.eye(k)
         t0 = time.perf_counter()
-        x = self._qp(qpsolvers, P, -a_nom, G, b, lb, ub, self._warm.get(key))
+        x = self._qp(P, -a_nom, G, b, lb, ub, self._warm.get(key))
         if x is not None and np.all(G @ x <= b + ROW_TOL):
             self.last.status = "qp"
         else:  # infeasible (or a failed solve): slack s >= 0 per row, ρ ‖s‖²
@@ -509,7 +512,7 @@ class SafetyFilter:
             P2 = np.diag(np.r_[np.ones(k), np.full(r, self.slack_penalty)])
             G2 = np.hstack([G, -np.eye(r)])
             lb2, ub2 = np.r_[lb, np.zeros(r)], np.r_[ub, np.full(r, np.inf)]
-            z = self._qp(qpsolvers, P2, np.r_[-a_nom, np.zeros(r)], G2, b, lb2, ub2, None)
+            z = self._qp(P2, np.r_[-a_nom, np.zeros(r)], G2, b, lb2, ub2, None)
             if z is not None:
                 x, self.last.status = z[:k], "slack"
             else:
@@ -519,7 +522,7 @@ class SafetyFilter:
         self._warm[key] = x
         return x
 
-    def _qp(self, qpsolvers: Any, P: Array, q: Array, G: Array, b: Array, lb: Array, ub: Array,
+    def _qp(self, P: Array, q: Array, G: Array, b: Array, lb: Array, ub: Array,
             init: Array | None) -> Array | None:
         kwargs: dict[str, Any] = dict(SOLVER_SETTINGS.get(self.solver, {}))
         if init is not None and self.solver != "clarabel":  # Clarabel takes no warm start
@@ -587,12 +590,37 @@ class SafetyFilter:
                 if not keep.any():
                     continue
                 Gj, bj = Gj[keep] / norm[keep, None], bj[keep] / norm[keep]
-                out[sl] = (self._interval(Gj[:, 0], bj, start[0]) if k == 1
-                           else self._solve(Gj, bj, start, key=(k * j, k * (j + 1))))
+                if k == 1:
+                    out[sl] = self._interval(Gj[:, 0], bj, start[0])
+                else:
+                    x = self._polygon(Gj, bj, start) if k == 2 else None
+                    out[sl] = (x if x is not None
+                               else self._solve(Gj, bj, start, key=(k * j, k * (j + 1))))
             if np.all(G @ out <= b + ROW_TOL):
                 break
         self.last.status = "qp" if np.all(G @ out <= b + ROW_TOL) else "slack"
         return out
+
+    def _polygon(self, G: Array, b: Array, a0: Array) -> Array | None:
+        """min ‖a − a0‖² s.t. G a <= b, |a| <= a_max in two variables, exactly: the closest of
+        a0, its projections onto each edge line and the lines' crossings that are feasible (a
+        projection onto a convex polygon lies at one of them); None when none is feasible."""
+        lines = np.concatenate([G, np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])])
+        rhs = np.concatenate([b, np.full(4, self.a_max)])
+        norm2 = np.einsum("li,li->l", lines, lines)
+        edge = a0 - ((lines @ a0 - rhs) / norm2)[:, None] * lines  # onto each line
+        i, j = np.triu_indices(len(rhs), k=1)
+        det = lines[i, 0] * lines[j, 1] - lines[i, 1] * lines[j, 0]
+        ok = np.abs(det) > 1e-12
+        i, j, det = i[ok], j[ok], det[ok]
+        vertex = np.stack([(rhs[i] * lines[j, 1] - rhs[j] * lines[i, 1]) / det,
+                           (lines[i, 0] * rhs[j] - lines[j, 0] * rhs[i]) / det], axis=1)
+        cand = np.concatenate([a0[None], edge, vertex])
+        feasible = np.all(cand @ lines.T <= rhs + ROW_TOL * np.sqrt(norm2), axis=1)
+        if not feasible.any():
+            return None
+        cand = cand[feasible]
+        return cand[np.argmin(np.sum((cand - a0) ** 2, axis=1))]
 
     def _interval(self, g: Array, b: Array, a0: float) -> Array:
         """min (a − a0)² s.t. g a <= b, |a| <= a_max in one variable: the interval's closest

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 import sar_gym  # noqa: F401  (registers the ids)
 from sar_gym import geometry
 from sar_gym.baselines import DecentralizedController, SafetyFilter
-from sar_gym.safety_filter import SafetyShield
+from sar_gym.safety_filter import SOLVER_SETTINGS, SafetyShield
 
 ROW_TOL = 1e-6
 
@@ -159,6 +159,36 @@ def test_infeasible_start_gives_the_least_violating_finite_action(chain):
     out = f._projected_gradient(G, np.array([-2.0, -0.5]), np.zeros(3))
     assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= 1.0)
     np.testing.assert_allclose(out, [-0.75, 0.0, 0.0], atol=1e-3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 5), st.integers(0, 2**32 - 1))
+def test_decentralized_closed_forms_are_the_qp(chain, rows, seed):
+    """The decentralized variant's exact small solvers (an interval in one variable, a polygon
+    in two) give the QP's answer, and say infeasible exactly when it is."""
+    import qpsolvers
+
+    f = SafetyFilter(chain)
+    rng = np.random.default_rng(seed)
+    for k in (1, 2):
+        G = rng.normal(size=(rows, k))
+        G /= np.linalg.norm(G, axis=1)[:, None]
+        b = rng.normal(scale=0.5, size=rows)
+        a0 = rng.uniform(-1.5, 1.5, k)
+        ref = qpsolvers.solve_qp(np.eye(k), -a0, G, b, lb=-np.ones(k), ub=np.ones(k),
+                                 solver="proxqp", **SOLVER_SETTINGS["proxqp"])
+        if k == 1:
+            f.last.status = "qp"
+            x = f._interval(G[:, 0], b, float(a0[0]))
+            assert (f.last.status == "slack") == (ref is None)
+            if ref is None:
+                continue
+        else:
+            x = f._polygon(G, b, a0)
+            assert (x is None) == (ref is None)
+            if x is None:
+                continue
+        np.testing.assert_allclose(x, ref, atol=1e-6)
 
 
 @pytest.mark.parametrize("solver", ["osqp", "clarabel"])
