@@ -66,24 +66,29 @@ the box: δ + (A + k_1 v) / k_0, with v = 2 max_i |q̇_i|₁ a bound on |ḣ| an
 over the box (twice the largest |q̈_i|₁ the affine map allows, plus v²/ℓ_min for the
 curvature). On FiveLink and SafeFold it covers the whole robot; it matters for large trees.
 
-**The poles.** ``DEFAULT_RATES`` = (8, 8) 1/s. Measured on 20 episodes of each Safe id: (5, 5),
-(8, 8), (12, 12), (15, 15) and (20, 20) all collide in none; (4, 4) collided in 1 of 20 on
-SafeFold (its ψ_1 >= 0 asks for braking from further away than a random start leaves).
+**The poles.** ``DEFAULT_RATES`` = (8, 8) 1/s. The ECBF keeps h >= 0 only from states with
+ψ_1 = ḣ + p_1 h >= 0; from a random start closing fast, slow poles leave ψ_1 < 0 and recover it
+too late. Measured on 20 episodes of each Safe id (seeds 1000-1019): (4, 4) and (5, 5) collide
+in 1 of 20 on SafeFold-v0 (from 1 cm apart, every QP feasible); (8, 8), (12, 12) and (20, 20) in
+none, at the same RMS edge error. On 50 more (seeds 2000-2049) (8, 8) collides in none on
+SafeFold-v0 and in 1 on SafeFold3D-v0, from a start (seed 2008) whose forearms are 0.44 mm
+apart and closing at 0.17 m/s: stopping in 0.44 mm needs ḧ >= 34 m/s², more than the inputs'
+box gives, so no filter avoids that contact.
 
 **The solver: ProxQP (proxsuite), through qpsolvers.** The QPs are tiny (one variable per rod
 input, a few rows, a box), so a solve costs the solver's set-up, not its iterations. Measured
 by ``benchmarks/safety_filter.py`` on 300 binding QPs recorded along SafeFold-v0 and
 SafeFold3D-v0 episodes of this filter (4 and 12 variables), on the loaded 2-core development
-machine, median per QP through ``qpsolvers.solve_qp``: ProxQP 0.27 ms (dense back-end),
-OSQP 2.2 ms and Clarabel 3.5 ms (both sparse: OSQP 1.1's Python interface builds a new solver
+machine, median per QP through ``qpsolvers.solve_qp``: ProxQP 0.22 ms (dense back-end),
+OSQP 2.3 ms and Clarabel 3.5 ms (both sparse: OSQP 1.1's Python interface builds a new solver
 and looks up its algebra back-ends on every call, Clarabel factors a fresh KKT system and takes
 no warm start), so only ProxQP leaves room in the 1 ms budget for a whole step. Failures
 (no answer, or rows violated by more than 1e-6, on the 299 QPs some solver solved): ProxQP 0,
 OSQP 1, Clarabel 0. With ``SOLVER_SETTINGS`` (tolerances 1e-9; ProxQP also checking its duality
 gap, without which its answers were up to 7e-5 from the optimum) all three agree to 1.4e-7. The
 previous period's solution is passed as ProxQP's (and OSQP's) warm start (``initvals``); it
-buys nothing measurable here (cold 0.28 ms, warm 0.27 ms), as ProxQP converges in a few
-iterations on these QPs. ``solver=`` takes any installed qpsolvers name.
+buys little here (cold 0.24 ms, warm 0.22 ms), as ProxQP converges in a few iterations on
+these QPs. ``solver=`` takes any installed qpsolvers name.
 
 **Infeasible QPs.** With bounded inputs not every state of the safe set can be kept safe, and
 then the hard QP is infeasible. The filter then solves the *least-violating* QP: slack s_c >= 0
@@ -208,10 +213,12 @@ class SafetyFilter:
     """A CBF-QP safety filter in front of a nominal policy (see the module docs for the maths).
 
     Args:
-        env: a sar_gym single env (wrapped or not). The filter reads its current state
-            (``env.unwrapped.state``), system, rod radius and obstacles at every call, so it
-            filters for the env it was given, whatever its ``collisions`` mode (with "off" it
-            still keeps the rods of ``rod_radius`` apart).
+        env: a sar_gym single env (wrapped or not; not a vector env). The filter reads its
+            current state (``env.unwrapped.state``, the true one, not the observation, so
+            ``obs_noise`` does not reach it), system, rod radius, obstacles, and f_l(t) (from the
+            env's step record: no public accessor has it) at every call, so it filters for the
+            env it was given, whatever its ``collisions`` mode (with "off" it still keeps the
+            rods of ``rod_radius`` apart).
         nominal: a policy with ``predict(obs, state, episode_start, deterministic)`` (SB3's
             signature), or None for the paper's law with the scenario's gains
             (:class:`~sar_gym.baselines.DecentralizedController`).
