@@ -250,6 +250,34 @@ def test_clearances_are_the_pairs_smooth_features(dim):
                                        rtol=1e-3, atol=1e-3)
 
 
+def test_obstacle_rows_are_geometrys():
+    """With a disc and a floor, the obstacle rows are geometry's rod-obstacle clearances, with
+    their gradients, and their curvature matches a second difference along the motion."""
+    obstacles = {"spheres": [[0.25, -0.35, 0.05]], "floor": -0.45}
+    env = gym.make("sar_gym/FiveLink-v0", collisions="cost", obstacles=obstacles)
+    env.reset(seed=0)
+    f = SafetyFilter(env)
+    u = env.unwrapped
+    s = u.state
+    h, grad, curv, what, who = f.clearances(s.Q, s.Qdot)
+    obst = what[:, 0] == 2
+    ho, go = geometry.obstacle_gradients(s.Q, u.system.tree.parents, u.rod_radius, u.obstacles)
+    assert obst.sum() == ho.size  # every rod against the disc and the floor
+    j, o = what[obst, 1], what[obst, 2]
+    np.testing.assert_array_equal(h[obst], ho[j, o])
+    np.testing.assert_array_equal(grad[obst], go[j, o])
+    np.testing.assert_array_equal(who[obst], np.stack([j, -1 - o], 1))
+    tau = 1e-4
+    hp = geometry.obstacle_clearances(s.Q + tau * s.Qdot, u.system.tree.parents, u.rod_radius,
+                                      u.obstacles)[j, o]
+    hm = geometry.obstacle_clearances(s.Q - tau * s.Qdot, u.system.tree.parents, u.rod_radius,
+                                      u.obstacles)[j, o]
+    np.testing.assert_allclose(curv[obst], (hp - 2 * h[obst] + hm) / tau**2, rtol=1e-3,
+                               atol=1e-3)
+    a, _ = f.predict(u.observation())
+    assert np.all(np.isfinite(a))
+
+
 # -- the wrapper ----------------------------------------------------------------------------------
 def test_shield_sends_the_filtered_action(chain):
     """SafetyShield steps the env with filter(a) and reports what it did."""
