@@ -271,7 +271,7 @@ def _main(args: Args) -> dict:
     def compare() -> CompareCallback:
         return CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
                                eval_freq=eval_freq, residual=cfg.residual, verbose=1,
-                               env_kwargs=eval_kwargs)
+                               env_kwargs=eval_kwargs, shield=cfg.shield)
 
     run = json.loads(json.dumps(
         {"env_id": args.env, "variant": variant, "policy": args.policy, "seed": args.seed,

@@ -25,6 +25,8 @@ class CompareCallback(BaseCallback):
     Args:
         analytic: name -> gains (``{}`` for the paper's, ``{"kc": .., "kv": ..}`` otherwise).
         residual: the residual settings PPO trains with (None: plain PPO).
+        shield: the CBF-QP filter's settings a ``ppo_shielded`` run trains behind (None:
+            none): the policy is evaluated through the same filter, as it acts.
         env_kwargs: the task's kwargs (the nominal task: no conditions of a robust run).
 
     Each point has ``timesteps``, ``wall_time_s`` (since training started) and the metrics.
@@ -32,12 +34,14 @@ class CompareCallback(BaseCallback):
 
     def __init__(self, env_id: str, analytic: dict[str, dict[str, Any]], eval_freq: int,
                  episodes: int = 10, residual: ResidualSettings | None = None,
-                 verbose: int = 0, env_kwargs: dict[str, Any] | None = None) -> None:
+                 verbose: int = 0, env_kwargs: dict[str, Any] | None = None,
+                 shield: dict[str, Any] | None = None) -> None:
         super().__init__(verbose)
         self.env_id = env_id
         self.eval_freq = int(eval_freq)
         self.env = make_eval_env(env_id, episodes, env_kwargs)
         self.residual = Residual(self.env, residual) if residual is not None else None
+        self.shield = None if shield is None else dict(shield)
         self.baselines: dict[str, dict[str, float]] = {}
         for name, gains in analytic.items():
             policy = DecentralizedController(self.env, gains.get("kc"), gains.get("kv"))
@@ -51,7 +55,7 @@ class CompareCallback(BaseCallback):
     def _policy(self) -> PPOPolicy:
         venv = self.model.get_env()
         vn = venv if isinstance(venv, VecNormalize) else None
-        return PPOPolicy(self.model, vn, self.residual)
+        return PPOPolicy(self.model, vn, self.residual, self.shield)
 
     def evaluate_now(self) -> dict[str, float]:
         m = run_episodes(self.env, self._policy(), VALIDATION_SEED).metrics

@@ -301,6 +301,23 @@ def test_shielded_training_env_acts_through_the_filter():
     assert corrected > 0
 
 
+def test_shielded_learning_curve_is_measured_through_the_shield():
+    """The learning curve of a ppo_shielded run evaluates the policy as it acts: behind the
+    filter (a shielded PPOPolicy, bound to single envs of the validation episodes)."""
+    pytest.importorskip("qpsolvers")
+    from agents.callbacks import VALIDATION_SEED, CompareCallback, run_episodes
+
+    cb = CompareCallback(SAFE, {}, eval_freq=1000, episodes=2, shield={})
+    model = PPO("MlpPolicy", DummyVecEnv([lambda: gym.make(SAFE)]), n_steps=64, seed=0)
+    cb.init_callback(model)
+    assert cb._policy().acts_through_env
+    cost = run_episodes(cb.env, cb._policy(), VALIDATION_SEED).metrics["cost"]
+    assert np.all(cost == 0.0)  # the filter keeps even an untrained policy clear
+    plain = CompareCallback(SAFE, {}, eval_freq=1000, episodes=2)
+    plain.init_callback(model)
+    assert not plain._policy().acts_through_env
+
+
 def test_lagrangian_with_the_per_rod_policy():
     from agents.lagrangian import CostRodPolicy
     from agents.rod_policy import RodPolicy
