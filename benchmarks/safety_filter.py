@@ -15,9 +15,11 @@ and buys, and the measurement behind its solver (ProxQP, through qpsolvers).
   ``proxqp``, warm-started from the previous QP's solution where the solver takes one (Clarabel
   takes none; ``proxqp_cold`` is ProxQP without it), over the same QPs: binding QPs recorded in
   order along SafeFold-v0 and SafeFold3D-v0 episodes of the filter (half on each).
-  ``details`` hold the failure rate (no answer, or an answer off its rows by more than 1e-6 in
-  action units, on QPs that some solver solved) and the largest distance to the other
-  solvers' answers. This is the measurement that picked ProxQP.
+  ``details`` hold the failure rate (no answer, or an answer off its rows or box by more than
+  1e-6 in action units, on QPs that another run solved), the largest distance to each other
+  run's answers, and (``random_qps``) the same for random QPs of the filter's shape (1-5
+  variables, 1-6 rows, the box binding too), cold. The box goes in as rows, as the filter
+  passes it (:func:`sar_gym.safety_filter.box_rows`). This is the measurement that picked ProxQP.
 * ``safety_filter.collision_rate.<id>``: the fraction of episodes of the filter (paper's law as
   nominal) with any cost on each Safe id, from seeds 1000, 1001, ...: target <= 0.05 (issue 20);
   ``details`` give the paper's law's rate from the same seeds, the RMS edge errors and the
@@ -43,8 +45,10 @@ SOLVERS = ("proxqp", "osqp", "clarabel")
 # the warm start buys
 RUNS = (("proxqp", "proxqp", True), ("osqp", "osqp", True), ("clarabel", "clarabel", False),
         ("proxqp_cold", "proxqp", False))
-SIZES = {True: {"five_steps": 300, "fold_steps": 150, "episodes": 5, "qps": 60},
-         False: {"five_steps": 1000, "fold_steps": 500, "episodes": 20, "qps": 300}}
+SIZES = {True: {"five_steps": 300, "fold_steps": 150, "episodes": 5, "qps": 60,
+                "random_qps": 100},
+         False: {"five_steps": 1000, "fold_steps": 500, "episodes": 20, "qps": 300,
+                 "random_qps": 1000}}
 FILTER_TARGET_US = 1000.0
 COLLISION_RATE_TARGET = 0.05
 ROW_TOL = 1e-6  # action units: rows are scaled to unit norm
@@ -58,7 +62,7 @@ def run(quick: bool) -> list[Row]:
         size["five_steps"], Target("sar_gym", "<=", FILTER_TARGET_US))])
     rows += attempt("safety_filter.SafeFold-v0", lambda: [_timing(
         "safety_filter.SafeFold-v0", "sar_gym/SafeFold-v0", {}, size["fold_steps"], None)])
-    rows += attempt("safety_filter.solver", lambda: _solvers(size["qps"]))
+    rows += attempt("safety_filter.solver", lambda: _solvers(size["qps"], size["random_qps"]))
     for env_id in SAFE_IDS:
         key = f"safety_filter.collision_rate.{env_id.split('/')[1]}"
         rows += attempt(key, lambda env_id=env_id, key=key: [
@@ -146,62 +150,93 @@ def record_qps(n: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     return qps
 
 
-def _solvers(n: int) -> list[Row]:
-    """The solver comparison of the module docstring."""
+def random_qps(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``n`` random QPs of the filter's shape: 1-5 variables, 1-6 unit rows, a nominal action in
+    [-1.5, 1.5] (so that the box binds too); about a quarter of them infeasible."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        k, r = int(rng.integers(1, 6)), int(rng.integers(1, 7))
+        G = rng.normal(size=(r, k))
+        G /= np.linalg.norm(G, axis=1)[:, None]
+        out.append((G, rng.normal(scale=0.5, size=r), rng.uniform(-1.5, 1.5, k)))
+    return out
+
+
+def _solve_all(qps: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+               runs: tuple[tuple[str, str, bool], ...]
+               ) -> tuple[dict[str, list[np.ndarray | None]], dict[str, list[float]]]:
+    """Every QP through every run (name, solver, warm start) as the filter passes them: the box
+    as rows, CSC matrices to the sparse solvers, its tolerances; an answer off its rows by more
+    than ROW_TOL counts as none."""
     import qpsolvers
     import scipy.sparse as sp
 
-    from sar_gym.safety_filter import SOLVER_SETTINGS
+    from sar_gym.safety_filter import SOLVER_SETTINGS, box_rows
 
-    qps = record_qps(n)
     answers: dict[str, list[np.ndarray | None]] = {}
     times: dict[str, list[float]] = {}
-    for name, solver, warm in RUNS:
+    for name, solver, warm in runs:
         settings = SOLVER_SETTINGS.get(solver, {})
         sparse = solver not in qpsolvers.dense_solvers
         prev, out, ts = None, [], []
         for G, b, a_nom in qps:
             k = len(a_nom)
-            P, Gm = np.eye(k), G
             kwargs = dict(settings)
             if warm and prev is not None and len(prev) == k:
                 kwargs["initvals"] = prev
             t0 = time.perf_counter()
-            if sparse:  # what the filter passes them
-                P, Gm = sp.csc_matrix(P), sp.csc_matrix(G)
+            P, (Gm, bm) = np.eye(k), box_rows(G, b, -np.ones(k), np.ones(k))
+            if sparse:
+                P, Gm = sp.csc_matrix(P), sp.csc_matrix(Gm)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 try:
-                    x = qpsolvers.solve_qp(P, -a_nom, Gm, b, lb=-np.ones(k), ub=np.ones(k),
-                                           solver=solver, **kwargs)
-                except Exception:  # a solver error counts as a failure
+                    x = qpsolvers.solve_qp(P, -a_nom, Gm, bm, solver=solver, **kwargs)
+                except Exception:  # a solver error counts as no answer
                     x = None
             ts.append(time.perf_counter() - t0)
-            ok = x is not None and np.all(np.isfinite(x)) and np.all(G @ x <= b + ROW_TOL)
+            ok = (x is not None and np.all(np.isfinite(x)) and np.all(G @ x <= b + ROW_TOL)
+                  and np.all(np.abs(x) <= 1.0 + ROW_TOL))
             out.append(np.asarray(x) if ok else None)
             prev = np.asarray(x) if ok else prev
         answers[name], times[name] = out, ts
-    names = [r[0] for r in RUNS]
-    solvable = [i for i in range(len(qps)) if any(answers[s][i] is not None for s in names)]
+    return answers, times
+
+
+def _failures(answers: dict[str, list[np.ndarray | None]], name: str) -> dict[str, Any]:
+    """``name``'s failures (no answer where another run answered) and largest distance to each
+    other run's answers."""
+    names = list(answers)
+    count = len(answers[name])
+    solvable = [i for i in range(count) if any(answers[s][i] is not None for s in names)]
+    fails = sum(answers[name][i] is None for i in solvable)
+    gap_to = {o: max((float(np.max(np.abs(answers[name][i] - answers[o][i]))) for i in solvable
+                      if answers[name][i] is not None and answers[o][i] is not None),
+                     default=None)
+              for o in names if o != name}
+    return {"qps": count, "solvable": len(solvable), "failures": fails,
+            "failure_rate": fails / max(len(solvable), 1), "max_gap_to": gap_to}
+
+
+def _solvers(n: int, n_random: int) -> list[Row]:
+    """The solver comparison of the module docstring."""
+    from sar_gym.safety_filter import SOLVER_SETTINGS
+
+    answers, times = _solve_all(record_qps(n), RUNS)
+    cold = tuple(r for r in RUNS if r[0] in SOLVERS)
+    random_answers, _ = _solve_all(random_qps(n_random), cold)
     rows = []
     for name, solver, warm in RUNS:
-        fails = sum(answers[name][i] is None for i in solvable)
-        gap_to = {o: max((float(np.max(np.abs(answers[name][i] - answers[o][i])))
-                          for i in solvable
-                          if answers[name][i] is not None and answers[o][i] is not None),
-                         default=None)
-                  for o in names if o != name}
-        gaps = [g for g in gap_to.values() if g is not None]
         us = statistics.median(times[name]) * 1e6
         rows.append(Row(
             f"safety_filter.solver.{name}",
             f"one binding ECBF-QP through qpsolvers, `{solver}` "
             f"({'warm' if warm else 'cold'} start, median)", "us", us,
-            details={"qps": len(qps), "solvable": len(solvable),
-                     "failure_rate": fails / max(len(solvable), 1), "failures": fails,
-                     "max_gap_to_others": max(gaps) if gaps else None, "max_gap_to": gap_to,
-                     "us": _quantiles(times[name]), "warm_start": warm,
-                     "settings": SOLVER_SETTINGS.get(solver, {})}))
+            details={**_failures(answers, name), "us": _quantiles(times[name]),
+                     "warm_start": warm, "settings": SOLVER_SETTINGS.get(solver, {}),
+                     **({"random_qps": _failures(random_answers, name)}
+                        if name in random_answers else {})}))
     return rows
 
 

@@ -75,20 +75,24 @@ SafeFold-v0 and in 1 on SafeFold3D-v0, from a start (seed 2008) whose forearms a
 apart and closing at 0.17 m/s: stopping in 0.44 mm needs ḧ >= 34 m/s², more than the inputs'
 box gives, so no filter avoids that contact.
 
-**The solver: ProxQP (proxsuite), through qpsolvers.** The QPs are tiny (one variable per rod
-input, a few rows, a box), so a solve costs the solver's set-up, not its iterations. Measured
-by ``benchmarks/safety_filter.py`` on 300 binding QPs recorded along SafeFold-v0 and
-SafeFold3D-v0 episodes of this filter (4 and 12 variables), on the loaded 2-core development
-machine, median per QP through ``qpsolvers.solve_qp``: ProxQP 0.22 ms (dense back-end),
-OSQP 2.3 ms and Clarabel 3.5 ms (both sparse: OSQP 1.1's Python interface builds a new solver
-and looks up its algebra back-ends on every call, Clarabel factors a fresh KKT system and takes
-no warm start), so only ProxQP leaves room in the 1 ms budget for a whole step. Failures
-(no answer, or rows violated by more than 1e-6, on the 299 QPs some solver solved): ProxQP 0,
-OSQP 1, Clarabel 0. With ``SOLVER_SETTINGS`` (tolerances 1e-9; ProxQP also checking its duality
-gap, without which its answers were up to 7e-5 from the optimum) all three agree to 1.4e-7. The
-previous period's solution is passed as ProxQP's (and OSQP's) warm start (``initvals``); it
-buys little here (cold 0.24 ms, warm 0.22 ms), as ProxQP converges in a few iterations on
-these QPs. ``solver=`` takes any installed qpsolvers name.
+**The solver: ProxQP (proxsuite), through qpsolvers, with Clarabel as its rescue.** The QPs are
+tiny (one variable per rod input, a few rows, a box), so a solve costs the solver's set-up, not
+its iterations. Measured by ``benchmarks/safety_filter.py`` (full mode) on 300 binding QPs
+recorded along SafeFold-v0 and SafeFold3D-v0 episodes of this filter (4 and 12 variables), on
+the 2-core development machine with both cores busy with other work, median per QP through
+``qpsolvers.solve_qp``: ProxQP 0.24 ms warm-started (0.36 ms cold; dense back-end), Clarabel
+1.0 ms (an interior point, sparse, no warm start), OSQP 2.1 ms (OSQP 1.1's Python interface
+builds a new solver and looks up its algebra back-ends on every call); only ProxQP leaves room
+in the 1 ms budget for a whole step. No answer (or one off its rows or box by more than 1e-6)
+on QPs another solver solved: of the 299 recorded ones ProxQP 0, Clarabel 0, OSQP 6; of 722
+feasible random QPs of the same shape, ProxQP 3 (0.4%), Clarabel 0, OSQP 0. So the filter
+passes a QP that ProxQP leaves unanswered to Clarabel (``RESCUE_SOLVER``) before it counts as
+infeasible. With ``SOLVER_SETTINGS`` (tolerances 1e-9; ProxQP also checking its duality gap,
+without which its answers were up to 7e-5 from the optimum) the answers agree to 1.4e-7 on
+the recorded QPs. The box goes in as rows (:func:`box_rows`): ProxQP 0.8's own box constraints
+gave answers 0.08 off the optimum on a QP with a row and a bound both active. The previous
+period's solution is ProxQP's (and OSQP's) warm start (``initvals``). ``solver=`` takes any
+installed qpsolvers name.
 
 **Infeasible QPs.** With bounded inputs not every state of the safe set can be kept safe, and
 then the hard QP is infeasible. The filter then solves the *least-violating* QP: slack s_c >= 0
@@ -140,20 +144,22 @@ except ImportError as e:  # the [safety] extra
 from sar_gym import geometry, kernel
 from sar_gym.model import PROJECTED, TANGENTIAL, edge_inputs
 
-__all__ = ["DEFAULT_BUFFER", "DEFAULT_RATES", "SOLVERS", "FilterReport", "SafetyFilter",
-           "SafetyShield"]
+__all__ = ["DEFAULT_BUFFER", "DEFAULT_RATES", "SOLVERS", "SOLVER_SETTINGS", "FilterReport",
+           "SafetyFilter", "SafetyShield", "box_rows"]
 
 Array = NDArray[np.float64]
 
 # The solvers the filter was measured with (any qpsolvers name is accepted).
 SOLVERS = ("proxqp", "osqp", "clarabel")
+# Tried where the chosen solver gives no answer, before a QP counts as infeasible.
+RESCUE_SOLVER = "clarabel"
 # Tolerances tight enough that a solution meets its rows to ROW_TOL (the defaults leave 1e-5).
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
     # ProxQP stops on its residuals alone unless told to check the duality gap too: without it
     # its answers were up to 7e-5 off the optimum (feasible, but not the closest action)
     "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True,
                "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 0.0},
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "verbose": False},
     "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
 }
 # ECBF poles p_1, p_2 (1/s): k_1 = p_1 + p_2, k_0 = p_1 p_2. Measured on the Safe tasks: slower
@@ -198,6 +204,17 @@ class FilterReport:
     correction: float = 0.0
     solve_time: float = 0.0
     margin: float = 0.0
+
+
+def box_rows(G: Array, b: Array, lb: Array, ub: Array) -> tuple[Array, Array]:
+    """G x <= b with the finite bounds lb <= x <= ub appended as rows. The QPs pass their box
+    this way, not as qpsolvers' lb/ub: ProxQP 0.8's own box constraints returned answers 0.08
+    off the optimum (and, checking its duality gap, no answer) on a 2-variable QP with a row and
+    a bound both active, which it solves exactly with the bounds as rows."""
+    eye = np.eye(len(lb))
+    up, low = np.isfinite(ub), np.isfinite(lb)
+    return (np.concatenate([G, eye[up], -eye[low]]),
+            np.concatenate([b, ub[up], -lb[low]]))
 
 
 def _check_positive(name: str, value: Any, allow_zero: bool = False) -> float:
@@ -276,6 +293,10 @@ class SafetyFilter:
             raise ValueError(f"solver must be one of the installed qpsolvers solvers "
                              f"{qpsolvers.available_solvers}, got {solver!r}")
         self.solver = solver
+        # where the chosen solver gives no answer, Clarabel (an interior point: slower, sure)
+        # tries before the QP counts as infeasible (module docs, the solver)
+        self._solvers = (solver,) + ((RESCUE_SOLVER,) if solver != RESCUE_SOLVER
+                                     and RESCUE_SOLVER in qpsolvers.available_solvers else ())
         self.slack_penalty = _check_positive("slack_penalty", slack_penalty)
         if not isinstance(decentralized, bool | np.bool_):
             raise ValueError(f"decentralized must be a bool, got {decentralized!r}")
@@ -511,15 +532,24 @@ class SafetyFilter:
         lb, ub = np.full(k, -self.a_max), np.full(k, self.a_max)
         P = np.eye(k)
         t0 = time.perf_counter()
-        x = self._qp(P, -a_nom, G, b, lb, ub, self._warm.get(key))
-        if x is not None and np.all(G @ x <= b + ROW_TOL):
+        x = None
+        for solver in self._solvers:  # the chosen one, then Clarabel where it failed
+            x = self._qp(P, -a_nom, G, b, lb, ub, self._warm.get(key), solver)
+            if x is not None and np.all(G @ x <= b + ROW_TOL):
+                break
+            x = None
+        if x is not None:
             self.last.status = "qp"
-        else:  # infeasible (or a failed solve): slack s >= 0 per row, ρ ‖s‖²
+        else:  # infeasible: slack s >= 0 per row, ρ ‖s‖²
             r = len(b)
             P2 = np.diag(np.r_[np.ones(k), np.full(r, self.slack_penalty)])
             G2 = np.hstack([G, -np.eye(r)])
             lb2, ub2 = np.r_[lb, np.zeros(r)], np.r_[ub, np.full(r, np.inf)]
-            z = self._qp(P2, np.r_[-a_nom, np.zeros(r)], G2, b, lb2, ub2, None)
+            z = None
+            for solver in self._solvers:
+                z = self._qp(P2, np.r_[-a_nom, np.zeros(r)], G2, b, lb2, ub2, None, solver)
+                if z is not None:
+                    break
             if z is not None:
                 x, self.last.status = z[:k], "slack"
             else:
@@ -530,18 +560,21 @@ class SafetyFilter:
         return x
 
     def _qp(self, P: Array, q: Array, G: Array, b: Array, lb: Array, ub: Array,
-            init: Array | None) -> Array | None:
-        kwargs: dict[str, Any] = dict(SOLVER_SETTINGS.get(self.solver, {}))
-        if init is not None and self.solver != "clarabel":  # Clarabel takes no warm start
+            init: Array | None, solver: str) -> Array | None:
+        """min ½xᵀPx + qᵀx s.t. G x <= b, lb <= x <= ub through qpsolvers' ``solver``, or None
+        (no answer, infeasible, or not finite)."""
+        G, b = box_rows(G, b, lb, ub)
+        kwargs: dict[str, Any] = dict(SOLVER_SETTINGS.get(solver, {}))
+        if init is not None and solver != "clarabel":  # Clarabel takes no warm start
             kwargs["initvals"] = init
-        if self.solver not in qpsolvers.dense_solvers:  # OSQP, Clarabel: CSC matrices
+        if solver not in qpsolvers.dense_solvers:  # OSQP, Clarabel: CSC matrices
             import scipy.sparse as sp
 
             P, G = sp.csc_matrix(P), sp.csc_matrix(G)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a solver's complaint becomes a None here
             try:
-                x = qpsolvers.solve_qp(P, q, G, b, lb=lb, ub=ub, solver=self.solver, **kwargs)
+                x = qpsolvers.solve_qp(P, q, G, b, solver=solver, **kwargs)
             except Exception:  # a solver error counts as a failed solve
                 return None
         if x is None or not np.all(np.isfinite(x)):

@@ -10,13 +10,13 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import sar_gym  # noqa: F401  (registers the ids)
 from sar_gym import geometry
 from sar_gym.baselines import DecentralizedController, SafetyFilter
-from sar_gym.safety_filter import SOLVER_SETTINGS, SafetyShield
+from sar_gym.safety_filter import SafetyShield, box_rows
 
 ROW_TOL = 1e-6
 
@@ -161,11 +161,16 @@ def test_infeasible_start_gives_the_least_violating_finite_action(chain):
     np.testing.assert_allclose(out, [-0.75, 0.0, 0.0], atol=1e-3)
 
 
+@pytest.mark.filterwarnings("ignore::UserWarning")  # qpsolvers' dense-to-sparse, infeasible
 @settings(max_examples=60, deadline=None)
 @given(st.integers(1, 5), st.integers(0, 2**32 - 1))
+@example(4, 12004)  # ProxQP gives no answer here: Clarabel's rescue
+@example(1, 544612)  # a row and a bound active at once (ProxQP's own box got this wrong)
 def test_decentralized_closed_forms_are_the_qp(chain, rows, seed):
     """The decentralized variant's exact small solvers (an interval in one variable, a polygon
-    in two) give the QP's answer, and say infeasible exactly when it is."""
+    in two) give the QP's answer (Clarabel's), and say infeasible exactly when it is; and so
+    does the filter's own QP path (ProxQP with the box as rows, Clarabel where ProxQP gives no
+    answer: seed 12004 with 4 rows is such a QP)."""
     import qpsolvers
 
     f = SafetyFilter(chain)
@@ -175,8 +180,9 @@ def test_decentralized_closed_forms_are_the_qp(chain, rows, seed):
         G /= np.linalg.norm(G, axis=1)[:, None]
         b = rng.normal(scale=0.5, size=rows)
         a0 = rng.uniform(-1.5, 1.5, k)
-        ref = qpsolvers.solve_qp(np.eye(k), -a0, G, b, lb=-np.ones(k), ub=np.ones(k),
-                                 solver="proxqp", **SOLVER_SETTINGS["proxqp"])
+        ref = qpsolvers.solve_qp(np.eye(k), -a0, *box_rows(G, b, -np.ones(k), np.ones(k)),
+                                 solver="clarabel", tol_gap_abs=1e-10, tol_gap_rel=1e-10,
+                                 tol_feas=1e-10)
         if k == 1:
             f.last.status = "qp"
             x = f._interval(G[:, 0], b, float(a0[0]))
@@ -189,6 +195,9 @@ def test_decentralized_closed_forms_are_the_qp(chain, rows, seed):
             if x is None:
                 continue
         np.testing.assert_allclose(x, ref, atol=1e-6)
+        y = f._solve(G, b, a0, key=(0, k))  # the filter's QP: ProxQP, Clarabel where it fails
+        assert f.last.status == "qp"
+        np.testing.assert_allclose(y, ref, atol=1e-6)
 
 
 @pytest.mark.parametrize("solver", ["osqp", "clarabel"])
