@@ -13,6 +13,7 @@ from sar_gym.baselines import DecentralizedController
 from sar_gym.envs import SAFE_IDS
 from sar_gym.envs.rendering import CONTACT
 from sar_gym.envs.sb3 import SB3VecEnv
+from sar_gym.geometry import min_clearance
 
 ID = "sar_gym/SafeFold-v0"
 STEPS = 60  # the paper's law has cut a forearm through the hub by then (about 0.5 s)
@@ -118,3 +119,44 @@ def test_collisions_off_is_the_default_and_changes_nothing(env_id: str) -> None:
         o2, r2, *_ = checked.step(a)
         np.testing.assert_array_equal(o1, o2)
         assert r1 == r2
+
+
+FACES = {
+    "single": lambda **kw: gym.make("sar_gym/FiveLink-v0", **kw),
+    "vector": lambda **kw: gym.make_vec("sar_gym/FiveLink-v0", 2,
+                                        vectorization_mode="vector_entry_point", **kw),
+    "sb3": lambda **kw: SB3VecEnv("sar_gym/FiveLink-v0", 2, **kw),
+    "per_rod": lambda **kw: sar_gym.parallel_env("sar_gym/FiveLink-v0", **kw),
+}
+
+
+@pytest.mark.parametrize("face", sorted(FACES))
+@pytest.mark.parametrize(("kwargs", "named"), [
+    ({"collisions": "bogus"}, "collisions"),
+    ({"collisions": "cost", "rod_radius": -0.01}, "rod_radius"),
+    ({"collisions": "cost", "obstacles": {"spheres": [[0.0, 1.0]]}}, "spheres"),
+    ({"collisions": "cost", "obstacles": {"walls": []}}, "obstacles"),
+    ({"collisions": "cost", "rod_radius": 0.2}, "in collision"),  # the task's start touches
+])
+def test_bad_collision_input_is_refused_on_every_face(face, kwargs, named):
+    with pytest.raises(ValueError, match=named):
+        FACES[face](**kwargs)
+
+
+def test_a_state_in_collision_is_refused_by_set_state_on_the_vector_env():
+    """A state the paper's law reaches by cutting a forearm through the hub (found with the
+    collisions off) is refused where they are on, and the sub-env is left as it was."""
+    free = gym.make(ID, collisions="off")
+    law = DecentralizedController(free)
+    obs, _ = free.reset(seed=0)
+    u = free.unwrapped
+    while True:
+        obs, *_ = free.step(law.predict(obs)[0])
+        if min_clearance(u.state.Q, u.system.tree.parents, u.rod_radius)[1]:
+            break
+    venv = gym.make_vec(ID, 2, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    before = venv.unwrapped.state.Q.copy()
+    with pytest.raises(ValueError, match="in collision"):
+        venv.unwrapped.set_state(u.state.Q, u.state.Qdot, indices=[1])
+    np.testing.assert_array_equal(venv.unwrapped.state.Q, before)
