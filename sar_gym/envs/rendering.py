@@ -27,7 +27,9 @@ It takes a :class:`~sar_gym.graph.Tree`, whose traversals it uses.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -36,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sar_gym.graph import Tree
 
-__all__ = ["SARRenderer"]
+__all__ = ["Camera", "SARRenderer"]
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -72,6 +74,101 @@ GRID_FULL = 0.75
 GRID_ZERO = 0.35
 _NEAR_FACTOR = 0.05  # near clipping plane, as a fraction of the camera distance
 _FADE_MAX = 0.45  # the farthest parts of the robot are blended this much into the background
+
+
+@dataclass(frozen=True)
+class Camera:
+    """The view a :class:`SARRenderer` draws: the frame, the part of the world it shows and, in
+    3D, where the camera looks from. Every field has the renderer's default, so ``Camera()`` is
+    the default view and ``Camera(azimuth=30.0)`` changes only that.
+
+    Args:
+        screen_size: ``(width, height)`` of the frame in pixels.
+        world_extent: half-width in metres of the visible world along the shorter screen side
+            (the view is ``2 * world_extent`` wide). ``None``: ``1.2 * L``, L the sum of the rod
+            lengths along the deepest root-to-leaf path (set by the renderer, which knows L).
+        follow_leader: centre the view on the root (the leader) at every frame; otherwise on the
+            world origin.
+        azimuth: 3D only: the camera's azimuth in degrees, about +z from +x (default -60: in
+            front of the x-z plane, to the right).
+        elevation: 3D only: the camera's elevation above the horizontal in degrees, in
+            [-90, 90] (default 20).
+        distance: 3D only: metres from the camera to the target; ``None``:
+            ``3 * world_extent``.
+        ground_z: 3D only: height of the horizontal plane the grid is drawn on, in world metres
+            (default 0, the world's ground level, so that vertical motion moves the grid too);
+            ``None`` puts it through the target, at the leader's level. Where the plane is out of
+            view (the camera under it, looking down) the grid is drawn through the target.
+
+    Raises:
+        ValueError: on a non-positive screen size, world extent or distance, a non-finite
+            azimuth or ground height, or an elevation outside [-90, 90].
+    """
+
+    screen_size: tuple[int, int] = (600, 600)
+    world_extent: float | None = None
+    follow_leader: bool = True
+    azimuth: float = CAMERA_AZIMUTH
+    elevation: float = CAMERA_ELEVATION
+    distance: float | None = None
+    ground_z: float | None = 0.0
+
+    # The renderer's keyword arguments of old (before the record), by the field each sets.
+    KEYWORDS: ClassVar[dict[str, str]] = {
+        "screen_size": "screen_size", "world_extent": "world_extent",
+        "follow_leader": "follow_leader", "camera_azimuth": "azimuth",
+        "camera_elevation": "elevation", "camera_distance": "distance", "ground_z": "ground_z",
+    }
+
+    def __post_init__(self) -> None:
+        try:
+            width, height = (int(s) for s in self.screen_size)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"screen_size must be (width, height) in pixels, got "
+                             f"{self.screen_size!r}") from e
+        if width <= 0 or height <= 0:
+            raise ValueError(f"screen_size must be positive, got {self.screen_size}")
+        object.__setattr__(self, "screen_size", (width, height))
+        if self.world_extent is not None and (not np.isfinite(self.world_extent)
+                                              or self.world_extent <= 0):
+            raise ValueError(
+                f"world_extent must be finite and positive, got {self.world_extent}")
+        az, el = float(self.azimuth), float(self.elevation)
+        if not np.isfinite(az) or not np.isfinite(el) or abs(el) > 90.0:
+            raise ValueError(
+                f"camera_azimuth must be finite and camera_elevation in [-90, 90], got {az}, {el}"
+            )
+        object.__setattr__(self, "azimuth", az)
+        object.__setattr__(self, "elevation", el)
+        if self.distance is not None and (not np.isfinite(self.distance) or self.distance <= 0):
+            raise ValueError(f"camera_distance must be finite and positive, got {self.distance}")
+        if self.ground_z is not None and not np.isfinite(self.ground_z):
+            raise ValueError(f"ground_z must be finite or None, got {self.ground_z}")
+        object.__setattr__(self, "follow_leader", bool(self.follow_leader))
+
+    @classmethod
+    def from_keywords(cls, camera: Camera | None = None, **keywords: Any) -> Camera:
+        """``camera`` (default :class:`Camera`) with the renderer's old keyword names
+        (``screen_size``, ``world_extent``, ``follow_leader``, ``camera_azimuth``,
+        ``camera_elevation``, ``camera_distance``, ``ground_z``) applied over it.
+
+        Raises:
+            TypeError: on a keyword that is none of these, or a ``camera`` that is not a
+                :class:`Camera`.
+        """
+        if camera is None:
+            camera = cls()
+        elif not isinstance(camera, Camera):
+            raise TypeError(f"camera must be a Camera, got {type(camera).__name__}: pass the "
+                            "view as Camera(...) or by keyword (screen_size=..., ...)")
+        unknown = sorted(set(keywords) - set(cls.KEYWORDS))
+        if unknown:
+            raise TypeError(f"SARRenderer got unexpected keyword arguments {unknown}; expected "
+                            f"camera=Camera(...), dim, force_scale, grid_spacing, shadows or one "
+                            f"of {sorted(cls.KEYWORDS)}")
+        if not keywords:
+            return camera
+        return dataclasses.replace(camera, **{cls.KEYWORDS[k]: v for k, v in keywords.items()})
 
 
 def _import_pygame() -> Any:
@@ -124,13 +221,12 @@ class SARRenderer:
             (an off-screen surface, :meth:`render` returns the frame).
         fps: frame rate the ``"human"`` window is paced at (``clock.tick(fps)``); ``0`` means
             unpaced. Unused by ``"rgb_array"``.
-        screen_size: ``(width, height)`` of the frame in pixels.
-        world_extent: half-width in metres of the visible world along the shorter screen side
-            (the view is ``2 * world_extent`` wide). Default ``1.2 * L``, L the sum of the rod
-            lengths along the deepest root-to-leaf path: any shape hung from a centred root fits
-            with a 20 % margin (Gymnasium's Acrobot frames its reach the same way).
-        follow_leader: centre the view on the root (the leader) at every frame; otherwise on the
-            world origin.
+        camera: the view, a :class:`Camera` (default ``Camera()``): the frame's size, the world's
+            extent shown, whether it follows the leader and, in 3D, the camera's azimuth,
+            elevation and distance and the grid's height. Its fields can also be given by the
+            renderer's keyword names of old (``screen_size``, ``world_extent``,
+            ``follow_leader``, ``camera_azimuth``, ``camera_elevation``, ``camera_distance``,
+            ``ground_z``), which override the record's.
         force_scale: metres of arrow per newton. Default (``None``): automatic,
             ``world_extent / (4 * max(1, largest |force| seen so far))``, so the longest arrow is
             at most a quarter of the half-width and the scale never grows between frames.
@@ -138,21 +234,14 @@ class SARRenderer:
             of the view width (0.1 m for the five-link system).
         dim: 2 or 3 to accept only positions of that dimension; ``None`` (default): either, taken
             from the shape of ``Q`` at every :meth:`render`.
-        camera_azimuth: 3D only: the camera's azimuth in degrees, about +z from +x (default -60:
-            in front of the x-z plane, to the right).
-        camera_elevation: 3D only: the camera's elevation above the horizontal in degrees, in
-            [-90, 90] (default 20).
-        camera_distance: 3D only: metres from the camera to the target (default
-            ``3 * world_extent``).
-        ground_z: 3D only: height of the horizontal plane the grid is drawn on, in world metres
-            (default 0, the world's ground level, so that vertical motion moves the grid too);
-            ``None`` puts it through the target, at the leader's level. Where the plane is out of
-            view (the camera under it, looking down) the grid is drawn through the target.
         shadows: 3D only: draw faint shadows, cast straight down onto the grid's plane, of the
             rods and masses above it (default ``True``): they show heights and where over the
             ground the robot is.
 
     Attributes:
+        camera: the :class:`Camera` drawn through; its defaults resolved into ``world_extent``
+            and ``camera_distance`` (metres) and its other fields mirrored as ``screen_size``,
+            ``follow_leader``, ``camera_azimuth``, ``camera_elevation`` and ``ground_z``.
         camera_basis: ``(3, 3)`` rows: the camera's right, up and back (target to camera) unit
             vectors in world coordinates.
         focal_length: the 3D view's focal length in pixels.
@@ -160,6 +249,7 @@ class SARRenderer:
     Raises:
         ValueError: on an unknown render mode, a malformed tree, mismatched ``lengths`` or a
             non-positive size.
+        TypeError: on a ``camera`` that is not a :class:`Camera` or an unknown keyword.
     """
 
     def __init__(
@@ -168,18 +258,15 @@ class SARRenderer:
         lengths: ArrayLike,
         render_mode: str,
         fps: float,
-        screen_size: tuple[int, int] = (600, 600),
-        world_extent: float | None = None,
-        follow_leader: bool = True,
+        camera: Camera | None = None,
+        *,
         force_scale: float | None = None,
         grid_spacing: float | None = None,
         dim: int | None = None,
-        camera_azimuth: float = CAMERA_AZIMUTH,
-        camera_elevation: float = CAMERA_ELEVATION,
-        camera_distance: float | None = None,
-        ground_z: float | None = 0.0,
         shadows: bool = True,
+        **view: Any,
     ) -> None:
+        camera = Camera.from_keywords(camera, **view)  # validates the view
         if render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
         self.tree: Tree = tree if isinstance(tree, Tree) else Tree(tree)  # validates
@@ -192,9 +279,7 @@ class SARRenderer:
         if not np.all(np.isfinite(ell)) or np.any(ell <= 0):
             raise ValueError(f"lengths must be finite and positive, got {ell}")
         self.lengths: NDArray[np.float64] = ell
-        width, height = (int(s) for s in screen_size)
-        if width <= 0 or height <= 0:
-            raise ValueError(f"screen_size must be positive, got {screen_size}")
+        width, height = camera.screen_size
         self.screen_size: tuple[int, int] = (width, height)
         if not np.isfinite(fps) or fps < 0:
             raise ValueError(f"fps must be finite and >= 0, got {fps}")
@@ -205,12 +290,9 @@ class SARRenderer:
         for i in self.order[1:]:
             depth[i] = depth[self.parents[i]] + ell[i - 1]
         self.reach: float = float(depth.max())  # longest root-to-leaf path, metres
-        if world_extent is None:
-            world_extent = 1.2 * self.reach
-        if not np.isfinite(world_extent) or world_extent <= 0:
-            raise ValueError(f"world_extent must be finite and positive, got {world_extent}")
+        world_extent = 1.2 * self.reach if camera.world_extent is None else camera.world_extent
         self.world_extent: float = float(world_extent)
-        self.follow_leader: bool = bool(follow_leader)
+        self.follow_leader: bool = camera.follow_leader
         if force_scale is not None and (not np.isfinite(force_scale) or force_scale <= 0):
             raise ValueError(f"force_scale must be finite and positive, got {force_scale}")
         self.force_scale: float | None = None if force_scale is None else float(force_scale)
@@ -238,21 +320,16 @@ class SARRenderer:
         if dim is not None and dim not in (2, 3):
             raise ValueError(f"dim must be 2, 3 or None, got {dim!r}")
         self.dim: int | None = None if dim is None else int(dim)
-        az, el = float(camera_azimuth), float(camera_elevation)
-        if not np.isfinite(az) or not np.isfinite(el) or abs(el) > 90.0:
-            raise ValueError(
-                f"camera_azimuth must be finite and camera_elevation in [-90, 90], got {az}, {el}"
-            )
+        az, el = camera.azimuth, camera.elevation
         self.camera_azimuth: float = az
         self.camera_elevation: float = el
-        if camera_distance is None:
-            camera_distance = CAMERA_DISTANCE_FACTOR * self.world_extent
-        if not np.isfinite(camera_distance) or camera_distance <= 0:
-            raise ValueError(f"camera_distance must be finite and positive, got {camera_distance}")
-        self.camera_distance: float = float(camera_distance)
-        if ground_z is not None and not np.isfinite(ground_z):
-            raise ValueError(f"ground_z must be finite or None, got {ground_z}")
-        self.ground_z: float | None = None if ground_z is None else float(ground_z)
+        distance = camera.distance
+        if distance is None:
+            distance = CAMERA_DISTANCE_FACTOR * self.world_extent
+        self.camera_distance: float = float(distance)
+        self.ground_z: float | None = None if camera.ground_z is None else float(camera.ground_z)
+        self.camera: Camera = dataclasses.replace(camera, world_extent=self.world_extent,
+                                                  distance=self.camera_distance)
         self.shadows: bool = bool(shadows)
         a, e = np.radians(az), np.radians(el)
         back = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
