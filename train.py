@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.utils import configure_logger, set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
 from agents import progress as pg
@@ -288,12 +288,16 @@ def _main(args: Args) -> dict:
             resumed = resume(out, venv, run, {"compare": compare_cb}, args.device,
                              args.resume_fallback, warn)
     if resumed is None:
-        model = make_model(cfg, venv, args.seed, args.device, tensorboard_log=str(out / "tb"))
+        model = make_model(cfg, venv, args.seed, args.device)
     else:
         model, start = resumed
         if cfg.lagrangian is not None:  # agents.resume loads with PPO.load
             model = as_lagrangian(model)
         print(f"resumed from {start.name} ({model.num_timesteps} of {total} steps)")
+    # TensorBoard logs go to out/tb/ppo_<i> (SB3's layout, continued on resume) through a logger
+    # set here, not SB3's tensorboard_log, which model.zip would keep as given: a machine's path.
+    model.tensorboard_log = None
+    model.set_logger(configure_logger(model.verbose, str(out / "tb"), "ppo", resumed is None))
     checkpoints = ResumableCheckpoint(out, args.checkpoint_freq or eval_freq, run,
                                       {"compare": compare_cb}, warn)
     callbacks = [compare_cb, checkpoints]
