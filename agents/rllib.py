@@ -50,19 +50,23 @@ Rewards × 0.1 and a clip per tensor (with 10× the updates per sample): 0.065 m
 m, but unsteady; lr annealed from 1e-3 to 1e-4: 0.045 m (0.042 m on 20 held-out episodes, the
 paper gains 0.073 m), first below the paper gains at 100k env steps.
 
-**After training** the RLlib checkpoint goes to ``DIR/checkpoint/`` and :class:`RLlibPolicy`
-(the repo's ``predict(raw_obs) -> (actions, None)`` interface) loads the learner's RLModule from
-it, without an Algorithm. Its deterministic action is the Gaussian's mean, clipped to [-1, 1];
+**After training** the learner's RLModule goes to ``DIR/checkpoint/``: its weights
+(``module.pt``, a torch ``state_dict``, read back with ``weights_only=True``) and what builds it
+(``module.json``: the module class, its spaces and ``model_config``), not RLlib's Algorithm
+checkpoint, whose pickles hold code and this machine's paths (:func:`save_module`,
+:func:`load_module`, which still reads such a checkpoint of an older run). :class:`RLlibPolicy`
+(the repo's ``predict(raw_obs) -> (actions, None)`` interface) loads the module from it, without
+an Algorithm. Its deterministic action is the Gaussian's mean, clipped to [-1, 1];
 for the per-rod policy it splits each env observation into per-rod rows with
 ``SARParallelEnv._observations`` itself (the code the training env ran). It is then compared
 with ``baseline`` (paper gains) and ``baseline_tuned`` (:mod:`agents.tuning`) on ``--episodes``
 held-out episodes of the raw env by :func:`agents.comparison.run_comparison`, as ``train.py``
 does, and ``python -m agents.evaluate --model DIR`` accepts the folder.
 
-Outputs in ``DIR``: ``checkpoint/`` (RLlib's), ``rllib.json`` (the command, settings, env
-steps, wall time, machine, the learning curve on validation episodes), ``report.json`` /
-``report.md`` (key ``ppo``: the RLlib policy), ``learning_curve.png``, ``tracking.png`` and the
-GIFs. No absolute path of this machine is written.
+Outputs in ``DIR``: ``checkpoint/`` (``module.pt`` and ``module.json``), ``rllib.json`` (the
+command, settings, env steps, wall time, machine, the learning curve on validation episodes),
+``report.json`` / ``report.md`` (key ``ppo``: the RLlib policy), ``learning_curve.png``,
+``tracking.png`` and the GIFs. No absolute path of this machine is written.
 
 Ray: without ``--address`` a local Ray starts in this process (``address="local"``, no
 dashboard, a logical CPU per env runner and one for the learner, which runs here); with it,
@@ -116,6 +120,9 @@ SINGLE_MODULE_ID = "default_policy"  # RLlib's DEFAULT_MODULE_ID (single-agent)
 ROD_ENV = "sar_gym_rods"  # the ray.tune.register_env name of the per-rod env
 CHECKPOINT_DIR = RLLIB_CHECKPOINT
 META_FILE = RLLIB_META_FILE
+MODULE_STATE = "module.pt"  # in CHECKPOINT_DIR: the module's torch state_dict, tensors only
+MODULE_SPEC = "module.json"  # in CHECKPOINT_DIR: what builds the module before loading its state
+MODULE_FORMAT = "sar_gym.rllib.module/1"
 REWARDS = ("team", "local")
 
 # PPO settings per mode (keys: PPOConfig.training's, plus the network's and the env runners').
@@ -290,7 +297,8 @@ def diagnostics(result: dict[str, Any], module_id: str) -> dict[str, float]:
 
 
 def module_path(checkpoint: str | Path, module_id: str) -> Path:
-    """Where an Algorithm checkpoint keeps the learner's RLModule ``module_id``."""
+    """Where an RLlib Algorithm checkpoint (an older run's) keeps the learner's RLModule
+    ``module_id``."""
     from ray.rllib.core import (
         COMPONENT_LEARNER,
         COMPONENT_LEARNER_GROUP,
@@ -299,6 +307,114 @@ def module_path(checkpoint: str | Path, module_id: str) -> Path:
 
     return (Path(checkpoint).resolve() / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER
             / COMPONENT_RL_MODULE / module_id)
+
+
+def _box_to_json(space: gym.spaces.Box) -> dict[str, Any]:
+    """A Box as JSON: bounds as one number when uniform, non-finite ones as "inf"/"-inf"."""
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(f"only Box spaces can be saved with the module, got {space!r}")
+
+    def bound(a: NDArray) -> Any:
+        values = [v if np.isfinite(v) else str(v) for v in np.asarray(a, np.float64).ravel()
+                  .tolist()]
+        return values[0] if len(set(values)) == 1 else values
+
+    return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
+            "low": bound(space.low), "high": bound(space.high)}
+
+
+def _box_from_json(d: dict[str, Any]) -> gym.spaces.Box:
+    """The inverse of :func:`_box_to_json` (ValueError naming what is malformed)."""
+    if not isinstance(d, dict) or d.get("type") != "Box":
+        raise ValueError(f"{MODULE_SPEC}: expected a space {{'type': 'Box', ...}}, got {d!r}")
+    shape, dtype = tuple(int(n) for n in d["shape"]), np.dtype(d["dtype"])
+
+    def bound(v: Any) -> NDArray:
+        return np.broadcast_to(np.asarray(v, np.float64), shape).astype(dtype)
+
+    return gym.spaces.Box(bound(d["low"]), bound(d["high"]), shape, dtype)
+
+
+def write_module(folder: str | Path, module_id: str, state: dict[str, Any],
+                 observation_space: gym.spaces.Box, action_space: gym.spaces.Box,
+                 model_config: dict[str, Any]) -> Path:
+    """Write an RLModule of class :class:`SARPPOTorchRLModule` to ``folder``: ``module.pt`` (its
+    ``state``, a name -> array mapping, as torch tensors) and ``module.json`` (its id, class,
+    spaces and ``model_config``). Plain data only: no pickled code, no path. Returns ``folder``.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tensors = {k: torch.as_tensor(np.asarray(v)).clone() for k, v in state.items()}
+    torch.save(tensors, folder / MODULE_STATE)
+    spec = {"format": MODULE_FORMAT, "module_id": module_id,
+            "module_class": f"{__name__}.{SARPPOTorchRLModule.__name__}",
+            "inference_only": False, "model_config": dict(model_config),
+            "observation_space": _box_to_json(observation_space),
+            "action_space": _box_to_json(action_space),
+            "versions": {"ray": _ray_version(), "torch": torch.__version__}}
+    (folder / MODULE_SPEC).write_text(json.dumps(spec, indent=2) + "\n")
+    return folder
+
+
+def _ray_version() -> str:
+    import ray
+
+    return ray.__version__
+
+
+def save_module(algo: Any, module_id: str, folder: str | Path) -> Path:
+    """Write ``algo``'s learner RLModule ``module_id`` (the whole module, critic included, as
+    it trains) to ``folder`` with :func:`write_module`; the env runners' copy of the module
+    gives the spaces and settings. Returns ``folder``."""
+    from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
+
+    state = algo.learner_group.get_state(
+        components=f"{COMPONENT_LEARNER}/{COMPONENT_RL_MODULE}/{module_id}")
+    state = state[COMPONENT_LEARNER][COMPONENT_RL_MODULE][module_id]
+    module = algo.get_module(module_id)
+    return write_module(folder, module_id, state, module.observation_space,
+                        module.action_space, module.model_config)
+
+
+def load_module(folder: str | Path, module_id: str | None = None) -> Any:
+    """The RLModule saved in ``folder`` by :func:`save_module`, built from ``module.json`` and
+    its weights loaded from ``module.pt`` (tensors only: ``torch.load(weights_only=True)``), in
+    eval mode. A folder without ``module.json`` is read as an older run's RLlib Algorithm
+    checkpoint (``RLModule.from_checkpoint``: pickles, trusted files only).
+
+    Raises:
+        FileNotFoundError: if ``folder`` holds neither.
+        ValueError: on a ``module.json`` of another format, class or module id than expected.
+    """
+    from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
+
+    folder = Path(folder)
+    if not (folder / MODULE_SPEC).is_file():
+        legacy = module_path(folder, module_id) if module_id else None
+        if legacy is None or not legacy.is_dir():
+            raise FileNotFoundError(f"{folder} holds no {MODULE_SPEC} and {MODULE_STATE} "
+                                    "(agents.rllib's saved module) nor an RLlib checkpoint")
+        module = RLModule.from_checkpoint(legacy)
+        module.eval()
+        return module
+    spec = json.loads((folder / MODULE_SPEC).read_text())
+    expected = {"format": MODULE_FORMAT,
+                "module_class": f"{__name__}.{SARPPOTorchRLModule.__name__}"}
+    if module_id is not None:
+        expected["module_id"] = module_id
+    for key, want in expected.items():
+        if spec.get(key) != want:
+            raise ValueError(f"{folder / MODULE_SPEC}: {key} must be {want!r}, got "
+                             f"{spec.get(key)!r}")
+    module = RLModuleSpec(module_class=SARPPOTorchRLModule,
+                          observation_space=_box_from_json(spec["observation_space"]),
+                          action_space=_box_from_json(spec["action_space"]),
+                          inference_only=bool(spec.get("inference_only", False)),
+                          model_config=dict(spec["model_config"])).build()
+    state = torch.load(folder / MODULE_STATE, map_location="cpu", weights_only=True)
+    module.load_state_dict(state, strict=True)
+    module.eval()
+    return module
 
 
 class RLlibPolicy:
@@ -390,21 +506,18 @@ class RLlibPolicy:
     def load(cls, path: str | Path, env_id: str | None = None,
              env_kwargs: dict[str, Any] | None = None) -> RLlibPolicy:
         """The policy of the run folder ``path`` (``rllib.json`` and ``checkpoint/``) on
-        ``env_id`` (default: the run's env), from the learner's RLModule alone.
+        ``env_id`` (default: the run's env), from the learner's RLModule alone
+        (:func:`load_module`).
 
         Raises FileNotFoundError for a folder that is not a run's, and ModelEnvMismatch for an
         env the module does not fit: a single-agent module fits its own env only, the per-rod
         one any env whose rods have rows of its width (it acts on trees of other sizes)."""
-        from ray.rllib.core.rl_module.rl_module import RLModule
-
         meta = read_meta(path)
         multi = bool(meta["multi_agent"])
         if env_id is not None and env_id != meta["env_id"] and not multi:
             raise ModelEnvMismatch(f"{path} was trained on {meta['env_id']} (its {META_FILE}),"
                                    f" not on {env_id}: evaluate it with --env {meta['env_id']}")
-        module = RLModule.from_checkpoint(module_path(Path(path) / CHECKPOINT_DIR,
-                                                      meta["module_id"]))
-        module.eval()
+        module = load_module(Path(path) / CHECKPOINT_DIR, meta["module_id"])
         kwargs = (meta.get("env_kwargs") or {}) if env_kwargs is None else env_kwargs
         return cls.from_module(module, env_id or meta["env_id"], multi, kwargs)
 
@@ -647,7 +760,7 @@ def _main(args: Args, argv: list[str] | None) -> dict[str, Any]:
                                   if k not in ("timesteps", "wall_time_s", "rms_edge_error")),
                       flush=True)
         train_seconds = time.perf_counter() - t0 - validating
-        algo.save_to_path((out / CHECKPOINT_DIR).resolve())
+        save_module(algo, module_id, out / CHECKPOINT_DIR)  # the module, not the Algorithm
         algo.stop()
     finally:
         if started:
