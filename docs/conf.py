@@ -12,16 +12,30 @@ so they cannot go stale; both folders are git-ignored. The GIFs are committed
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
 from typing import Any
 
 DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
-sys.path[:0] = [str(ROOT), str(DOCS / "_ext"), str(DOCS / "_scripts")]
+sys.path[:0] = [str(DOCS / "_ext"), str(DOCS / "_scripts")]
 
-import sar_gym  # noqa: E402  (after the path: a checkout's own package)
+
+def _import_sar_gym() -> Any:
+    """The installed sar_gym (an editable install is the checkout itself). Run from the
+    repository root after a plain ``pip install .``, the checkout's ``sar_gym/``, which holds
+    no compiled ``_core``, would shadow it: then look past the checkout."""
+    try:
+        import sar_gym
+    except ImportError:
+        sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT]
+        for name in [m for m in sys.modules if m == "sar_gym" or m.startswith("sar_gym.")]:
+            del sys.modules[name]
+        import sar_gym
+    return sar_gym
+
+
+sar_gym = _import_sar_gym()
 
 # -- Project -----------------------------------------------------------------------------------
 project = "sar_gym"
@@ -57,10 +71,10 @@ autodoc_typehints = "description"  # the long numpy annotations read better belo
 autodoc_typehints_format = "short"
 autodoc_default_options = {"members": True, "show-inheritance": True}
 autodoc_preserve_defaults = True
-# sar_gym's core needs neither; their faces (SB3VecEnv, the per-rod PettingZoo env) import them
-# lazily, and on a [docs]-only install (Read the Docs) autodoc mocks what is missing
-autodoc_mock_imports = [m for m in ("stable_baselines3", "torch", "pettingzoo", "pygame")
-                        if importlib.util.find_spec(m) is None]
+# sar_gym's core needs none of these; the faces that do (SB3VecEnv, the per-rod PettingZoo env,
+# the renderer) import them lazily. autodoc always mocks them: the build is the same with or
+# without the extras (Read the Docs installs only [docs]), and it does not import torch.
+autodoc_mock_imports = ["stable_baselines3", "torch", "pettingzoo", "supersuit", "pygame"]
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 # Attributes as :ivar: fields: a NamedTuple's fields are members too, and an ``.. attribute::``
