@@ -126,11 +126,15 @@ def test_results_pages_cover_every_committed_study_and_run(site: Path) -> None:
         page = "-".join(path.parent.relative_to(results).parts)
         html = site / "results" / f"{page}.html"
         assert html.is_file(), f"{path} has no results page"
-    # a study's IQM is on its page as study.json has it (in mm, 4 significant digits)
-    study = json.loads((results / "study-TwoLink-v0" / "study.json").read_text())
-    nominal = study["variants"]["ppo"]["conditions"]["nominal"]
-    text = (site / "_sources" / "results" / "study-TwoLink-v0.md.txt").read_text()
-    assert f"{1000 * nominal['iqm']:.4g} [{1000 * nominal['ci'][0]:.4g}, " in text
+    # every cell of a study's IQM table is on its page as study.json has it (mm, 4 digits)
+    path = next(p for p in expected if p.name == "study.json")
+    study = json.loads(path.read_text())
+    page = "-".join(path.parent.relative_to(results).parts)
+    text = (site / "_sources" / "results" / f"{page}.md.txt").read_text()
+    for name, variant in study["variants"].items():
+        row = next(line for line in text.splitlines() if line.startswith(f"| `{name}` | "))
+        for cell in variant["conditions"].values():
+            assert f"{1000 * cell['iqm']:.4g} [{1000 * cell['ci'][0]:.4g}, " in row, (name, row)
 
 
 def _safe_study() -> dict:
@@ -166,6 +170,20 @@ def test_results_pages_show_cost_and_collision_rate(tmp_path: Path) -> None:
     assert "| `baseline_tuned` | 100% [50, 100] |" in text
     assert "**40 [36, 44]**" in text  # the best IQM in bold, in mm
     assert "[study-SafeFold-v0](study-SafeFold-v0.md)" in (out / "index.md").read_text()
+    # a run's report.json with the cost columns (agents.report on an env with collisions)
+    entry = {"mean": 2.0, "ci_low": 1.0, "ci_high": 3.0}
+    summary = {k: entry for k in ("return", "rms_edge_error", "worst_half_rms",
+                                  "final_edge_error", "effort", "peak_lambda", "cost",
+                                  "min_clearance")}
+    summary |= {"success": {"mean": 0.5, "ci_low": 0.25, "ci_high": 0.75},
+                "collision_rate": {"mean": 1.0, "ci_low": 1.0, "ci_high": 1.0}}
+    (results / "SafeFold-v0").mkdir()
+    (results / "SafeFold-v0" / "report.json").write_text(json.dumps(
+        {"ppo": summary, "meta": {"env_id": "sar_gym/SafeFold-v0", "episodes": 4}}))
+    gen_results.main(results, out)
+    report = (out / "SafeFold-v0.md").read_text()
+    assert "| success | cost | collision_rate | min_clearance |" in report
+    assert "| 50% [25, 75] | 2 [1, 3] | 100% [100, 100] | 2 [1, 3] |" in report
     (results / "study-SafeFold3D-v0").mkdir()
     study = _safe_study() | {"env_id": "sar_gym/SafeFold3D-v0"}
     (results / "study-SafeFold3D-v0" / "study.json").write_text(json.dumps(study))
