@@ -57,7 +57,9 @@ def _module_mean(module, x: np.ndarray) -> np.ndarray:
 
 
 def test_single_agent_runs_on_the_native_vector_env(local_ray, tmp_path):
-    from ray.rllib.core.rl_module.rl_module import RLModule
+    """One iteration on the native vector env; the learner's module saved as plain data
+    (module.pt, module.json) loads back equal to it, and to an RLlib checkpoint's module."""
+    import torch
 
     hp = rllib.hyperparams(False, TINY)
     algo = rllib.build_config(FIVE, num_env_runners=1, seed=1, hp=hp).build_algo()
@@ -69,16 +71,68 @@ def test_single_agent_runs_on_the_native_vector_env(local_ray, tmp_path):
         assert held == [("sar_gym.envs.vector", "SARVectorEnv", "NEXT_STEP", 2)]
         result = algo.train()
         assert rllib.env_steps(result) == 64
-        algo.save_to_path(tmp_path / "checkpoint")
+        rllib.save_module(algo, rllib.SINGLE_MODULE_ID, tmp_path / "checkpoint")
+        algo.save_to_path(tmp_path / "rllib")  # RLlib's own, as older runs saved
     finally:
         algo.stop()
-    module = RLModule.from_checkpoint(rllib.module_path(tmp_path / "checkpoint",
-                                                        rllib.SINGLE_MODULE_ID))
+    assert sorted(p.name for p in (tmp_path / "checkpoint").iterdir()) == ["module.json",
+                                                                           "module.pt"]
+    state = torch.load(tmp_path / "checkpoint" / "module.pt", weights_only=True)  # no code
+    assert {"pi.log_std", "vf.net.mlp.0.weight"} <= set(state)  # the critic too
+    module = rllib.load_module(tmp_path / "checkpoint", rllib.SINGLE_MODULE_ID)
+    legacy = rllib.load_module(tmp_path / "rllib", rllib.SINGLE_MODULE_ID)
+    assert not module.training and not module.inference_only
+    assert module.observation_space == legacy.observation_space
+    assert module.action_space == legacy.action_space
+    assert state.keys() == legacy.state_dict().keys()
+    for name, value in legacy.state_dict().items():
+        assert torch.equal(state[name], value), name
     policy = rllib.RLlibPolicy.from_module(module, FIVE, multi_agent=False)
     obs, _ = make_eval_env(FIVE, 3).reset(seed=EVAL_SEED)
     actions, state = policy.predict(obs)
     assert state is None and actions.shape == (3, 5) and actions.dtype == np.float32
     np.testing.assert_allclose(actions, _module_mean(module, obs), rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(_module_mean(module, obs), _module_mean(legacy, obs))
+
+
+def test_a_saved_module_of_another_kind_is_refused(tmp_path):
+    import gymnasium as gym
+
+    box = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    with pytest.raises(FileNotFoundError, match=r"module\.json"):
+        rllib.load_module(tmp_path, rllib.MODULE_ID)
+    spec = {"hiddens": [8], "activation": "tanh"}
+    folder = rllib.write_module(tmp_path / "m", rllib.MODULE_ID, {}, box, box, spec)
+    with pytest.raises(ValueError, match="module_id must be 'other'"):
+        rllib.load_module(folder, "other")
+    meta = json.loads((folder / "module.json").read_text())
+    (folder / "module.json").write_text(json.dumps({**meta, "module_class": "os.system"}))
+    with pytest.raises(ValueError, match=r"module_class must be 'agents\.rllib\.SARPPO"):
+        rllib.load_module(folder, rllib.MODULE_ID)
+    with pytest.raises(ValueError, match="only Box spaces"):
+        rllib.write_module(tmp_path / "d", rllib.MODULE_ID, {}, gym.spaces.Discrete(2), box, {})
+
+
+def test_spaces_round_trip_through_json() -> None:
+    import gymnasium as gym
+
+    for space in (gym.spaces.Box(-np.inf, np.inf, (2, 3), np.float32),
+                  gym.spaces.Box(np.array([-1.0, -50.0, -np.inf]), np.array([1.0, 50.0, 2.5e3]),
+                                 (3,), np.float64)):
+        d = json.loads(json.dumps(rllib._box_to_json(space), allow_nan=False))
+        assert rllib._box_from_json(d) == space
+
+
+def test_the_committed_run_loads_from_its_module_alone():
+    """results/rllib-FiveLink-v0-rods holds the module's state and spec, no RLlib pickle, and
+    acts on its task."""
+    run = Path(rllib.__file__).resolve().parents[1] / "results" / "rllib-FiveLink-v0-rods"
+    checkpoint = run / rllib.CHECKPOINT_DIR
+    assert sorted(p.name for p in checkpoint.iterdir()) == ["module.json", "module.pt"]
+    policy = rllib.RLlibPolicy.load(run)
+    obs, _ = make_eval_env(FIVE, 2).reset(seed=EVAL_SEED)
+    actions, _ = policy.predict(obs)
+    assert actions.shape == (2, 5) and np.all(np.abs(actions) <= 1.0) and np.any(actions != 0)
 
 
 def test_cli_trains_the_rod_policy_and_writes_a_portable_report(rod_run):
@@ -90,12 +144,16 @@ def test_cli_trains_the_rod_policy_and_writes_a_portable_report(rod_run):
     assert meta["settings"]["reward"] == "local"
     points = meta["learning_curve"]["points"]
     assert [p["timesteps"] for p in points] == [0, meta["env_steps"]]
-    assert (out / "checkpoint" / "learner_group" / "learner" / "rl_module" / "rod").is_dir()
+    spec = json.loads((out / "checkpoint" / "module.json").read_text())
+    assert spec["module_id"] == rllib.MODULE_ID and spec["observation_space"]["shape"] == [20]
+    assert sorted(p.name for p in (out / "checkpoint").iterdir()) == ["module.json", "module.pt"]
     assert "--out DIR" in meta["command"]  # outside the repository: no path of this machine
-    for name in ("rllib.json", "report.json", "report.md"):
-        text = (out / name).read_text()
-        assert str(out) not in text and str(Path.home()) not in text, name
-        assert str(Path(rllib.__file__).resolve().parents[1]) not in text, name
+    repo = str(Path(rllib.__file__).resolve().parents[1])
+    for path in [out / "rllib.json", out / "report.json", out / "report.md",
+                 *(out / "checkpoint").iterdir()]:
+        data = path.read_bytes()
+        for where in (str(out), str(Path.home()), repo):
+            assert where.encode() not in data, (path.name, where)
 
 
 def test_rod_adapter_acts_as_the_module_on_the_per_rod_env(rod_run):
