@@ -6,7 +6,9 @@
 | ``vecnormalize.pkl`` | ``VecNormalize.save`` | ``VecNormalize.load`` (a pickle: the same) |
 | ``policy.json`` | :func:`write_meta` | :func:`find_run` (plain JSON) |
 | ``rllib.json``, ``checkpoint/`` | ``python -m agents.rllib`` | :func:`is_rllib_run`, then
-``agents.rllib.RLlibPolicy.load`` (RLlib's checkpoint holds pickles: trusted files only) |
+``agents.rllib.RLlibPolicy.load`` (``checkpoint/module.pt``, a torch state_dict read with
+``weights_only=True``, and ``module.json``; an older run's RLlib checkpoint holds pickles:
+trusted files only) |
 
 ``policy.json`` holds ``env_id``, the residual settings (``residual_scale``, ``residual_gains``,
 ``residual_gate``: :meth:`ResidualSettings.to_meta`), ``tuned_gains``, ``config``, ``seed`` and
