@@ -1,4 +1,4 @@
-"""The README's glossary ("one name for one thing") and the overflow errors of SARSystem.
+"""The glossary (docs/api/glossary.md: "one name for one thing") and SARSystem's overflow errors.
 
 * The package source uses none of the retired code names (``Qd`` meant both a velocity and the
   desired shape; the glossary's names are ``Qdot``, ``Qddot``, ``Qe_dot``, ``Qe_ddot`` and
@@ -46,7 +46,17 @@ def test_package_source_uses_no_retired_names() -> None:
         for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
             if RETIRED.search(line):
                 hits.append(f"sar_gym/{rel}:{k}: {line.strip()}")
-    assert not hits, "retired names (see the README's glossary):\n" + "\n".join(hits)
+    assert not hits, "retired names (see docs/api/glossary.md):\n" + "\n".join(hits)
+
+
+def test_glossary_page_names_the_code_names() -> None:
+    """docs/api/glossary.md lists the names the package uses, and no retired one."""
+    page = (PACKAGE.parent / "docs" / "api" / "glossary.md").read_text(encoding="utf-8")
+    rows = [line for line in page.splitlines() if line.startswith("| ") and "---" not in line]
+    code = " ".join(row.split("|")[3] for row in rows[1:])   # the "Code name" column
+    for name in ("Qdot", "Qddot", "Qe_dot", "Rd_dot", "Rd_ddot", "kc", "kv", "lam", "f_l"):
+        assert f"`{name}`" in code, name
+    assert not RETIRED.search(code), RETIRED.search(code)
 
 
 def test_retired_pattern_catches_what_it_should() -> None:
