@@ -7,7 +7,7 @@ the plant and the controller each take a model. Arrays are unbatched inside the 
 functions; the batched entry points loop over a leading axis so that one implementation serves a
 single system and a vector of systems.
 
-Notation (paper, Sections II-IV; the README's glossary): node coordinates Q (n, d) and velocities
+Notation (paper, Sections II-IV; docs/api/glossary.md): node coordinates Q (n, d) and velocities
 Qdot, edge coordinates Qe = D^T Q (n-1, d) and Qe_dot, edge j = (parents[j+1], j+1) with head
 j+1, multipliers lam (λ), J = L_e ⊙ Q_e Q_e^T. Every solve with J goes through :func:`factor`
 and :func:`solve`: a dense Cholesky for small trees, the O(n) tree elimination of

@@ -371,12 +371,12 @@ class SafetyFilter:
         ws.Qe_dot[:] = Qdot[1:] - Qdot[tails]
         kernel.edge_inputs(ws.inputs, ws.Qe, ws.Qe_dot, ws.lengths, ws.U)
         kernel.recursive_forces(ws.model, ws.U, ws.f_l, ws.F)
-        kernel.accelerations(ws.model, ws.Q, ws.Qdot, ws.F, ws.Qdd, ws.lam, ws.status)
-        Qdd = ws.Qdd
-        if ws.status.any() or not np.isfinite(Qdd).all():
+        kernel.accelerations(ws.model, ws.Q, ws.Qdot, ws.F, ws.Qddot, ws.lam, ws.status)
+        Qddot = ws.Qddot
+        if ws.status.any() or not np.isfinite(Qddot).all():
             raise ValueError("the state's dynamics cannot be solved (a rod of zero length or a "
                              "non-finite state): " + kernel.STATUS_MESSAGES[kernel.SINGULAR])
-        return Qdd[0].copy(), Qdd[1:] - Qdd[0]
+        return Qddot[0].copy(), Qddot[1:] - Qddot[0]
 
     # -- the ECBF rows ------------------------------------------------------------------------
     def _auto_margin(self, Qdot: Array, A0: Array, Bm: Array) -> float:
@@ -745,7 +745,7 @@ class _Workspace:
         W[1:] = np.eye(n_actions) * u_max
         self.inputs = edge_inputs(mode, ne, d, w=W.reshape(B, ne, per_rod),
                                   frame=np.zeros((B, ne, d)), batch=(B,))
-        self.Q, self.Qdot, self.F, self.Qdd = (np.zeros((B, n, d)) for _ in range(4))
+        self.Q, self.Qdot, self.F, self.Qddot = (np.zeros((B, n, d)) for _ in range(4))
         self.Qe, self.Qe_dot, self.U = (np.zeros((B, ne, d)) for _ in range(3))
         self.f_l = np.zeros((B, d))
         self.lam = np.zeros((B, ne))

@@ -220,9 +220,9 @@ EXAMPLES = _examples()
                          ids=[f"{where}:{i}" for i, (where, _) in enumerate(EXAMPLES)])
 def test_guide_examples_run(where: str, code: str) -> None:
     """Every ```python block of the guides runs, but those that train (``.learn(``: the
-    README's SuperSuit example, which tests/test_readme.py runs)."""
+    SuperSuit example, whose path tests/test_parallel_env.py trains)."""
     if ".learn(" in code:
-        pytest.skip("trains a model: run by tests/test_readme.py")
+        pytest.skip("trains a model: tests/test_parallel_env.py trains SuperSuit with SB3")
     exec(compile(code, where, "exec"), {})
 
 
