@@ -42,8 +42,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from dataclasses import dataclass
@@ -332,8 +330,7 @@ def _main(args: Args) -> dict:
                      "wall_time_s": round(train_seconds, 1),
                      "residual_scale": cfg.residual.scale if cfg.residual else None,
                      "config": portable_path(args.config, out), **safety},
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count() or 0,
-                    "python": platform.python_version(), "torch": torch.__version__},
+        "machine": report.machine(),
         "learning_curve": compare_cb.to_dict(),
     }
     summary = run_comparison(args.env, policies, out, episodes=args.eval_episodes,

@@ -11,6 +11,8 @@ collisions (issue 20) the summaries and tables gain ``cost`` (the episode cost),
 from __future__ import annotations
 
 import json
+import os
+import platform
 from pathlib import Path
 from typing import Any
 
@@ -253,3 +255,28 @@ def gif(env_id: str, policy: Any, path: Path, seed: int, seconds: float = 4.0,
     duration = int(1000 * every * dt)
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=duration, loop=0,
                    optimize=True)
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name (Linux's /proc/cpuinfo, else platform.processor()), or None."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def machine() -> dict[str, Any]:
+    """What made a report, as study.json and report.json record it: the platform, the CPU model
+    and torch's CPU capability (``torch.backends.cpu.get_cpu_capability()``, e.g. AVX2 or
+    AVX512: torch's CPU kernels, and so a policy's figures, differ between them), the cores, and
+    the Python and torch versions."""
+    import torch
+
+    return {"platform": platform.platform(), "cpu": cpu_model(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cpus": os.cpu_count() or 0, "python": platform.python_version(),
+            "torch": torch.__version__}

@@ -86,7 +86,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import sys
 import time
@@ -113,6 +112,7 @@ from agents.artifacts import (
 )
 from agents.cli import ENV_ERRORS, user_errors
 from agents.comparison import parse_json_object
+from agents.report import machine as report_machine
 from agents.seeds import EVAL_SEED, TRAINING_SEED, VALIDATION_SEED, check_training_seed
 
 MODULE_ID = "rod"  # the one policy every rod shares (multi-agent)
@@ -677,9 +677,7 @@ def portable_command(argv: list[str], out: Path) -> str:
 def machine() -> dict[str, Any]:
     import ray
 
-    return {"platform": platform.platform(), "processor": platform.processor() or None,
-            "cpus": os.cpu_count() or 0, "python": platform.python_version(),
-            "torch": torch.__version__, "ray": ray.__version__}
+    return {**report_machine(), "ray": ray.__version__}
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

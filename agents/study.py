@@ -49,7 +49,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import shutil
 import sys
 import time
@@ -81,6 +80,7 @@ from agents.comparison import (
 from agents.episodes import SUCCESS_FRACTION, make_eval_env
 from agents.lagrangian import default_cost_limit  # train.py's: 25 per 1000 episode steps
 from agents.policies import checks_collisions
+from agents.report import machine
 from agents.seeds import EVAL_SEED, check_training_seed
 from agents.study_report import markdown, write
 from agents.trials import TRIAL_FILE, TrialConfig, run_trial, run_trials, trial_name, trial_spec
@@ -362,7 +362,6 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
 def _meta(argv: list[str], args: argparse.Namespace, out: Path, config: TrialConfig,
           conditions: Mapping[str, Any], tuned: dict[str, Any], seconds: float) -> dict[str, Any]:
     """The study's record: its command (paths made portable), budgets, conditions, machine."""
-    import torch
 
     words = [portable_path(a, out) if os.path.isabs(a) else a for a in argv]
     return {"command": " ".join(["python -m agents.study", *words]),
@@ -376,8 +375,7 @@ def _meta(argv: list[str], args: argparse.Namespace, out: Path, config: TrialCon
             "success_fraction": SUCCESS_FRACTION,
             "tuned_gains": {k: tuned[k] for k in ("kc", "kv") if k in tuned},
             **({} if config.cost_limit is None else {"cost_limit": config.cost_limit}),
-            "machine": {"platform": platform.platform(), "cpus": os.cpu_count() or 0,
-                        "python": platform.python_version(), "torch": torch.__version__}}
+            "machine": machine()}
 
 
 

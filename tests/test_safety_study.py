@@ -304,3 +304,15 @@ def test_tiny_study_reports_cost_collision_rate_and_the_pareto_figure(tmp_path):
     assert base["collision_rate"] == np.mean(cost > 0)
     md = (out / "study.md").read_text()
     assert "## Episode cost" in md and "## Collision rate" in md and "pareto.png" in md
+
+
+def test_reports_record_the_cpu_and_torchs_cpu_capability():
+    """study.json's and report.json's machine: the CPU model and torch's CPU capability, since
+    torch's CPU kernels (AVX2, AVX512) change a policy's figures between machines (issue 21)."""
+    import torch
+
+    from agents.report import machine
+
+    m = machine()
+    assert m["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert m["cpu"] and {"platform", "cpus", "python", "torch"} <= set(m)
