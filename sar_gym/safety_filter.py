@@ -157,10 +157,15 @@ RESCUE_SOLVER = "clarabel"
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
     # ProxQP stops on its residuals alone unless told to check the duality gap too: without it
     # its answers were up to 7e-5 off the optimum (feasible, but not the closest action)
+    # iteration caps: on an ill-posed slack QP (rows violated by ~1e3 under a 30% mass error)
+    # ProxQP's defaults (10 000 outer x 1 500 inner iterations) ran for minutes; a QP these caps
+    # leave unsolved counts as failed and goes to the next solver, then the projected gradient
     "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True,
-               "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 0.0},
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "verbose": False},
-    "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
+               "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 0.0, "max_iter": 1000,
+               "max_iter_in": 100},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "verbose": False,
+             "max_iter": 20000},
+    "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "max_iter": 200},
 }
 # ECBF poles p_1, p_2 (1/s): k_1 = p_1 + p_2, k_0 = p_1 p_2. Measured on the Safe tasks: slower
 # poles brake earlier (safer, further from the nominal law), faster ones need more input than

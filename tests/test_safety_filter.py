@@ -332,3 +332,30 @@ def test_bad_input_raises_value_error(chain):
         f.filter(np.zeros(4))
     with pytest.raises(ValueError, match="finite"):
         f.filter(np.array([0.0, np.inf, 0.0]))
+
+
+def test_an_ill_posed_slack_qp_does_not_stall_the_filter():
+    """Under a 30% mass error the filter's QPs go infeasible by ~1e3 and, without iteration
+    caps, ProxQP's slack QP ran for minutes on one step (issue 20's study, --conditions
+    mass_30). The episode now ends; run in a subprocess so that a stall fails, not hangs."""
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium as gym, sar_gym\n"
+        "from sar_gym.conditions import CONDITIONS\n"
+        "from sar_gym.baselines import SafetyFilter\n"
+        "from agents.seeds import EVAL_SEED\n"
+        "env = gym.make('sar_gym/SafeFold-v0', **CONDITIONS['mass_30'])\n"
+        "f = SafetyFilter(env)\n"
+        "obs, _ = env.reset(seed=EVAL_SEED)\n"
+        "statuses = set()\n"
+        "for _ in range(140):\n"
+        "    obs, _, term, trunc, _ = env.step(f.predict(obs)[0])\n"
+        "    statuses.add(f.last.status)\n"
+        "    assert not (term or trunc)\n"
+        "print(sorted(statuses))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "slack" in out.stdout  # the ill-posed QPs were met, and passed
