@@ -7,8 +7,8 @@ the members of each zip archive (SB3's ``model.zip``, torch's ``module.pt``) and
 base64-encoded cloudpickles SB3 keeps in a ``model.zip``'s ``data`` JSON. A path is absolute if
 it starts at a POSIX root folder such as ``/work/``, ``/root/``, ``/home/``, ``/tmp/``,
 ``/Users/`` (not preceded by a name character, so ``results/x/data/`` is not one), a Windows
-drive (``C:\\Users\\``, ``D:/runs/``) or ``file://``. ``/work/scrub_results.py`` rewrites what
-it can of a results folder.
+drive and two folders (``C:\\Users\\bob\\``, ``D:/runs/x/``) or ``file://``.
+``/work/scrub_results.py`` rewrites what it can of a results folder.
 """
 
 from __future__ import annotations
@@ -27,7 +27,10 @@ RESULTS = REPO / "results"
 
 POSIX = re.compile(rb"(?<![A-Za-z0-9_.~-])/(?:work|root|home|tmp|Users|mnt|opt|usr|var|private"
                    rb"|scratch|srv)/[A-Za-z0-9_.-]")
-WINDOWS = re.compile(rb"(?<![A-Za-z0-9])[A-Za-z]:(?:\\\\|\\|/)[A-Za-z0-9_. -]{2,}(?:\\\\|\\|/)")
+# a drive and two folders of name characters: one folder (``O:/06Z/``) is met by chance in the
+# bytes of a model's float weights
+WINDOWS = re.compile(rb"(?<![A-Za-z0-9])[A-Za-z]:(?:\\\\|\\|/)"
+                     rb"(?:[A-Za-z0-9_. -]{2,}(?:\\\\|\\|/)){2}")
 URI = re.compile(rb"file://")
 PATTERNS = (POSIX, WINDOWS, URI)
 
