@@ -8,7 +8,7 @@ base64-encoded cloudpickles SB3 keeps in a ``model.zip``'s ``data`` JSON. A path
 it starts at a POSIX root folder such as ``/work/``, ``/root/``, ``/home/``, ``/tmp/``,
 ``/Users/`` (not preceded by a name character, so ``results/x/data/`` is not one), a Windows
 drive and two folders (``C:\\Users\\bob\\``, ``D:/runs/x/``) or ``file://``.
-``/work/scrub_results.py`` rewrites what it can of a results folder.
+train.py and agents.rllib write none since issue 21 (a one-off script rewrote the older files).
 """
 
 from __future__ import annotations
@@ -90,8 +90,8 @@ def test_results_hold_no_absolute_path() -> None:
         if found:
             offenders[path.relative_to(REPO).as_posix()] = sorted(set(found))[:2]
     assert not offenders, (
-        f"{len(offenders)} file(s) under results/ hold an absolute path (rewrite them with "
-        f"`python /work/scrub_results.py results/`): {json.dumps(offenders, indent=1)}")
+        f"{len(offenders)} file(s) under results/ hold an absolute path (the tool that made "
+        f"them must be given a relative path, or none): {json.dumps(offenders, indent=1)}")
 
 
 @pytest.mark.parametrize("data", [
