@@ -9,6 +9,8 @@ episodes)); :func:`aggregate` computes
   themselves (rliable's ``task_bootstrap``), so it holds both the training-seed and the episode
   uncertainty (an analytic policy's CI is the episodes' alone);
 - ``per_seed``: each seed's mean RMS over the episodes (one entry for an analytic policy);
+- ``p_improvement_safety_filter``: the same against ``safety_filter``, where a study has it (the
+  Safe tasks, issue 20);
 - ``p_improvement``: P(the policy's RMS < ``baseline_tuned``'s on the same episode), rliable's
   probability of improvement on the negated scores, averaged over episodes (0.5: a tie);
 - performance profiles: the fraction of (seed, episode) runs with RMS ≤ τ, against τ (m), with
@@ -85,6 +87,9 @@ def _iqm(x: NDArray) -> NDArray:
     return np.array([metrics.aggregate_iqm(x)])
 
 
+SAFE_REFERENCE = "safety_filter"  # the analytic safe baseline of the Safe tasks
+
+
 def aggregate(scores: Mapping[str, Mapping[str, NDArray]], reference: str = REFERENCE,
               reps: int = REPS, level: float = 0.95, seed: int = 0) -> dict[str, Any]:
     """The study's statistics from scores[policy][preset], each (seeds, episodes) of RMS edge
@@ -107,6 +112,11 @@ def aggregate(scores: Mapping[str, Mapping[str, NDArray]], reference: str = REFE
                     raise ValueError(f"{p} and {reference} under {c} have {x.shape[1]} and "
                                      f"{ref.shape[1]} episodes; they must share the episodes")
                 entry["p_improvement"] = float(metrics.probability_of_improvement(-x, -ref))
+            safe = arrays.get(SAFE_REFERENCE, {}).get(c)
+            if safe is not None and p != SAFE_REFERENCE and safe.shape[1] == x.shape[1]:
+                # on a Safe task: against the analytic safe baseline too (issue 20's target)
+                entry["p_improvement_safety_filter"] = float(
+                    metrics.probability_of_improvement(-x, -safe))
             variants[p]["conditions"][c] = entry
     profiles: dict[str, Any] = {}
     for c in presets:

@@ -43,6 +43,17 @@ def markdown(study: Mapping[str, Any]) -> str:
             cells = [f"{e['p_improvement']:.2f}" if "p_improvement" in e else "–"
                      for e in v["conditions"].values()]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if any("p_improvement_safety_filter" in e for v in variants.values()
+           for e in v["conditions"].values()):
+        lines += ["", "## P(improvement over safety_filter)", "",
+                  "The same against the CBF-QP safety filter around the paper's law, the "
+                  "analytic safe baseline.", "", head.replace("policy", "variant"), rule]
+        for name, v in variants.items():
+            if name != "safety_filter":
+                cells = [f"{e['p_improvement_safety_filter']:.2f}"
+                         if "p_improvement_safety_filter" in e else "–"
+                         for e in v["conditions"].values()]
+                lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += cost_lines(study, presets, head, rule)
     lines += ["", "## Time to first beat the paper gains", "",
               "The first training-time evaluation (validation episodes) below the paper-gain "

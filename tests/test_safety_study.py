@@ -316,3 +316,20 @@ def test_reports_record_the_cpu_and_torchs_cpu_capability():
     m = machine()
     assert m["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert m["cpu"] and {"platform", "cpus", "python", "torch"} <= set(m)
+
+
+def test_the_safe_tasks_are_compared_with_the_safety_filter_too():
+    """Where a study has safety_filter, each other policy's entry gets P(improvement) over it
+    (issue 20's target for ppo_lagrangian), as over baseline_tuned: here a policy better on
+    every episode scores 1, the same one 0.5."""
+    from agents.aggregate import aggregate
+
+    filt = np.array([[0.2, 0.3, 0.4]])
+    scores = {"ppo_lagrangian": {"nominal": np.array([[0.1, 0.2, 0.3], [0.15, 0.25, 0.35]])},
+              "baseline_tuned": {"nominal": np.array([[0.05, 0.05, 0.05]])},
+              "safety_filter": {"nominal": filt}}
+    out = aggregate(scores, reps=50)["variants"]
+    assert out["ppo_lagrangian"]["conditions"]["nominal"]["p_improvement_safety_filter"] == 1.0
+    assert "p_improvement_safety_filter" not in out["safety_filter"]["conditions"]["nominal"]
+    same = aggregate({"x": {"nominal": filt}, "safety_filter": {"nominal": filt}}, reps=50)
+    assert same["variants"]["x"]["conditions"]["nominal"]["p_improvement_safety_filter"] == 0.5
