@@ -27,6 +27,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from pages import drop_stale, write
 
 DOCS = Path(__file__).resolve().parents[1]
 GIFS = DOCS / "_static" / "gifs"
@@ -296,11 +297,6 @@ def index_page(ids: list[str]) -> str:
     return "\n".join(lines)
 
 
-def _write(path: Path, text: str) -> None:
-    if not path.exists() or path.read_text() != text:
-        path.write_text(text)
-
-
 def main(out: Path | str = DOCS / "environments") -> list[Path]:
     """Write every page into ``out`` (and drop pages of ids no longer registered)."""
     from sar_gym.envs import SAREnv
@@ -316,13 +312,10 @@ def main(out: Path | str = DOCS / "environments") -> list[Path]:
     written = []
     for env_id in ids:
         path = out / f"{page_name(env_id)}.md"
-        _write(path, env_page(env_id, doc))
+        write(path, env_page(env_id, doc))
         written.append(path)
-    _write(out / "index.md", index_page(ids))
-    keep = {p.name for p in written} | {"index.md"}
-    for stale in out.glob("*.md"):
-        if stale.name not in keep:
-            stale.unlink()
+    write(out / "index.md", index_page(ids))
+    drop_stale(out, written)
     return written
 
 

@@ -28,6 +28,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pages import drop_stale, write
+
 DOCS = Path(__file__).resolve().parents[1]
 ROOT = DOCS.parent
 FIGURES = "_figures"
@@ -331,12 +333,6 @@ def _results_root(path: Path) -> Path:
     return path.parent
 
 
-def _write(path: Path, text: str) -> None:
-    text = text.rstrip() + "\n"
-    if not path.exists() or path.read_text() != text:
-        path.write_text(text)
-
-
 def main(results: Path | str = ROOT / "results", out: Path | str = DOCS / "results"
          ) -> list[Path]:
     """Write a page per committed result file into ``out`` and their index."""
@@ -353,7 +349,7 @@ def main(results: Path | str = ROOT / "results", out: Path | str = DOCS / "resul
         transfers.append(transfer_page(path, out))
     written = []
     for page, text in [*studies, *runs, *transfers]:
-        _write(out / f"{page}.md", text)
+        write(out / f"{page}.md", text)
         written.append(out / f"{page}.md")
     index = ["# Results", "",
              "Every page here is generated at build time from the result files committed under "
@@ -366,11 +362,8 @@ def main(results: Path | str = ROOT / "results", out: Path | str = DOCS / "resul
         if group:
             index += [f"## {title}", "", *[f"- [{p}]({p}.md)" for p, _ in group], ""]
     index += ["```{toctree}", ":hidden:", "", *[p.stem for p in written], "```"]
-    _write(out / "index.md", "\n".join(index))
-    keep = {p.name for p in written} | {"index.md"}
-    for stale in out.glob("*.md"):
-        if stale.name not in keep:
-            stale.unlink()
+    write(out / "index.md", "\n".join(index))
+    drop_stale(out, written)
     return written
 
 
