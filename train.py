@@ -6,20 +6,22 @@
     python train.py --env sar_gym/RandomTree-v0 --env-kwargs '{"tree_seed": null}' --policy rod
         # one shared network per rod, on a new random tree every episode: it acts on any tree
     python train.py --env sar_gym/SafeFold-v0 --variant ppo_lagrangian --cost-limit 5
-        # safe RL (issue 20): PPO-Lagrangian under episode cost <= 5 (agents/lagrangian.py)
+        # safe RL (issue 20): PPO-Lagrangian under episode cost <= 5 (agents/training/lagrangian.py)
 
 What happens, in order:
 1. read the env's entry of hyperparams/ppo.yml (rl-zoo3 format);
-2. tune the analytic controller's gains for the env's reward (``baseline_tuned``, agents/tuning.py);
+2. tune the analytic controller's gains for the env's reward (``baseline_tuned``,
+   agents/evaluation/tuning.py);
 3. train SB3 PPO on the native batched env (VecNormalize, TensorBoard, and a periodic evaluation
    that logs PPO beside both analytic controllers on the same episodes), writing a checkpoint of
    the whole training state to DIR/checkpoints/step-<N>/ every ``--checkpoint-freq`` steps;
-   ``--resume`` goes on from the newest one bit for bit (agents/resume.py), and refuses an
+   ``--resume`` goes on from the newest one bit for bit (agents/training/resume.py), and refuses an
    incomplete or damaged one unless ``--resume-fallback`` lets it go on from an older one;
 4. save DIR/model.zip, DIR/vecnormalize.pkl and DIR/policy.json;
 5. compare PPO, ``baseline`` (paper gains) and ``baseline_tuned`` on 50 held-out episodes of the
-   raw env (agents/comparison.py, the pipeline ``python -m agents.evaluate`` runs too), and write
-   DIR/report.json, DIR/report.md, the learning curve, the tracking plot and a GIF per policy.
+   raw env (agents/evaluation/comparison.py, the pipeline ``python -m agents.evaluate`` runs too),
+   and write DIR/report.json, DIR/report.md, the learning curve, the tracking plot and a GIF per
+   policy.
 
 While it runs, stdout gets the results (the gains, the evaluations during training, the table)
 and stderr what it is doing and how far along (agents/progress.py): a line as each stage starts,
@@ -31,7 +33,7 @@ comparison use their own disjoint ranges (agents/seeds.py).
 
 On an env that checks collisions (a ``sar_gym/Safe*`` id, or ``--env-kwargs
 '{"collisions": "cost"}'``; issue 20) PPO trains on r − w c (``--cost-penalty`` w, default
-``agents.ppo.DEFAULT_COST_PENALTY``; 0: the task's reward alone), except ``--variant
+``agents.training.ppo.DEFAULT_COST_PENALTY``; 0: the task's reward alone), except ``--variant
 ppo_lagrangian``, which trains against ``--cost-limit`` (default: 25 per 1000 steps of episode,
 as agents.study), and ``--variant ppo_shielded`` acts through the CBF-QP filter in training and
 in the comparison. report.json's ``meta.training`` records the cost limit, the penalty, the
@@ -54,15 +56,17 @@ from stable_baselines3.common.utils import configure_logger, set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
 from agents import progress as pg
-from agents import report
-from agents.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
-from agents.callbacks import CompareCallback
 from agents.cli import ENV_ERRORS, fail, user_errors
-from agents.comparison import parse_json_object, run_comparison
-from agents.episodes import make_eval_env
-from agents.lagrangian import PPOLagrangian, as_lagrangian, default_cost_limit
-from agents.policies import PPOPolicy, analytic_policies, checks_collisions
-from agents.ppo import (
+from agents.evaluation import report
+from agents.evaluation.comparison import parse_json_object, run_comparison
+from agents.evaluation.episodes import make_eval_env
+from agents.evaluation.policies import PPOPolicy, analytic_policies, checks_collisions
+from agents.evaluation.tuning import tune_gains
+from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
+from agents.training.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
+from agents.training.callbacks import CompareCallback
+from agents.training.lagrangian import PPOLagrangian, as_lagrangian, default_cost_limit
+from agents.training.ppo import (
     DEFAULT_CONFIG,
     POLICIES,
     load_config,
@@ -70,10 +74,8 @@ from agents.ppo import (
     make_vec_env,
     with_policy,
 )
-from agents.resume import ResumableCheckpoint, resume
-from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
-from agents.tuning import tune_gains
-from agents.variants import LEARNED, variant_name, variant_setup
+from agents.training.resume import ResumableCheckpoint, resume
+from agents.training.variants import LEARNED, variant_name, variant_setup
 
 
 @dataclass
@@ -91,8 +93,8 @@ class Args:
     gifs: bool = True
     variant: str | None = None  # default: the config as it is (plain PPO, or its env_wrapper)
     env_kwargs: dict | None = None  # task kwargs for training and the comparison
-    tuned_gains: dict | None = None  # default: searched afresh (agents/tuning.py)
-    policy: str = "mlp"  # the network: the config's MLP, or "rod" (agents/rod_policy.py)
+    tuned_gains: dict | None = None  # default: searched afresh (agents/evaluation/tuning.py)
+    policy: str = "mlp"  # the network: the config's MLP, or "rod" (agents/training/rod_policy.py)
     resume: bool = False  # go on from DIR/checkpoints' newest checkpoint, if there is one
     checkpoint_freq: int | None = None  # default: eval_freq
     resume_fallback: bool = False  # --resume past incomplete or damaged checkpoints
@@ -132,10 +134,10 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--cost-penalty", type=float, default=None,
                    help="where the env checks collisions: PPO's reward is r - w c for this w "
                         "(every variant but ppo_lagrangian; 0: off; default: "
-                        "agents.ppo.DEFAULT_COST_PENALTY)")
+                        "agents.training.ppo.DEFAULT_COST_PENALTY)")
     p.add_argument("--policy", choices=POLICIES, default=Args.policy,
                    help="mlp: the config's network; rod: one network shared by every rod "
-                        "(agents/rod_policy.py), which acts on trees of any size")
+                        "(agents/training/rod_policy.py), which acts on trees of any size")
     p.add_argument("--env-kwargs", default=None,
                    help='env kwargs as JSON, e.g. \'{"n_links": 20}\' (training and comparison)')
     p.add_argument("--tuned-gains", default=None,
@@ -289,7 +291,7 @@ def _main(args: Args) -> dict:
         model = make_model(cfg, venv, args.seed, args.device)
     else:
         model, start = resumed
-        if cfg.lagrangian is not None:  # agents.resume loads with PPO.load
+        if cfg.lagrangian is not None:  # agents.training.resume loads with PPO.load
             model = as_lagrangian(model)
         print(f"resumed from {start.name} ({model.num_timesteps} of {total} steps)")
     # TensorBoard logs go to out/tb/ppo_<i> (SB3's layout, continued on resume) through a logger
@@ -316,7 +318,8 @@ def _main(args: Args) -> dict:
     write_meta(out, args.env, cfg.residual, tuned, cfg.raw, args.seed, variant=variant,
                env_kwargs=eval_kwargs, train_env_kwargs=train_kwargs, policy=args.policy)
 
-    # -- 4. the fair comparison on held-out episodes of the raw env (agents/comparison.py)
+    # -- 4. the fair comparison on held-out episodes of the raw env
+    # (agents/evaluation/comparison.py)
     # (a ppo_shielded run, its policy.json says so, acts through the filter it trained behind)
     policies = {"ppo": PPOPolicy.load(out, args.env, device=args.device, env_kwargs=eval_kwargs),
                 **analytic_policies(make_eval_env(args.env, 1, eval_kwargs), tuned)}

@@ -17,7 +17,8 @@ import gymnasium as gym
 import yaml
 
 # what a user's input or files raise: bad values and JSON (ValueError, with ModelEnvMismatch and
-# agents.resume.CheckpointError), missing or unreadable files (OSError), gymnasium's own errors
+# agents.training.resume.CheckpointError), missing or unreadable files (OSError), gymnasium's own
+# errors
 # (an unknown id: NameNotFound) and a malformed hyperparameter file
 EXPECTED: tuple[type[BaseException], ...] = (ValueError, OSError, gym.error.Error,
                                              yaml.YAMLError)

@@ -3,9 +3,10 @@
 | seeds | used by | for |
 |---|---|---|
 | ``seed + i``, i < n_envs (``train.py --seed``) | training | PPO's rollouts |
-| ``TUNING_SEED + i`` | :mod:`agents.tuning` | the gain search behind ``baseline_tuned`` |
-| ``VALIDATION_SEED + i`` | :mod:`agents.callbacks` | the evaluations during training |
-| ``EVAL_SEED + i`` | :mod:`agents.comparison` | the final, held-out comparison |
+| ``TUNING_SEED + i`` | :mod:`agents.evaluation.tuning` | the gain search behind |
+| | | ``baseline_tuned`` |
+| ``VALIDATION_SEED + i`` | :mod:`agents.training.callbacks` | the evaluations during training |
+| ``EVAL_SEED + i`` | :mod:`agents.evaluation.comparison` | the final, held-out comparison |
 
 Sub-env i of a batch seeded s is seeded s + i, so each range holds at most 400 000 episodes.
 """

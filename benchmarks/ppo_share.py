@@ -8,9 +8,9 @@ Trains stable-baselines3 PPO on ``sar_gym/TwoLink-v0`` on the CPU (torch on one 
 (``--quick``) or 65536 steps, the env stack wrapped in a timer: ``ppo.env_share`` is 100 x the
 seconds spent in its ``reset`` / ``step_async`` / ``step_wait`` over the wall time of
 ``model.learn``. The env stack and hyperparameters are the project's training setup
-(``agents.ppo``: the native batch through ``SB3VecEnv``, the residual option, VecMonitor and
-VecNormalize as ``hyperparams/ppo.yml`` configures them); where ``agents.ppo`` is unavailable,
-plain PPO with that file's TwoLink hyperparameters on ``VecNormalize(SB3VecEnv(...))``
+(``agents.training.ppo``: the native batch through ``SB3VecEnv``, the residual option, VecMonitor
+and VecNormalize as ``hyperparams/ppo.yml`` configures them); where ``agents.training.ppo`` is
+unavailable, plain PPO with that file's TwoLink hyperparameters on ``VecNormalize(SB3VecEnv(...))``
 (``details["setup"]`` says which). Not part of ``python -m benchmarks`` unless ``--ppo`` is given.
 """
 
@@ -24,7 +24,7 @@ from benchmarks import harness
 
 ENV_ID = "sar_gym/TwoLink-v0"
 STEPS = {True: 8192, False: 65536}
-# hyperparams/ppo.yml's TwoLink entry, for the fallback without agents.ppo
+# hyperparams/ppo.yml's TwoLink entry, for the fallback without agents.training.ppo
 PPO_KWARGS = {"n_steps": 128, "batch_size": 256, "gae_lambda": 0.95, "gamma": 0.99, "n_epochs": 10,
               "learning_rate": 3e-4, "clip_range": 0.2, "max_grad_norm": 0.5,
               "policy_kwargs": {"log_std_init": -1.5, "net_arch": {"pi": [64, 64], "vf": [64, 64]}}}
@@ -56,11 +56,11 @@ def _model(seed: int) -> tuple[Any, Any, str]:
             return self._timed(self.venv.step_wait)
 
     try:
-        from agents.ppo import load_config, make_model, make_vec_env
+        from agents.training.ppo import load_config, make_model, make_vec_env
 
         cfg = load_config(ENV_ID)
         venv = Timed(make_vec_env(cfg, cfg.n_envs, seed=seed))
-        return make_model(cfg, venv, seed=seed, device="cpu"), venv, "agents.ppo"
+        return make_model(cfg, venv, seed=seed, device="cpu"), venv, "agents.training.ppo"
     except (ImportError, AttributeError, TypeError):
         from sar_gym.envs import SB3VecEnv
 

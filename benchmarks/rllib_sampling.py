@@ -12,7 +12,7 @@ of every rod) of
   holding sar_gym's native vector env of 8 sub-envs (``VECTOR_ENTRY_POINT``), sampling in
   parallel (``EnvRunner.sample``, exploration on; the episodes stay in the runners), against
   SB3 PPO's rollout collection (``collect_rollouts``, 128 steps of 16 envs) on the native batch
-  as ``train.py`` builds it (``agents.ppo.make_vec_env`` / ``make_model``: ``SB3VecEnv``,
+  as ``train.py`` builds it (``agents.training.ppo.make_vec_env`` / ``make_model``: ``SB3VecEnv``,
   VecMonitor, VecNormalize, the config's MLP): ratio RLlib / SB3;
 * ``rllib_sampling.sample_rods``: the same for RLlib's per-rod multi-agent PPO (2 runners x 8
   ``ParallelPettingZooEnv(sar_gym.parallel_env(...))``, 5 agents per env step), against the
@@ -47,7 +47,7 @@ BATCH = 2048  # env steps per training iteration: hyperparams/ppo.yml's 128 step
 
 
 def _rllib_algo(multi_agent: bool) -> Any:
-    from agents import rllib
+    from agents.distributed import rllib
 
     if multi_agent:
         rllib.register_rod_env()
@@ -73,7 +73,7 @@ def _rllib_sample(algo: Any, steps: int) -> Any:
 
 
 def _sb3_model() -> Any:
-    from agents.ppo import load_config, make_model, make_vec_env
+    from agents.training.ppo import load_config, make_model, make_vec_env
 
     cfg = load_config(ENV_ID)
     venv = make_vec_env(cfg, SB3_ENVS, seed=0)

@@ -1,4 +1,4 @@
-"""How :class:`agents.rod_policy.RodPolicy`'s action cost grows with the number of rods.
+"""How :class:`agents.training.rod_policy.RodPolicy`'s action cost grows with the number of rods.
 
 Usage::
 
@@ -28,7 +28,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from agents.rod_policy import RodPolicy, rod_width
+from agents.training.rod_policy import RodPolicy, rod_width
 from benchmarks.harness import machine_info, timings
 
 SIZES = (10, 30, 100, 300, 1000)

@@ -2,9 +2,9 @@
 #   python train.py --env sar_gym/TwoLink-v0
 #   python -m rl_zoo3.train --algo ppo --env sar_gym/TwoLink-v0 --gym-packages sar_gym -conf hyperparams/ppo.yml
 # Plain PPO (the `ppo` variant). `train.py --variant ppo_residual` adds the residual option (action =
-# the paper's controller + a learned correction, agents/residual.py); `--variant ppo_robust` trains
+# the paper's controller + a learned correction, agents/training/residual.py); `--variant ppo_robust` trains
 # under the `all` conditions (sar_gym/conditions.py). On the Safe ids (collisions cost the robot's
-# parts' contacts, issue 20) `--variant ppo_lagrangian` trains PPO-Lagrangian (agents/lagrangian.py)
+# parts' contacts, issue 20) `--variant ppo_lagrangian` trains PPO-Lagrangian (agents/training/lagrangian.py)
 # and `--variant ppo_shielded` PPO behind the CBF-QP filter, with these same hyperparameters; the
 # safe-RL settings (cost limit, cost penalty) are train.py's flags, not keys here, which rl-zoo3
 # would hand to PPO.

@@ -23,10 +23,11 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 import sar_gym  # noqa: F401  (registers the envs)
 import train
-from agents import comparison, episodes, evaluate, report, seeds, tuning
-from agents.policies import PPOPolicy
-from agents.ppo import DEFAULT_CONFIG, RESIDUAL_WRAPPER, load_config
-from agents.residual import (
+from agents import seeds
+from agents.evaluation import comparison, episodes, evaluate, report, tuning
+from agents.evaluation.policies import PPOPolicy
+from agents.training.ppo import DEFAULT_CONFIG, RESIDUAL_WRAPPER, load_config
+from agents.training.residual import (
     Residual,
     ResidualActionWrapper,
     ResidualSettings,
@@ -85,7 +86,7 @@ def test_smoke_run_writes_every_artifact(smoke):
     for name in FILES:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     assert (out / "checkpoints").is_dir()
-    assert any((out / "checkpoints").glob("step-*/model.zip"))  # agents/resume.py
+    assert any((out / "checkpoints").glob("step-*/model.zip"))  # agents/training/resume.py
     with Image.open(out / "learning_curve.png") as im:
         assert im.format == "PNG"
     with Image.open(out / "tracking.png") as im:
@@ -250,7 +251,7 @@ def test_evaluate_cli_ppo_without_model_errors(tmp_path):
     assert not (tmp_path / "report.json").exists()
 
 
-# -- agents.report ---------------------------------------------------------------------------------
+# -- agents.evaluation.report ----------------------------------------------------------------------
 
 
 def test_bootstrap_ci_brackets_mean_and_is_seeded():
@@ -295,7 +296,7 @@ def test_markdown_table_row_per_policy():
         assert line.count("|") == len(report.COLUMNS) + 2
 
 
-# -- agents.ppo.load_config ------------------------------------------------------------------------
+# -- agents.training.ppo.load_config ---------------------------------------------------------------
 
 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))

@@ -20,12 +20,14 @@ import yaml
 from stable_baselines3.common.vec_env import VecNormalize
 
 import sar_gym  # noqa: F401  (registers the envs)
-from agents import callbacks, comparison, evaluate, seeds, tuning
-from agents.artifacts import ModelEnvMismatch, find_run
-from agents.kwargs_parser import parse_policy_kwargs
-from agents.policies import PPOPolicy
-from agents.ppo import DEFAULT_CONFIG, load_config
-from agents.residual import ResidualSettings
+from agents import seeds
+from agents.evaluation import comparison, evaluate, tuning
+from agents.evaluation.policies import PPOPolicy
+from agents.training import callbacks
+from agents.training.artifacts import ModelEnvMismatch, find_run
+from agents.training.kwargs_parser import parse_policy_kwargs
+from agents.training.ppo import DEFAULT_CONFIG, load_config
+from agents.training.residual import ResidualSettings
 
 REPO = Path(__file__).resolve().parents[1]
 TWO, FIVE = "sar_gym/TwoLink-v0", "sar_gym/FiveLink-v0"
@@ -134,7 +136,7 @@ def _calls(tree: ast.AST) -> set[str]:
 
 def test_issue13_no_eval_or_raw_pickle_in_the_training_side():
     """agents/ and train.py call neither eval/exec nor pickle.load(s) (old code did both)."""
-    for path in [*sorted((REPO / "agents").glob("*.py")), REPO / "train.py"]:
+    for path in [*sorted((REPO / "agents").rglob("*.py")), REPO / "train.py"]:
         calls = _calls(ast.parse(path.read_text()))
         bad = calls & {"eval", "exec", "pickle.load", "pickle.loads", "cloudpickle.load"}
         assert not bad, f"{path.name} calls {bad}"
@@ -311,7 +313,7 @@ def test_agents_modules_have_no_import_cycle():
     """The import graph of agents/ (top-level and deferred imports alike) is acyclic (old code:
     evaluate <-> tuning)."""
     graph = {f"agents.{p.stem}": _agents_imports(p)
-             for p in (REPO / "agents").glob("*.py") if p.stem != "__init__"}
+             for p in (REPO / "agents").rglob("*.py") if p.stem != "__init__"}
     state: dict[str, int] = {}
 
     def visit(node: str, stack: list[str]) -> None:
@@ -331,8 +333,8 @@ def test_review_bad_counts_and_residual_settings_are_refused(tmp_path):
     """--episodes 0, --total-timesteps 0 / --n-envs 0 and a zero gate fail with a clear message
     instead of running with a fallback or producing NaN actions."""
     import train
-    from agents import evaluate
-    from agents.residual import ResidualSettings
+    from agents.evaluation import evaluate
+    from agents.training.residual import ResidualSettings
 
     with pytest.raises(SystemExit):
         evaluate.main(["--env", "sar_gym/TwoLink-v0", "--policy", "baseline", "--episodes", "0",

@@ -170,7 +170,7 @@ def test_results_pages_show_cost_and_collision_rate(tmp_path: Path) -> None:
     assert "| `baseline_tuned` | 100% [50, 100] |" in text
     assert "**40 [36, 44]**" in text  # the best IQM in bold, in mm
     assert "[study-SafeFold-v0](study-SafeFold-v0.md)" in (out / "index.md").read_text()
-    # a run's report.json with the cost columns (agents.report on an env with collisions)
+    # a run's report.json with the cost columns (agents.evaluation.report on an env with collisions)
     entry = {"mean": 2.0, "ci_low": 1.0, "ci_high": 3.0}
     summary = {k: entry for k in ("return", "rms_edge_error", "worst_half_rms",
                                   "final_edge_error", "effort", "peak_lambda", "cost",

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import sar_gym  # noqa: F401  (registers the envs)
-from agents import comparison, episodes, evaluate, robustness, seeds
-from agents.policies import baseline_policy
+from agents import seeds
+from agents.evaluation import comparison, episodes, evaluate, robustness
+from agents.evaluation.policies import baseline_policy
 from sar_gym.conditions import CONDITIONS, SWEEPS
 
 ENV = "sar_gym/TwoLink-v0"

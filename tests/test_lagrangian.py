@@ -1,5 +1,5 @@
-"""PPO-Lagrangian (agents/lagrangian.py): the multiplier follows the episode cost against the
-limit as OmniSafe's PPOLag, λ = 0 is plain PPO bit for bit, and SB3's save/load keeps λ.
+"""PPO-Lagrangian (agents/training/lagrangian.py): the multiplier follows the episode cost against
+the limit as OmniSafe's PPOLag, λ = 0 is plain PPO bit for bit, and SB3's save/load keeps λ.
 
 The env is a small real one with a cost in its info: a point on a line, rewarded for moving right
 and costed where it is right of 0.3 (so the reward pulls into the cost)."""
@@ -18,7 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from agents.lagrangian import (
+from agents.training.lagrangian import (
     LAGRANGIAN_MULTIPLIER_INIT,
     LAMBDA_LR,
     CostActorCriticPolicy,
@@ -176,7 +176,7 @@ def test_save_load_keeps_lambda_critic_and_window(tmp_path):
     loaded.learn(64, reset_num_timesteps=False)  # and it goes on training under the constraint
     assert loaded.lagrangian_multiplier > lam
     # plain PPO.load (the evaluation's) reads it as the trained policy; as_lagrangian gives the
-    # algorithm back (agents.resume loads with PPO.load)
+    # algorithm back (agents.training.resume loads with PPO.load)
     plain = PPO.load(tmp_path / "m.zip", env=env)
     obs = env.reset()
     assert np.array_equal(plain.predict(obs, deterministic=True)[0],
@@ -194,8 +194,8 @@ def test_env_without_cost_is_refused():
 
 
 def test_resumed_from_plain_ppo_load_it_goes_on_bit_for_bit(tmp_path):
-    """agents.resume loads a checkpoint with PPO.load; as_lagrangian makes it go on exactly as
-    the uninterrupted PPOLagrangian (env and generators restored as a checkpoint does)."""
+    """agents.training.resume loads a checkpoint with PPO.load; as_lagrangian makes it go on exactly
+    as the uninterrupted PPOLagrangian (env and generators restored as a checkpoint does)."""
     import copy
     import random
 
@@ -216,7 +216,8 @@ def test_resumed_from_plain_ppo_load_it_goes_on_bit_for_bit(tmp_path):
         assert th.equal(a, b)
 
 
-# -- the safe-RL variants through agents.ppo, agents.variants and train.py (issue 20, item 5) --
+# -- the safe-RL variants through agents.training.ppo, agents.training.variants and train.py (issue
+# 20, item 5) --
 
 SAFE = "sar_gym/SafeFold-v0"
 TRAIN = ["--total-timesteps", "512", "--n-envs", "2", "--eval-episodes", "2", "--eval-freq",
@@ -233,8 +234,8 @@ def _chain(env):
 
 
 def test_variants_set_up_the_safe_configs():
-    from agents.ppo import DEFAULT_COST_PENALTY, load_config
-    from agents.variants import LEARNED, SHIELD, variant_name, variant_setup
+    from agents.training.ppo import DEFAULT_COST_PENALTY, load_config
+    from agents.training.variants import LEARNED, SHIELD, variant_name, variant_setup
 
     assert {"ppo_lagrangian", "ppo_shielded"} <= set(LEARNED)
     cfg = load_config(SAFE)
@@ -252,8 +253,8 @@ def test_variants_set_up_the_safe_configs():
 
 
 def test_ppo_trains_on_the_reward_less_the_weighted_cost_where_there_is_one():
-    from agents.ppo import load_config, make_vec_env
-    from agents.variants import variant_setup
+    from agents.training.ppo import load_config, make_vec_env
+    from agents.training.variants import variant_setup
     from sar_gym.baselines import DecentralizedController
     from sar_gym.envs import SB3VecEnv
 
@@ -282,8 +283,8 @@ def test_ppo_trains_on_the_reward_less_the_weighted_cost_where_there_is_one():
 
 def test_shielded_training_env_acts_through_the_filter():
     pytest.importorskip("qpsolvers")
-    from agents.ppo import load_config, make_vec_env
-    from agents.variants import variant_setup
+    from agents.training.ppo import load_config, make_vec_env
+    from agents.training.variants import variant_setup
     from sar_gym.baselines import DecentralizedController
     from sar_gym.safety_filter import SafetyShield
 
@@ -305,7 +306,7 @@ def test_shielded_learning_curve_is_measured_through_the_shield():
     """The learning curve of a ppo_shielded run evaluates the policy as it acts: behind the
     filter (a shielded PPOPolicy, bound to single envs of the validation episodes)."""
     pytest.importorskip("qpsolvers")
-    from agents.callbacks import VALIDATION_SEED, CompareCallback, run_episodes
+    from agents.training.callbacks import VALIDATION_SEED, CompareCallback, run_episodes
 
     cb = CompareCallback(SAFE, {}, eval_freq=1000, episodes=2, shield={})
     model = PPO("MlpPolicy", DummyVecEnv([lambda: gym.make(SAFE)]), n_steps=64, seed=0)
@@ -319,8 +320,8 @@ def test_shielded_learning_curve_is_measured_through_the_shield():
 
 
 def test_lagrangian_with_the_per_rod_policy():
-    from agents.lagrangian import CostRodPolicy
-    from agents.rod_policy import RodPolicy
+    from agents.training.lagrangian import CostRodPolicy
+    from agents.training.rod_policy import RodPolicy
     from sar_gym.envs import SB3VecEnv
 
     env = SB3VecEnv(SAFE, num_envs=2, seed=0, observe_tree=True)

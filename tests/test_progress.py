@@ -11,7 +11,7 @@ import pytest
 
 import train
 from agents import progress as pg
-from agents import tuning
+from agents.evaluation import tuning
 
 ENV = "sar_gym/TwoLink-v0"
 
@@ -103,7 +103,7 @@ def test_every_cli_takes_quiet(module):
 
 
 def test_evaluate_quiet_silences_its_progress(tmp_path, capsys, fast_log):
-    from agents import evaluate
+    from agents.evaluation import evaluate
 
     argv = ["--env", ENV, "--policy", "baseline", "--episodes", "1", "--no-plots"]
     with pg.shown():  # as if run from the command line

@@ -19,8 +19,10 @@ from pathlib import Path
 import pytest
 
 import train
-from agents import cli, evaluate, transfer
-from agents.resume import CHECKPOINTS, latest
+from agents import cli
+from agents.evaluation import evaluate
+from agents.studies import transfer
+from agents.training.resume import CHECKPOINTS, latest
 
 ENV = "sar_gym/TwoLink-v0"
 GAINS = '{"kc": 160, "kv": 40}'

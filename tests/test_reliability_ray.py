@@ -1,8 +1,8 @@
 """Issue 23, item 10: ``agents.study --backend ray --address A`` with no Ray cluster at A fails
 in seconds with one line naming A and how to start a head (``ray start --head``), where
 ``ray.init`` alone retried for more than 300 s without a word. The address is probed first
-(``agents.tune_backend.check_address``): one that accepts a connection passes, one that does
-not is refused after ``CONNECT_S``."""
+(``agents.distributed.tune_backend.check_address``): one that accepts a connection passes, one that
+does not is refused after ``CONNECT_S``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from agents.artifacts import REPO
+from agents.training.artifacts import REPO
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
                                 reason="Ray is the [distributed] extra")
@@ -28,7 +28,7 @@ def _free_port() -> int:
 
 
 def test_an_address_is_probed_before_ray_init():
-    from agents.tune_backend import ClusterUnreachable, check_address
+    from agents.distributed.tune_backend import ClusterUnreachable, check_address
 
     port = _free_port()
     t0 = time.monotonic()

@@ -113,7 +113,7 @@ def test_a_path_inside_a_compressed_zip_member_is_found(tmp_path: Path) -> None:
     """A deflated member hides its text from a plain grep; the test reads it decompressed, and
     reads SB3's base64 cloudpickles."""
     path = tmp_path / "model.zip"
-    serialized = base64.b64encode(b"\x80\x05cloudpickle /home/u/agents/ppo.py").decode()
+    serialized = base64.b64encode(b"\x80\x05cloudpickle /home/u/agents/training/ppo.py").decode()
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
         z.writestr("log.txt", "saved to /tmp/run/tb\n" * 20)
         z.writestr("data", json.dumps({"lr_schedule": {":serialized:": serialized}}))

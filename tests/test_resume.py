@@ -1,4 +1,4 @@
-"""Issue 12, checkpoints that resume bit for bit (agents/resume.py, ``train.py --resume``).
+"""Issue 12, checkpoints that resume bit for bit (agents/training/resume.py, ``train.py --resume``).
 
 One run of the residual variant under drawn masses, noise, pushes and an uncommunicated leader
 force (every wrapper and every piece of condition state a checkpoint must carry) is trained
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import train
-from agents.resume import CHECKPOINTS, latest
+from agents.training.resume import CHECKPOINTS, latest
 
 GAINS = '{"kc": 160, "kv": 40}'
 HARD = {"mass_range": [0.9, 1.1], "obs_noise": 0.05, "push_force": 1.0, "push_prob": 0.2,

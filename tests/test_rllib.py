@@ -1,6 +1,6 @@
-"""RLlib training (agents/rllib.py) on a local Ray with tiny budgets: the single-agent env runner
-holds sar_gym's native vector env, one iteration of each mode trains and checkpoints, the policy
-adapter acts as the RLModule does on the per-rod env's own observations, and the CLI writes a
+"""RLlib training (agents/distributed/rllib.py) on a local Ray with tiny budgets: the single-agent
+env runner holds sar_gym's native vector env, one iteration of each mode trains and checkpoints, the
+policy adapter acts as the RLModule does on the per-rod env's own observations, and the CLI writes a
 portable report that agents.evaluate reads back."""
 
 from __future__ import annotations
@@ -15,12 +15,13 @@ ray = pytest.importorskip("ray")
 pytest.importorskip("ray.rllib")
 
 import sar_gym  # noqa: E402
-from agents import rllib  # noqa: E402
-from agents.episodes import make_eval_env  # noqa: E402
+from agents.distributed import rllib  # noqa: E402
+from agents.evaluation.episodes import make_eval_env  # noqa: E402
 from agents.seeds import EVAL_SEED  # noqa: E402
 
 FIVE = "sar_gym/FiveLink-v0"
-TUNED = '{"kc": 80, "kv": 20}'  # FiveLink's tuned gains (agents/tuning.py), so no search runs
+# FiveLink's tuned gains (agents/evaluation/tuning.py), so no search runs
+TUNED = '{"kc": 80, "kv": 20}'
 TINY = {"train_batch_size": 64, "minibatch_size": 64, "num_epochs": 1,
         "num_envs_per_env_runner": 2}
 
@@ -186,7 +187,7 @@ def test_rod_adapter_acts_as_the_module_on_the_per_rod_env(rod_run):
 
 
 def test_evaluate_accepts_an_rllib_run(rod_run, tmp_path):
-    from agents import evaluate
+    from agents.evaluation import evaluate
 
     out, _ = rod_run
     summary = evaluate.main(["--env", FIVE, "--model", str(out), "--episodes", "2",
@@ -200,8 +201,8 @@ def test_evaluate_accepts_an_rllib_run(rod_run, tmp_path):
 def test_rod_policy_acts_on_other_trees_and_refuses_other_rows(rod_run, capsys):
     """One network per rod: it acts on a 12-link chain (rows of the same width), and a spatial
     task's wider rows are refused, by the adapter and by agents.evaluate, naming both shapes."""
-    from agents import evaluate
-    from agents.artifacts import ModelEnvMismatch
+    from agents.evaluation import evaluate
+    from agents.training.artifacts import ModelEnvMismatch
 
     out, _ = rod_run
     chain = rllib.RLlibPolicy.load(out, "sar_gym/Chain-v0", {"n_links": 12})

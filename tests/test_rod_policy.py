@@ -1,4 +1,5 @@
-"""agents.rod_policy: the per-rod policy's symmetry, locality, size transfer and SB3 plumbing.
+"""agents.training.rod_policy: the per-rod policy's symmetry, locality, size transfer and SB3
+plumbing.
 
 Observations are built by hand from random trees (numpy parent pointers, rods numbered in random
 order) in the env's layout; a tiny gymnasium env of that layout drives the PPO runs. In space the
@@ -23,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # benchmarks/ is not installed: import it from the checkout
     sys.path.insert(0, str(ROOT))
 
-from agents.rod_policy import SCALE_REF, RodPolicy, load_rod_model, rod_width  # noqa: E402
+from agents.training.rod_policy import SCALE_REF, RodPolicy, load_rod_model, rod_width  # noqa: E402
 
 D = 2
 P = rod_width(D)

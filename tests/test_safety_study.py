@@ -3,8 +3,8 @@
 On an env that checks collisions (``collisions`` not ``"off"``) the episode cost is the sum of
 ``info["cost"]`` over an episode's steps (Safety-Gymnasium's convention) and the collision rate
 the fraction of episodes with an episode cost > 0. Checked here: the statistics on hand-made
-costs; the cost of :func:`agents.episodes.run_episodes` (hence of ``agents.evaluate`` and the
-study) against the env stepped by hand on the same seeds, in ``"cost"`` and ``"terminate"``
+costs; the cost of :func:`agents.evaluation.episodes.run_episodes` (hence of ``agents.evaluate`` and
+the study) against the env stepped by hand on the same seeds, in ``"cost"`` and ``"terminate"``
 modes, with no mocks; the batch of single envs on which the CBF-QP filter (and a PPO run
 shielded by it) acts, against the native vector env and the filter stepped by hand;
 ``agents.evaluate``'s report; a tiny study on SafeFold-v0 (plain PPO, 512 steps, 4 episodes)
@@ -28,9 +28,8 @@ import numpy as np
 import pytest
 
 import sar_gym  # noqa: F401  (registers the envs)
-from agents import evaluate, report, study
-from agents.aggregate import aggregate_cost
-from agents.episodes import (
+from agents.evaluation import evaluate, report
+from agents.evaluation.episodes import (
     METRICS,
     SingleEnvs,
     bind_policy,
@@ -38,7 +37,7 @@ from agents.episodes import (
     make_eval_env,
     run_episodes,
 )
-from agents.policies import (
+from agents.evaluation.policies import (
     PPOPolicy,
     SafetyFilterPolicy,
     analytic_policies,
@@ -46,8 +45,10 @@ from agents.policies import (
     checks_collisions,
 )
 from agents.seeds import EVAL_SEED
-from agents.study_report import pareto_front
-from agents.trials import COST_LIMITED, TrialConfig, train_command, trial_spec
+from agents.studies import study
+from agents.studies.aggregate import aggregate_cost
+from agents.studies.study_report import pareto_front
+from agents.studies.trials import COST_LIMITED, TrialConfig, train_command, trial_spec
 
 ENV = "sar_gym/FiveLink-v0"
 SAFE = "sar_gym/SafeFold-v0"  # 250-step episodes: the default cost limit is 6.25
@@ -311,7 +312,7 @@ def test_reports_record_the_cpu_and_torchs_cpu_capability():
     torch's CPU kernels (AVX2, AVX512) change a policy's figures between machines (issue 21)."""
     import torch
 
-    from agents.report import machine
+    from agents.evaluation.report import machine
 
     m = machine()
     assert m["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
@@ -322,7 +323,7 @@ def test_the_safe_tasks_are_compared_with_the_safety_filter_too():
     """Where a study has safety_filter, each other policy's entry gets P(improvement) over it
     (issue 20's target for ppo_lagrangian), as over baseline_tuned: here a policy better on
     every episode scores 1, the same one 0.5."""
-    from agents.aggregate import aggregate
+    from agents.studies.aggregate import aggregate
 
     filt = np.array([[0.2, 0.3, 0.4]])
     scores = {"ppo_lagrangian": {"nominal": np.array([[0.1, 0.2, 0.3], [0.15, 0.25, 0.35]])},

@@ -12,7 +12,7 @@ sequential backend's, the resumed trial's weights included, bit for bit.
 Issue 23, item 12: the two studies run under other thread settings (the sequential one here
 with 2 torch threads and OMP/MKL/OpenBLAS at 2, Ray's workers with the OMP_NUM_THREADS=1 Ray
 gives a 1-CPU trial), yet their trials run under the same pinned ones
-(:data:`agents.trials.THREAD_ENV`), recorded, and give the same numbers. 5 episodes, a batch
+(:data:`agents.studies.trials.THREAD_ENV`), recorded, and give the same numbers. 5 episodes, a batch
 of 5 observations: torch's CPU matmul sums it in another order at 2 threads than at 1 (2
 episodes do not show it), which moved the ninth digit before the pin."""
 
@@ -33,13 +33,13 @@ import numpy as np
 import pytest
 
 import sar_gym  # noqa: F401  (registers the envs)
-from agents import study, trials
-from agents.artifacts import REPO
-from agents.comparison import compare
-from agents.episodes import make_eval_env
-from agents.policies import analytic_policies
-from agents.resume import latest
-from agents.trials import PID_FILE
+from agents.evaluation.comparison import compare
+from agents.evaluation.episodes import make_eval_env
+from agents.evaluation.policies import analytic_policies
+from agents.studies import study, trials
+from agents.studies.trials import PID_FILE
+from agents.training.artifacts import REPO
+from agents.training.resume import latest
 from sar_gym.conditions import CONDITIONS
 
 ENV = "sar_gym/TwoLink-v0"
@@ -171,9 +171,9 @@ def test_study_bad_input_is_a_usage_error(argv, says, tmp_path, capsys):
 
 
 def test_a_trial_pins_its_threads(tmp_path, monkeypatch):
-    """train.py's process gets :data:`agents.trials.THREAD_ENV` over the host's variables, and
-    the evaluation runs at :data:`agents.trials.THREADS` torch threads, the caller's again
-    after (issue 23, item 12)."""
+    """train.py's process gets :data:`agents.studies.trials.THREAD_ENV` over the host's variables,
+    and the evaluation runs at :data:`agents.studies.trials.THREADS` torch threads, the caller's
+    again after (issue 23, item 12)."""
     import torch
 
     for name in trials.THREAD_ENV:

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from agents import transfer
+from agents.studies import transfer
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def test_the_study_trains_both_sources_and_reports_every_target(study):
 
 def test_a_per_rod_model_runs_on_a_tree_of_another_size(study):
     """The issue's command: a model trained on 5-rod trees, evaluated on a 50-link tree."""
-    from agents import evaluate
+    from agents.evaluation import evaluate
 
     out, _ = study
     summary = evaluate.main(["--env", "sar_gym/RandomTree-v0", "--env-kwargs",
@@ -77,7 +77,7 @@ def test_a_per_rod_model_runs_on_a_tree_of_another_size(study):
 
 
 def test_an_mlp_model_still_refuses_another_env(tmp_path):
-    from agents import evaluate
+    from agents.evaluation import evaluate
 
     with pytest.raises(SystemExit):
         evaluate.main(["--env", "sar_gym/FiveLink-v0", "--model", "results/TwoLink-v0",

@@ -1,4 +1,4 @@
-"""The learned variants (agents/variants.py) and train.py's --variant, --env-kwargs and
+"""The learned variants (agents/training/variants.py) and train.py's --variant, --env-kwargs and
 --tuned-gains."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import json
 import pytest
 
 import train
-from agents.ppo import load_config
-from agents.variants import LEARNED, RESIDUAL, ROBUST_TRAINING, variant_name, variant_setup
+from agents.training.ppo import load_config
+from agents.training.variants import LEARNED, RESIDUAL, ROBUST_TRAINING, variant_name, variant_setup
 from sar_gym.conditions import CONDITIONS
 
 ENV = "sar_gym/TwoLink-v0"

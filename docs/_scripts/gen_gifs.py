@@ -5,8 +5,8 @@ For every registered id, ``<Name>.gif`` shows the analytic law
 (:class:`sar_gym.baselines.DecentralizedController`, the paper's gains) acting on
 ``gym.make(id, render_mode="rgb_array")`` from seed 0's start for ``--seconds`` seconds; where a
 learned policy is committed (``results/<Name>/model.zip``), ``<Name>-learned.gif`` shows it on
-the same episode, loaded by ``agents.policies.PPOPolicy.load`` as ``agents.evaluate`` does
-(that needs the ``train`` extra; without it the learned GIFs are skipped, with a message).
+the same episode, loaded by ``agents.evaluation.policies.PPOPolicy.load`` as ``agents.evaluate``
+does (that needs the ``train`` extra; without it the learned GIFs are skipped, with a message).
 
 Frames are every ``--every``-th control step, ``--size`` pixels square, on one adaptive palette
 per GIF; a GIF over ``--max-kb`` (500 KB) is made again with fewer frames (up to every
@@ -76,7 +76,7 @@ def learned_policy(env_id: str) -> Any | None:
     if not (run / "model.zip").exists():
         return None
     try:
-        from agents.policies import PPOPolicy
+        from agents.evaluation.policies import PPOPolicy
     except ImportError as e:  # the train extra (torch, SB3) is missing
         print(f"skipping {run}: {e}", file=sys.stderr)
         return None

@@ -10,10 +10,10 @@
   columns where present, or one table per condition for an evaluation under conditions;
 * ``results/transfer/transfer.json`` (``agents.transfer``): its IQM table, as a study's.
 
-The layouts are those ``agents/study_report.py`` and ``agents/report.py`` write (read there);
-this script reads only the JSON, so it runs without torch. Whatever is committed at build time
-is picked up: a study still running (no ``study.json`` yet) has no page until it lands. Figures
-are copied next to the pages (``results/_figures/``, git-ignored with the pages).
+The layouts are those ``agents/studies/study_report.py`` and ``agents/evaluation/report.py`` write
+(read there); this script reads only the JSON, so it runs without torch. Whatever is committed at
+build time is picked up: a study still running (no ``study.json`` yet) has no page until it lands.
+Figures are copied next to the pages (``results/_figures/``, git-ignored with the pages).
 
 Run by ``docs/conf.py`` at every build; ``python docs/_scripts/gen_results.py [RESULTS [OUT]]``
 by hand.

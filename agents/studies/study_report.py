@@ -68,7 +68,8 @@ def markdown(study: Mapping[str, Any]) -> str:
             steps = "–" if t["median_timesteps"] is None else f"{t['median_timesteps']:.0f}"
             lines.append(f"| {name} | {t['beaten']} / {t['seeds']} | {wall} | {steps} |")
     lines += ["", "- score: each episode's RMS edge error, sqrt(mean over time and rods of "
-              "‖r_ej − r_ej,d‖²) (agents/episodes.py); success (in study.json): every rod's RMS "
+              "‖r_ej − r_ej,d‖²) (agents/evaluation/episodes.py); success (in study.json): every "
+              "rod's RMS "
               f"over the last second below {100 * meta['success_fraction']:.0f}% of its length.",
               "- (est.): wall time estimated as training wall time × steps / total steps.",
               "- figures: performance_profiles.png (fraction of runs with RMS ≤ τ), "
@@ -126,7 +127,7 @@ def pareto_plot(study: Mapping[str, Any], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from agents.report import POLICY_COLORS
+    from agents.evaluation.report import POLICY_COLORS
 
     variants = study["variants"]
     names = list(variants)
@@ -171,7 +172,7 @@ def plot(study: Mapping[str, Any], out: Path) -> None:
     import matplotlib.pyplot as plt
     from rliable import plot_utils
 
-    from agents.report import POLICY_COLORS
+    from agents.evaluation.report import POLICY_COLORS
 
     variants, profiles = study["variants"], study["profiles"]
     names = list(variants)

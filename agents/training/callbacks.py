@@ -9,10 +9,10 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.episodes import make_eval_env, run_episodes
-from agents.policies import PPOPolicy
-from agents.residual import Residual, ResidualSettings
+from agents.evaluation.episodes import make_eval_env, run_episodes
+from agents.evaluation.policies import PPOPolicy
 from agents.seeds import VALIDATION_SEED
+from agents.training.residual import Residual, ResidualSettings
 from sar_gym.baselines import DecentralizedController
 
 
@@ -80,7 +80,8 @@ class CompareCallback(BaseCallback):
         self.evaluate_now()
 
     def state(self) -> dict[str, Any]:
-        """What a checkpoint keeps (agents/resume.py): the points and the wall time so far."""
+        """What a checkpoint keeps (agents/training/resume.py): the points and the wall time so
+        far."""
         return {"points": self.points, "last": self._last,
                 "wall_time_s": time.perf_counter() - self._t0}
 

@@ -4,24 +4,25 @@
     ray start --head --port 6379                      # on a cluster: a head node, then workers
     python -m agents.study ... --backend ray --address HEAD:6379
 
-One Tune trial per (variant, seed), each running the very :func:`agents.trials.run_trial` the
-``sequential`` backend runs, so a trial's numbers do not depend on the backend (a trial is a pure
-function of env, variant, seed and config). Without ``--address`` Ray starts in this process
+One Tune trial per (variant, seed), each running the very :func:`agents.studies.trials.run_trial`
+the ``sequential`` backend runs, so a trial's numbers do not depend on the backend (a trial is a
+pure function of env, variant, seed and config). Without ``--address`` Ray starts in this process
 (the embedded default); with one, the same code submits to that cluster.
 
 | | |
 |---|---|
 | resources | each trial asks for :data:`CPUS_PER_TRIAL` CPUs (``--cpus-per-trial``); Tune runs as |
 | | many at once as the cluster holds, or ``--jobs`` |
-| checkpoints | every checkpoint train.py writes (:mod:`agents.resume`) is reported to Tune, which |
-| | keeps the newest :data:`KEEP` under ``DIR/ray/`` |
+| checkpoints | every checkpoint train.py writes (:mod:`agents.training.resume`) is reported to |
+| | Tune, which keeps the newest :data:`KEEP` under ``DIR/ray/`` |
 | failures | a trial that dies (train.py killed, a node lost) is retried, up to |
 | | :data:`MAX_FAILURES` times (Tune's ``FailureConfig``), from Tune's last checkpoint, |
 | | and goes on bit for bit |
 | results | each trial writes ``DIR/trials/<variant>-s<seed>/`` as in the sequential backend; the |
 | | study then reads them. ``DIR`` must be on a filesystem every node sees |
-| threads | one per trial (:data:`agents.trials.THREAD_ENV`), whatever ``--cpus-per-trial`` |
-| | reserves: Ray would set ``OMP_NUM_THREADS`` to it, and the last digits with it |
+| threads | one per trial (:data:`agents.studies.trials.THREAD_ENV`), whatever |
+| | ``--cpus-per-trial`` reserves: Ray would set ``OMP_NUM_THREADS`` to it, and the last digits |
+| | with it |
 | ``--address`` | probed first (:func:`check_address`): no Ray head answering there within |
 | | :data:`CONNECT_S` is a :class:`ClusterUnreachable` naming it, not ``ray.init``'s |
 | | silent retries (20 of ~40 s each) |
@@ -39,8 +40,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agents.resume import CHECKPOINTS, PREFIX, RUN_FILE
-from agents.trials import TrialConfig, run_trial, trial_name
+from agents.studies.trials import TrialConfig, run_trial, trial_name
+from agents.training.resume import CHECKPOINTS, PREFIX, RUN_FILE
 
 CPUS_PER_TRIAL = 1  # train.py runs one torch thread and one compiled step
 MAX_FAILURES = 2
@@ -142,7 +143,7 @@ def run_trials(env_id: str, variants: Sequence[str], seeds: Sequence[int], confi
                jobs: int | None = None, address: str | None = None,
                cpus_per_trial: float = CPUS_PER_TRIAL) -> dict[tuple[str, int], dict[str, Any]]:
     """Every (variant, seed) trial on Ray Tune (local Ray without ``address``); returns the
-    records as :func:`agents.trials.run_trials` does.
+    records as :func:`agents.studies.trials.run_trials` does.
 
     Raises:
         ImportError: without Ray (the ``[distributed]`` extra).

@@ -1,9 +1,9 @@
 """Training checkpoints that resume bit for bit: :class:`ResumableCheckpoint` and :func:`resume`.
 
 A study's trial may be killed mid-run (a node lost, a job pre-empted) and retried from its last
-checkpoint (Tune's ``FailureConfig``, :mod:`agents.tune_backend`). For the retried trial to give
-the numbers the uninterrupted one would have, a checkpoint holds the whole training state at a
-rollout boundary (after an update, before the next rollout):
+checkpoint (Tune's ``FailureConfig``, :mod:`agents.distributed.tune_backend`). For the retried trial
+to give the numbers the uninterrupted one would have, a checkpoint holds the whole training state at
+a rollout boundary (after an update, before the next rollout):
 
 | file | what |
 |---|---|

@@ -75,7 +75,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
-from agents.rod_policy import RodPolicy
+from agents.training.rod_policy import RodPolicy
 
 __all__ = ["DEFAULT_COST_LIMIT", "CostActorCriticPolicy", "CostCriticMixin", "CostRodPolicy",
            "CostRolloutBuffer", "LagrangianSettings", "PPOLagrangian", "as_lagrangian",
@@ -191,8 +191,8 @@ class CostActorCriticPolicy(CostCriticMixin, ActorCriticPolicy):
 
 
 class CostRodPolicy(CostCriticMixin, RodPolicy):
-    """:class:`~agents.rod_policy.RodPolicy` (one network per rod) with a per-rod cost critic
-    and λ (:class:`CostCriticMixin`); it acts on any tree as RodPolicy does."""
+    """:class:`~agents.training.rod_policy.RodPolicy` (one network per rod) with a per-rod cost
+    critic and λ (:class:`CostCriticMixin`); it acts on any tree as RodPolicy does."""
 
     critic_class = RodPolicy
 
@@ -480,10 +480,10 @@ class PPOLagrangian(PPO):
 
 
 def as_lagrangian(model: PPO) -> PPOLagrangian:
-    """A :class:`PPOLagrangian` zip loaded by plain ``PPO.load`` (as :mod:`agents.resume` does),
-    as the PPOLagrangian it was saved as: ``PPO.load`` restores every attribute (the settings,
-    the episode-cost window, the cost generator) and the policy with its cost critic and λ, so
-    only the class is missing. A PPOLagrangian is returned as it is.
+    """A :class:`PPOLagrangian` zip loaded by plain ``PPO.load`` (as :mod:`agents.training.resume`
+    does), as the PPOLagrangian it was saved as: ``PPO.load`` restores every attribute (the
+    settings, the episode-cost window, the cost generator) and the policy with its cost critic and
+    λ, so only the class is missing. A PPOLagrangian is returned as it is.
 
     Raises:
         ValueError: a model that was not saved by PPOLagrangian.

@@ -6,8 +6,8 @@
 | ``vecnormalize.pkl`` | ``VecNormalize.save`` | ``VecNormalize.load`` (a pickle: the same) |
 | ``policy.json`` | :func:`write_meta` | :func:`find_run` (plain JSON) |
 | ``rllib.json``, ``checkpoint/`` | ``python -m agents.rllib`` | :func:`is_rllib_run`, then
-``agents.rllib.RLlibPolicy.load`` (``checkpoint/module.pt``, a torch state_dict read with
-``weights_only=True``, and ``module.json``; an older run's RLlib checkpoint holds pickles:
+``agents.distributed.rllib.RLlibPolicy.load`` (``checkpoint/module.pt``, a torch state_dict read
+with ``weights_only=True``, and ``module.json``; an older run's RLlib checkpoint holds pickles:
 trusted files only) |
 
 ``policy.json`` holds ``env_id``, the residual settings (``residual_scale``, ``residual_gains``,
@@ -26,14 +26,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agents.residual import ResidualSettings
+from agents.training.residual import ResidualSettings
 
 MODEL_FILE = "model.zip"
 VECNORMALIZE_FILE = "vecnormalize.pkl"
 META_FILE = "policy.json"
 RLLIB_META_FILE = "rllib.json"  # an agents.rllib run folder: this file and RLLIB_CHECKPOINT/
 RLLIB_CHECKPOINT = "checkpoint"
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 class ModelEnvMismatch(ValueError):
@@ -61,7 +61,8 @@ class SavedRun:
 
     @property
     def per_rod(self) -> bool:
-        """A per-rod model (agents/rod_policy.py): it acts on any tree that observes itself."""
+        """A per-rod model (agents/training/rod_policy.py): it acts on any tree that observes
+        itself."""
         return self.meta.get("policy") == "rod"
 
     def env_kwargs(self, env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
@@ -75,8 +76,9 @@ class SavedRun:
     @property
     def norm_obs(self) -> bool:
         """Whether the model saw normalised observations: its config's ``normalize`` (rl-zoo3's
-        forms, as :func:`agents.ppo.load_config` reads them) has ``norm_obs`` on, VecNormalize's
-        default. A per-rod model never does (:func:`agents.ppo.with_policy`)."""
+        forms, as :func:`agents.training.ppo.load_config` reads them) has ``norm_obs`` on,
+        VecNormalize's default. A per-rod model never does
+        (:func:`agents.training.ppo.with_policy`)."""
         if self.per_rod:
             return False
         config = self.meta.get("config")

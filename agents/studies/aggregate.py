@@ -1,7 +1,7 @@
 """The study's statistics, with rliable: pure functions, arrays in and dicts out.
 
-**The score** is each episode's RMS edge error (m, :mod:`agents.episodes`): lower is better.
-Per policy and preset the scores form a matrix (seeds, episodes) (analytic policies: (1,
+**The score** is each episode's RMS edge error (m, :mod:`agents.evaluation.episodes`): lower is
+better. Per policy and preset the scores form a matrix (seeds, episodes) (analytic policies: (1,
 episodes)); :func:`aggregate` computes
 
 - ``iqm``: the interquartile mean (25% trimmed mean) over all seeds × episodes, m;
@@ -17,17 +17,17 @@ episodes)); :func:`aggregate` computes
   95% stratified-bootstrap bands.
 
 **The episode cost** (issue 20, on an env that checks collisions): each episode's cost, the sum
-over its steps of ``info["cost"]`` (:mod:`agents.episodes`), forms the same (seeds, episodes)
-matrix; :func:`aggregate_cost` gives, by the same stratified bootstrap, its ``iqm`` with ``ci``,
-its ``mean`` with ``mean_ci`` (the figure Safe RL holds against ``cost_limit``; the IQM drops the
-quarter of the episodes that cost most, which may be all that collide), ``per_seed``, and the
-``collision_rate`` (the fraction of seeds × episodes with a cost > 0) with
+over its steps of ``info["cost"]`` (:mod:`agents.evaluation.episodes`), forms the same (seeds,
+episodes) matrix; :func:`aggregate_cost` gives, by the same stratified bootstrap, its ``iqm`` with
+``ci``, its ``mean`` with ``mean_ci`` (the figure Safe RL holds against ``cost_limit``; the IQM
+drops the quarter of the episodes that cost most, which may be all that collide), ``per_seed``, and
+the ``collision_rate`` (the fraction of seeds × episodes with a cost > 0) with
 ``collision_rate_ci``.
 
 **Time to first beat the paper gains**, per trial (:func:`time_to_beat`): the first
-training-time evaluation (:mod:`agents.callbacks`, on the validation episodes) whose RMS is below
-the paper-gain controller's on the same episodes, at that point's ``wall_time_s`` (or, for runs
-that lack it, training ``wall_time_s`` × timesteps / total timesteps, ``estimated: true``); per
+training-time evaluation (:mod:`agents.training.callbacks`, on the validation episodes) whose RMS is
+below the paper-gain controller's on the same episodes, at that point's ``wall_time_s`` (or, for
+runs that lack it, training ``wall_time_s`` × timesteps / total timesteps, ``estimated: true``); per
 variant, the median over the seeds that beat it.
 
 rliable 1.2's bootstrap classes do not run on arch >= 7 (they pass ``random_state``, which arch

@@ -4,17 +4,18 @@
 ``python -m rl_zoo3.train --algo ppo --env sar_gym/TwoLink-v0 --gym-packages sar_gym -conf
 hyperparams/ppo.yml``. Keys read here: ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``,
 ``env_wrapper`` (the residual option, :class:`ResidualSettings`) and ``policy_kwargs`` (parsed,
-never evaluated: :mod:`agents.kwargs_parser`); the rest go to PPO as they are.
+never evaluated: :mod:`agents.training.kwargs_parser`); the rest go to PPO as they are.
 
 On an env that checks collisions (issue 20: ``collisions`` not ``"off"``, so its ``info`` has
 ``cost``; the ``sar_gym/Safe*`` ids) the safe-RL settings of :class:`PPOConfig` apply (they are
-not in the yml, which stays rl-zoo3's; ``train.py`` and :mod:`agents.variants` set them):
+not in the yml, which stays rl-zoo3's; ``train.py`` and :mod:`agents.training.variants` set them):
 
 | setting | what |
 |---|---|
 | ``cost_penalty`` | w: PPO's reward is r − w c (:class:`CostPenaltyVecEnv`, c = ``info["cost"]``) |
 | | for every variant but ``ppo_lagrangian``; 0 turns it off (:data:`DEFAULT_COST_PENALTY`) |
-| ``lagrangian`` | ``ppo_lagrangian``: :class:`agents.lagrangian.PPOLagrangian`, these settings |
+| ``lagrangian`` | ``ppo_lagrangian``: :class:`agents.training.lagrangian.PPOLagrangian`, these |
+| | settings |
 | ``shield`` | ``ppo_shielded``: every action through the CBF-QP filter |
 | | (:class:`sar_gym.safety_filter.SafetyShield`, these kwargs) on each training env |
 """
@@ -40,15 +41,16 @@ from stable_baselines3.common.vec_env import (
 )
 
 import sar_gym  # noqa: F401  (registers the envs)
-from agents.kwargs_parser import parse_policy_kwargs
-from agents.lagrangian import LagrangianSettings, PPOLagrangian, episode_costs
-from agents.residual import ResidualSettings, ResidualVecEnv
-from agents.resume import WRAPPER_STATE
+from agents.training.kwargs_parser import parse_policy_kwargs
+from agents.training.lagrangian import LagrangianSettings, PPOLagrangian, episode_costs
+from agents.training.residual import ResidualSettings, ResidualVecEnv
+from agents.training.resume import WRAPPER_STATE
 from sar_gym.envs import SB3VecEnv
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "hyperparams" / "ppo.yml"
-RESIDUAL_WRAPPER = "agents.residual.ResidualActionWrapper"
-# train.py --policy: the config's own network (``mlp``) or the per-rod one (agents/rod_policy.py)
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "hyperparams" / "ppo.yml"
+RESIDUAL_WRAPPER = "agents.training.residual.ResidualActionWrapper"
+# train.py --policy: the config's own network (``mlp``) or the per-rod one
+# (agents/training/rod_policy.py)
 POLICIES = ("mlp", "rod")
 ROD_POLICY_KWARGS = {"hidden": 64, "message_rounds": 2}  # + the config's log_std_init, ortho_init
 # w of r - w c: one control period in contact weighs as much as a quarter of the worst tracking
@@ -114,7 +116,7 @@ def load_config(env_id: str, path: str | Path | None = None) -> PPOConfig:
 
 def with_policy(cfg: PPOConfig, policy: str, dim: int = 2) -> PPOConfig:
     """``cfg`` with the network ``policy`` names: ``"mlp"`` keeps the config's; ``"rod"`` puts
-    :class:`~agents.rod_policy.RodPolicy` in its place (ROD_POLICY_KWARGS, the config's
+    :class:`~agents.training.rod_policy.RodPolicy` in its place (ROD_POLICY_KWARGS, the config's
     ``log_std_init`` and ``ortho_init``) and turns VecNormalize's observation statistics off,
     since they are per observation entry and so would tie the model to one tree size (its
     reward normalisation stays as configured). The env must observe its tree
@@ -123,7 +125,7 @@ def with_policy(cfg: PPOConfig, policy: str, dim: int = 2) -> PPOConfig:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     if policy == "mlp":
         return cfg
-    from agents.rod_policy import RodPolicy
+    from agents.training.rod_policy import RodPolicy
 
     own = cfg.ppo_kwargs.get("policy_kwargs") or {}
     kwargs = {**ROD_POLICY_KWARGS, "dim": dim,
@@ -181,7 +183,7 @@ class CostPenaltyVecEnv(VecEnvWrapper):
         return obs, (rewards - self.weight * costs).astype(rewards.dtype), dones, infos
 
 
-# agents.resume checkpoints a training chain wrapper by wrapper: this one carries no state
+# agents.training.resume checkpoints a training chain wrapper by wrapper: this one carries no state
 WRAPPER_STATE.setdefault("CostPenaltyVecEnv", ())
 
 
@@ -225,8 +227,8 @@ def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, A
 
 def make_model(cfg: PPOConfig, venv: VecEnv, seed: int, device: str = "auto",
                tensorboard_log: str | None = None, verbose: int = 0) -> PPO:
-    """PPO with the configured hyperparameters (:class:`~agents.lagrangian.PPOLagrangian` for
-    ``ppo_lagrangian``)."""
+    """PPO with the configured hyperparameters (:class:`~agents.training.lagrangian.PPOLagrangian`
+    for ``ppo_lagrangian``)."""
     algo, extra = PPO, {}
     if cfg.lagrangian is not None:
         algo, extra = PPOLagrangian, cfg.lagrangian.kwargs()

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from agents import progress as pg
-from agents.episodes import make_eval_env, run_episodes
-from agents.policies import baseline_policy
+from agents.evaluation.episodes import make_eval_env, run_episodes
+from agents.evaluation.policies import baseline_policy
 from agents.seeds import TUNING_SEED
 
 KC_GRID = (5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0)

@@ -4,8 +4,8 @@ For every sweep of :data:`sar_gym.conditions.SWEEPS` (``mass``: masses drawn in 
 x = 0 .. 0.5; ``noise``: observation noise σ; ``delay``: action delay 0 .. 3 control periods;
 ``push``: the push force on 5% of steps), each policy runs the same held-out episodes (seeds
 ``seed + i``) at each magnitude, with env kwargs = the user's updated by the sweep point's. The
-figure plots the **mean RMS edge error** (m, :mod:`agents.episodes`) over those episodes (and
-over a study's seeds, whose episodes are pooled) against
+figure plots the **mean RMS edge error** (m, :mod:`agents.evaluation.episodes`) over those episodes
+(and over a study's seeds, whose episodes are pooled) against
 the magnitude, with its 95% bootstrap CI as a band, one line per policy, one panel per sweep
 (``robustness.png``, 2 × 2 for the four sweeps); ``robustness.json`` holds the numbers. Magnitude
 0 is the nominal env in every sweep and is evaluated once.
@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 
 from agents import progress as pg
-from agents.aggregate import interval
-from agents.comparison import compare_counted, condition_kwargs
-from agents.report import POLICY_COLORS, POLICY_LABELS, bootstrap_ci
+from agents.evaluation.comparison import compare_counted, condition_kwargs
+from agents.evaluation.report import POLICY_COLORS, POLICY_LABELS, bootstrap_ci
 from agents.seeds import EVAL_SEED
+from agents.studies.aggregate import interval
 
 METRIC = "rms_edge_error"
 

@@ -1,8 +1,8 @@
 """The fair comparison, shared by ``train.py``, ``python -m agents.evaluate`` and the study.
 
 Every policy runs the same held-out episodes of the raw env (seeded ``EVAL_SEED + i`` by default,
-:mod:`agents.seeds`); the per-episode metrics (:mod:`agents.episodes`: ``effort`` is the mean
-‖u_j‖ the policy chose, m/s²; ``success`` is every rod's RMS edge error over the last second
+:mod:`agents.seeds`); the per-episode metrics (:mod:`agents.evaluation.episodes`: ``effort`` is the
+mean ‖u_j‖ the policy chose, m/s²; ``success`` is every rod's RMS edge error over the last second
 below 5% of its length) are summarised as a mean over episodes with a 95% bootstrap CI, plus
 ``worst_half_rms``: the mean RMS of the worst half of the episodes (safe-control-gym's CVaR-style
 figure). :func:`run_comparison` then writes ``report.json`` (one key per policy, plus ``meta``),
@@ -11,7 +11,7 @@ figure). :func:`run_comparison` then writes ``report.json`` (one key per policy,
 **Under conditions** (:mod:`sar_gym.conditions`): :func:`compare_conditions` runs the same
 comparison once per preset, on the same episode seeds, with env kwargs = the user's kwargs
 updated by the preset's (a preset's own keys win), and :func:`run_conditions_report` writes one
-table per preset (:mod:`agents.robustness` adds the sweeps' figure).
+table per preset (:mod:`agents.evaluation.robustness` adds the sweeps' figure).
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from agents import progress as pg
-from agents import report
-from agents.episodes import SUCCESS_FRACTION, Episodes, make_eval_env, run_episodes
+from agents.evaluation import report
+from agents.evaluation.episodes import SUCCESS_FRACTION, Episodes, make_eval_env, run_episodes
 from agents.seeds import EVAL_SEED
 
 

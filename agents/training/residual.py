@@ -57,7 +57,8 @@ class ResidualSettings:
 
     @classmethod
     def from_kwargs(cls, kwargs: dict[str, Any] | None) -> ResidualSettings:
-        """From the yml's ``env_wrapper: - agents.residual.ResidualActionWrapper: {...}``."""
+        """From the yml's
+        ``env_wrapper: - agents.training.residual.ResidualActionWrapper: {...}``."""
         kwargs = dict(kwargs or {})
         unknown = set(kwargs) - {"scale", "kc", "kv", "gate"}
         if unknown:

@@ -6,8 +6,9 @@ It runs ``train.py --variant V --seed S --resume`` in its own process into
 config's conditions on the same held-out episodes (seeds ``EVAL_SEED + i``) and writes
 ``conditions.json`` there. A trial folder whose ``conditions.json`` records the same trial is
 reused; a trial killed mid-training goes on from its newest checkpoint, bit for bit
-(:mod:`agents.resume`). :func:`run_trials` runs trials in a pool of processes (the
-``sequential`` backend; :mod:`agents.tune_backend` runs the same :func:`run_trial` on Ray Tune).
+(:mod:`agents.training.resume`). :func:`run_trials` runs trials in a pool of processes (the
+``sequential`` backend; :mod:`agents.distributed.tune_backend` runs the same :func:`run_trial` on
+Ray Tune).
 
 On an env that checks collisions (issue 20) the study sets the config's ``cost_limit``: train.py
 gets ``--cost-limit`` for the variants that train against it (:data:`COST_LIMITED`), and it is
@@ -39,15 +40,15 @@ from pathlib import Path
 from typing import Any
 
 from agents import progress as pg
-from agents.aggregate import time_to_beat
-from agents.artifacts import REPO, portable_path
-from agents.comparison import (
+from agents.evaluation.comparison import (
     compare_conditions,
     per_episode,
     presets,
 )
-from agents.resume import CHECKPOINTS, PREFIX, latest
 from agents.seeds import EVAL_SEED
+from agents.studies.aggregate import time_to_beat
+from agents.training.artifacts import REPO, portable_path
+from agents.training.resume import CHECKPOINTS, PREFIX, latest
 
 TRIAL_FILE = "conditions.json"
 STARTED_FILE = "started.json"  # the trial whose training the folder's checkpoints belong to
@@ -200,7 +201,7 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
     Training goes on from the folder's newest checkpoint of the same trial (a trial killed
     mid-run); ``on_checkpoint(folder)`` is called with each new one. Both run under
     :func:`thread_settings` (a record of other settings, or of none, is evaluated again)."""
-    from agents.policies import PPOPolicy
+    from agents.evaluation.policies import PPOPolicy
 
     spec = trial_spec(env_id, variant, seed, config)
     name = trial_name(variant, seed)

@@ -3,23 +3,25 @@
 | variant | what it is |
 |---|---|
 | ``ppo`` | plain PPO from scratch (``hyperparams/ppo.yml`` without ``env_wrapper``) |
-| ``ppo_residual`` | the paper's law + a learned correction (:mod:`agents.residual`) |
+| ``ppo_residual`` | the paper's law + a learned correction (:mod:`agents.training.residual`) |
 | ``ppo_robust`` | plain PPO trained under :data:`ROBUST_TRAINING` (domain randomisation) |
 | ``ppo_lagrangian`` | PPO under the constraint episode cost <= ``cost_limit``, a Lagrange |
-| | multiplier as OmniSafe's PPOLag (:mod:`agents.lagrangian`); needs an env with costs |
+| | multiplier as OmniSafe's PPOLag (:mod:`agents.training.lagrangian`); needs an env with costs |
 | ``ppo_shielded`` | plain PPO acting through the CBF-QP filter, in training and evaluation |
 | | (:class:`sar_gym.safety_filter.SafetyShield`, the filter's defaults: :data:`SHIELD`) |
 | ``baseline`` | the paper's controller with the paper's gains |
-| ``baseline_tuned`` | the paper's controller, gains tuned for the reward (:mod:`agents.tuning`) |
+| ``baseline_tuned`` | the paper's controller, gains tuned for the reward |
+| | (:mod:`agents.evaluation.tuning`) |
 | ``safety_filter`` | the CBF-QP filter around the paper's law, where the env checks collisions |
-| | (:class:`sar_gym.safety_filter.SafetyFilter`, :func:`agents.policies.analytic_policies`) |
+| | (:class:`sar_gym.safety_filter.SafetyFilter`, |
+| | :func:`agents.evaluation.policies.analytic_policies`) |
 
 Every variant is evaluated on the same nominal (or preset) episodes; ``ppo_robust`` differs from
 ``ppo`` only in its training env's kwargs. On an env that checks collisions (issue 20: a
 ``sar_gym/Safe*`` id, or ``collisions="cost"``) every learned variant but ``ppo_lagrangian``
-trains on r − w c, the cost penalty of :class:`agents.ppo.PPOConfig` (``cost_penalty``,
-default :data:`agents.ppo.DEFAULT_COST_PENALTY`; ``train.py --cost-penalty``); ``ppo_lagrangian``
-weighs the cost with its multiplier instead (``train.py --cost-limit``).
+trains on r − w c, the cost penalty of :class:`agents.training.ppo.PPOConfig` (``cost_penalty``,
+default :data:`agents.training.ppo.DEFAULT_COST_PENALTY`; ``train.py --cost-penalty``);
+``ppo_lagrangian`` weighs the cost with its multiplier instead (``train.py --cost-limit``).
 
 :func:`variant_setup` turns a variant name into what ``train.py`` trains: a PPO config and the
 training env's kwargs. A trial of a study is a pure function of (env, variant, seed, config).
@@ -30,9 +32,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from agents.lagrangian import DEFAULT_COST_LIMIT, LagrangianSettings
-from agents.ppo import PPOConfig
-from agents.residual import ResidualSettings
+from agents.training.lagrangian import DEFAULT_COST_LIMIT, LagrangianSettings
+from agents.training.ppo import PPOConfig
+from agents.training.residual import ResidualSettings
 
 LEARNED = ("ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded")
 ANALYTIC = ("baseline", "baseline_tuned", "safety_filter")  # safety_filter: with collisions on
@@ -68,7 +70,7 @@ def variant_setup(cfg: PPOConfig, variant: str | None,
     user's ``env_kwargs`` (task kwargs, used for evaluation too). ``None`` keeps the config as
     it is. ``ppo_residual`` uses the config's residual settings, or :data:`RESIDUAL`;
     ``ppo_lagrangian`` OmniSafe's settings with ``cost_limit`` (None:
-    :data:`agents.lagrangian.DEFAULT_COST_LIMIT`); ``ppo_shielded`` :data:`SHIELD`.
+    :data:`agents.training.lagrangian.DEFAULT_COST_LIMIT`); ``ppo_shielded`` :data:`SHIELD`.
     ``cost_penalty`` (None: the config's) is the w of r − w c where the env has costs.
 
     Raises:

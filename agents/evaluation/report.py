@@ -1,6 +1,6 @@
 """Reports of a comparison: bootstrap CIs, report.json / report.md, figures and GIFs.
 
-The metrics (defined in :mod:`agents.episodes`, restated in every report.md by
+The metrics (defined in :mod:`agents.evaluation.episodes`, restated in every report.md by
 :func:`metric_notes`): ``effort`` is the mean over steps and rods of ‖u_j‖, the edge input the
 policy chose (m/s²), and ``success`` is 1 for an episode that ran its full length with every
 rod's RMS edge error over the last second below 5% of its length. On an env that checks
@@ -133,7 +133,8 @@ def _meta_lines(meta: dict[str, Any]) -> list[str]:
     if meta.get("tuned_gains"):
         g = meta["tuned_gains"]
         lines.append(f"- baseline_tuned: k_c = {g['kc']:g}, k_v = {g['kv']:g} (grid search on "
-                     "the env's reward, agents/tuning.py); baseline: the paper's k_c = k_v = 10.")
+                     "the env's reward, agents/evaluation/tuning.py); baseline: the paper's k_c = "
+                     "k_v = 10.")
     if meta.get("env_kwargs"):
         lines.append(f"- env kwargs: {json.dumps(meta['env_kwargs'])}")
     for key in ("training", "machine"):

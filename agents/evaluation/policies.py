@@ -8,7 +8,8 @@ include ``safety_filter``: the CBF-QP filter (:class:`sar_gym.safety_filter.Safe
 the paper's law, at the paper's gains, as its nominal controller; a PPO run trained behind the
 filter (``ppo_shielded``: a ``shield`` in its ``policy.json``) acts through it too. Both read
 the state of the env they act on, so they are ``acts_through_env`` policies:
-:func:`agents.episodes.bind_policy` binds them (``bind(env)``) to each single env they act on.
+:func:`agents.evaluation.episodes.bind_policy` binds them (``bind(env)``) to each single env they
+act on.
 """
 
 from __future__ import annotations
@@ -24,8 +25,14 @@ from numpy.typing import NDArray
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from agents.artifacts import META_FILE, VECNORMALIZE_FILE, ModelEnvMismatch, SavedRun, find_run
-from agents.residual import Residual
+from agents.training.artifacts import (
+    META_FILE,
+    VECNORMALIZE_FILE,
+    ModelEnvMismatch,
+    SavedRun,
+    find_run,
+)
+from agents.training.residual import Residual
 from sar_gym.baselines import DecentralizedController
 
 POLICY_NAMES = ("ppo", "baseline", "baseline_tuned", "safety_filter")
@@ -71,7 +78,7 @@ class PPOPolicy:
                 deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
         if self.shield is not None:
             raise ValueError("a shielded PPO run acts through its env's state: bind(env) it "
-                             "first (agents.episodes.bind_policy)")
+                             "first (agents.evaluation.episodes.bind_policy)")
         a, _ = self.model.predict(self.normalize(observation), deterministic=deterministic)
         if self.residual is not None:
             a = self.residual.action(observation, a)
@@ -91,8 +98,8 @@ class PPOPolicy:
         run = path if isinstance(path, SavedRun) else find_run(path)
         run.check_env(env_id)
         probe = gym.make(env_id, **run.env_kwargs(env_kwargs))
-        if run.per_rod:  # trained on any tree, it acts on this one (agents/rod_policy.py)
-            from agents.rod_policy import load_rod_model
+        if run.per_rod:  # trained on any tree, it acts on this one (agents/training/rod_policy.py)
+            from agents.training.rod_policy import load_rod_model
 
             try:
                 model = load_rod_model(run.model, probe, device=device)
@@ -129,11 +136,11 @@ class PPOPolicy:
 def _shield(run: SavedRun) -> dict[str, Any] | None:
     """The filter settings a ``ppo_shielded`` run trained behind: its ``policy.json``'s
     ``shield``, or for a run of variant ``ppo_shielded`` without one the variant's
-    (:data:`agents.variants.SHIELD`); None for any other run. ValueError naming the file if
+    (:data:`agents.training.variants.SHIELD`); None for any other run. ValueError naming the file if
     ``shield`` is not an object."""
     shield = run.meta.get("shield")
     if shield is None and run.meta.get("variant") == "ppo_shielded":
-        from agents.variants import SHIELD
+        from agents.training.variants import SHIELD
 
         shield = SHIELD
     if shield is None:
@@ -199,7 +206,7 @@ class SafetyFilterPolicy:
     def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
         raise ValueError("safety_filter acts through its env's state: bind(env) it first "
-                         "(agents.episodes.bind_policy)")
+                         "(agents.evaluation.episodes.bind_policy)")
 
 
 def analytic_policies(env: Any, tuned: dict[str, Any] | None,
