@@ -276,6 +276,68 @@ class SARSystem:
             Gamma = _finite(np.einsum("ij,bj,bjd->bid", D, lam, self.edge_coordinates(Q_b)))
         return Gamma[0] if single else Gamma
 
+    # -- joint torques (issue 22) ------------------------------------------------------------
+    @cached_property
+    def joints(self) -> NDArray[np.int64]:
+        """The rods whose tail carries a joint that a motor can drive, in rod order: every rod
+        when the root is pinned or on a rail (a root rod's motor pushes on the ground or the
+        cart), every rod but the first one leaving the root when it is free (nothing is upstream
+        of it: the other root rods' motors push on it instead)."""
+        rods = np.arange(self.n_edges, dtype=np.int64)
+        if self.root == "free":
+            rods = rods[rods != int(np.flatnonzero(self.tree.parents[1:] == 0)[0])]
+        rods.flags.writeable = False
+        return rods
+
+    @property
+    def joint_torque_shape(self) -> tuple[int, ...]:
+        """The shape of tau in :meth:`joint_forces`: (n_joints,) in the plane, (n_joints, d) in
+        space, one row per rod of :attr:`joints`."""
+        nj = len(self.joints)
+        return (nj,) if self.dim == 2 else (nj, self.dim)
+
+    def joint_forces(self, Q: ArrayLike, tau: ArrayLike) -> Array:
+        """The node forces F (n, d) of joint torques tau (:attr:`joint_torque_shape`), or a batch.
+
+        The motor of rod j = (a → b) sits at its tail a, the joint it shares with the rod
+        upstream. Its torque τ_j acts +τ_j on rod j and −τ_j on the rod upstream: the parent rod
+        (the one whose head is a); at a free root the first rod leaving the root; at a pinned or
+        railed root the ground or the cart's base (nothing in the tree). A couple τ on a rod of
+        direction r = q_b − q_a is the force pair ±(τ × r)/|r|² at b and a, of torque
+        r × f = τ for τ ⊥ r: in the plane f = τ (−r_y, r_x)/|r|², so τ > 0 turns the rod
+        counter-clockwise, from x toward y. A rod of point masses takes no torque about its own
+        axis, so in space the part of τ_j along rod j, and of −τ_j along the rod upstream, does
+        nothing (a spin of a massless rod: MuJoCo's ball joints with point masses agree).
+
+        Internal torques (all but a held root's) exert no net force, and in the plane no net
+        torque: the total momentum and angular momentum are unchanged.
+
+        Raises:
+            ValueError: on a wrong shape of Q or tau, or a value that is not finite.
+        """
+        Q_b, single = self._check(Q, "Q")
+        shape = self.joint_torque_shape
+        t = np.asarray(tau, dtype=float)
+        batched = t.shape[1:] == shape and t.ndim == len(shape) + 1
+        if not (t.shape == shape or batched) or (batched and len(Q_b) not in (1, len(t))):
+            raise ValueError(f"tau must have shape {shape} (one torque per joint, at the tails of "
+                             f"rods {self.joints.tolist()}) or (B, *{shape}) with Q's batch, "
+                             f"got {t.shape} for Q of shape {np.shape(Q)}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("tau must be finite, got NaN or inf")
+        t_b = t if batched else t[None]
+        B = max(len(Q_b), len(t_b))
+        single = single and not batched
+        Q_b = np.ascontiguousarray(np.broadcast_to(Q_b, (B, *Q_b.shape[1:])))
+        per_rod = np.zeros((B, self.n_edges, self.dim))  # the kernel's layout: a row per rod
+        if self.dim == 2:
+            per_rod[:, self.joints, 0] = t_b
+        else:
+            per_rod[:, self.joints, :] = t_b
+        F = np.empty_like(Q_b)
+        kernel.joint_forces(self.model, Q_b, per_rod, F)
+        return F[0] if single else F
+
     def energy(self, Q: ArrayLike, Qdot: ArrayLike) -> Array | float:
         """Total energy: kinetic 1/2 sum m_i |q̇_i|^2 plus gravity's sum m_i g y_i.
 

@@ -49,6 +49,7 @@ import numpy as np
 
 from sar_gym.model import (
     DENSE_MAX_EDGES,
+    JOINT_TORQUE,
     LAW,
     PASSIVE,
     PROJECTED,
@@ -68,8 +69,8 @@ except ImportError as e:  # an uninstalled checkout, or a build for another Pyth
         "requirements).") from e
 
 __all__ = ["DIVERGED", "NONFINITE", "OK", "SINGULAR", "STATUS_MESSAGES", "accelerations", "bind",
-           "edge_inputs", "integrate", "recursive_forces", "solver_size", "tree_factor",
-           "tree_solve", "workspace_size"]
+           "edge_inputs", "integrate", "joint_forces", "recursive_forces", "solver_size",
+           "tree_factor", "tree_solve", "workspace_size"]
 
 OK, NONFINITE, SINGULAR, DIVERGED = 0, 1, 2, 3
 STATUS_MESSAGES = {
@@ -83,8 +84,8 @@ STATUS_MESSAGES = {
 # The codes the C++ hard-codes must be model.py's (a mismatch is a build of other sources).
 if ((_core.OK, _core.NONFINITE, _core.SINGULAR, _core.DIVERGED) != (OK, NONFINITE, SINGULAR,
                                                                       DIVERGED)
-        or (_core.LAW, _core.TANGENTIAL, _core.PROJECTED, _core.PASSIVE)
-        != (LAW, TANGENTIAL, PROJECTED, PASSIVE)
+        or (_core.LAW, _core.TANGENTIAL, _core.PROJECTED, _core.PASSIVE, _core.JOINT_TORQUE)
+        != (LAW, TANGENTIAL, PROJECTED, PASSIVE, JOINT_TORQUE)
         or (_core.ROOT_FREE, _core.ROOT_PINNED, _core.ROOT_RAIL)
         != (ROOT_FREE, ROOT_PINNED, ROOT_RAIL)
         or _core.DENSE_MAX_EDGES != DENSE_MAX_EDGES):
@@ -192,3 +193,15 @@ def recursive_forces(model: Any, U: Any, f_l: Any, F: np.ndarray) -> None:
     controller's: its masses and gravity are the ones compensated. With a constrained root the
     followers feed forward only f_l's free part (nothing when pinned, the x part on the rail)."""
     _core.recursive_forces(model, _f64(U), _f64(f_l), F)
+
+
+def joint_forces(model: Any, Q: Any, tau: Any, F: np.ndarray) -> None:
+    """Batched joint torques as node forces (issue 22), into F (B, n, d); Q (B, n, d), tau
+    (B, n-1, d): row j the torque τ_j of the motor at rod j's tail (column 0 in the plane; a
+    vector in space, whose part along the rod does nothing), zeros where there is none.
+
+    τ_j acts +τ_j on rod j and −τ_j on the rod upstream (the parent rod; at a free root the first
+    rod leaving it; at a held root the ground). A couple τ on rod r = q_b − q_a is the force pair
+    ±(τ × r)/|r|² at b and a (in the plane τ (−r_y, r_x)/|r|²), of torque r × f = P_r τ.
+    """
+    _core.joint_forces(model, _f64(Q), _f64(tau), F)

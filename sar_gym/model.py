@@ -16,14 +16,14 @@ from numpy.typing import NDArray
 
 from sar_gym.graph import Tree
 
-__all__ = ["LAW", "PASSIVE", "PROJECTED", "ROOTS", "ROOT_FREE", "ROOT_PINNED", "ROOT_RAIL",
-           "TANGENTIAL", "EdgeInputs", "Exogenous", "Model", "Trace", "edge_inputs", "exogenous",
-           "root_code"]
+__all__ = ["JOINT_TORQUE", "LAW", "PASSIVE", "PROJECTED", "ROOTS", "ROOT_FREE", "ROOT_PINNED",
+           "ROOT_RAIL", "TANGENTIAL", "EdgeInputs", "Exogenous", "Model", "Trace", "edge_inputs",
+           "exogenous", "root_code"]
 
 Array = NDArray[np.float64]
 
 # How the edge inputs U are formed (EdgeInputs.mode); see _native/integrate.hpp:edge_inputs_one.
-LAW, TANGENTIAL, PROJECTED, PASSIVE = 0, 1, 2, 3
+LAW, TANGENTIAL, PROJECTED, PASSIVE, JOINT_TORQUE = 0, 1, 2, 3, 4
 # Up to this many rods the kernel solves with a dense Cholesky of J (it keeps L_e in the model);
 # beyond it with the O(n) tree elimination. Measured: the dense path is 20-40% faster at 2-10 rods
 # and 3-4x slower at 40.
@@ -106,13 +106,17 @@ class EdgeInputs(NamedTuple):
     | | w_j0 P_j b_j + w_j1 (r_ej/ℓ_j) × b_j on the rod's frame vector b_j = ``frame[j]`` |
     | PROJECTED | P_j w_j |
     | PASSIVE | no force at all: F = 0 (gravity uncompensated) |
+    | JOINT_TORQUE | no u_j: w_j is the torque τ_j of the motor at rod j's tail (N m; a scalar |
+    | | in the plane, w_j0 P_j b_j + w_j1 (r_ej/ℓ_j) × b_j in space), applied as force couples |
+    | | (``joint_forces_one`` in integrate.hpp); F = e_1 f_lᵀ + the couples, gravity uncompensated |
 
-    In every mode but PASSIVE, u_j ⊥ r_ej exactly (Proposition 1) and F follows the force
+    In LAW, TANGENTIAL and PROJECTED, u_j ⊥ r_ej exactly (Proposition 1) and F follows the force
     structure of eq. (proposed_controller).
 
     Attributes:
-        mode: LAW, TANGENTIAL, PROJECTED or PASSIVE.
-        w: (n-1, k) the agent's inputs (k = d - 1 tangential, d projected), m/s².
+        mode: LAW, TANGENTIAL, PROJECTED, PASSIVE or JOINT_TORQUE.
+        w: (n-1, k) the agent's inputs (k = d - 1 tangential and joint-torque, d projected),
+            m/s² (N m for joint torques).
         kc, kv: (n-1,) the gains k_c, k_v (LAW).
         Rd, Rd_dot, Rd_ddot: (S, n-1, d) Q_e,d and its derivatives at the RK4 stage samples
             (LAW; see _native/integrate.hpp:integrate_one).
@@ -138,7 +142,7 @@ def edge_inputs(mode: int, n_edges: int, dim: int, *, w: Array | None = None,
                 frame: Array | None = None, batch: tuple[int, ...] = ()) -> EdgeInputs:
     """An :class:`EdgeInputs` with every unused array present (as zeros) and contiguous, so that
     every mode compiles to one type."""
-    k = dim if mode == PROJECTED else (dim - 1 if mode == TANGENTIAL else 1)
+    k = dim if mode == PROJECTED else (dim - 1 if mode in (TANGENTIAL, JOINT_TORQUE) else 1)
     zeros_t = np.zeros((*batch, 1, n_edges, dim))
 
     def arr(x, shape):

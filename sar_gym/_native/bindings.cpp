@@ -196,10 +196,13 @@ BatchInputs batch_inputs(nb::handle rec, int64_t B, int64_t ne, int64_t d, int64
     const char* what = "EdgeInputs";
     BatchInputs in{};
     in.mode = scalar<int64_t>(rec, "mode");
-    if (in.mode < sar::LAW || in.mode > sar::PASSIVE) fail("EdgeInputs.mode must be 0 .. 3");
+    if (in.mode < sar::LAW || in.mode > sar::JOINT_TORQUE) fail("EdgeInputs.mode must be 0 .. 4");
     auto w = field<double>(rec, what, "w", 3, writable_w, {B, ne});
     in.k = w[2];
-    const int64_t need_k = in.mode == sar::PROJECTED ? d : (in.mode == sar::TANGENTIAL ? d - 1 : 0);
+    const int64_t need_k =
+        in.mode == sar::PROJECTED
+            ? d
+            : (in.mode == sar::TANGENTIAL || in.mode == sar::JOINT_TORQUE ? d - 1 : 0);
     if (in.k < need_k)
         fail("EdgeInputs.w must have " + std::to_string(need_k) + " inputs per rod, got " +
              std::to_string(in.k));
@@ -324,6 +327,27 @@ void recursive_forces(nb::handle model_r, nb::handle U_h, nb::handle f_l_h, nb::
     for (int64_t b = 0; b < B; ++b)
         sar::recursive_forces_one(mo, U.data + b * (mo.n - 1) * d, f_l.data + b * d,
                                   f_l.data + b * d, d, F.data + b * mo.n * d);
+}
+
+// The node forces F (B, n, d) of joint torques tau (B, n-1, d): row j the torque of the motor at
+// rod j's tail (a scalar in column 0 in the plane, a vector in space; zeros where none).
+void joint_forces(nb::handle model_r, nb::handle Q_h, nb::handle tau_h, nb::handle F_h) {
+    const sar::Model mo = model(model_r);
+    auto Q = array<const double>(Q_h, "Q", 3, false);
+    const int64_t B = Q[0], n = Q[1], d = check_dim(Q[2], mo), ne = n - 1;
+    if (n != mo.n) fail("Q must have the model's number of nodes");
+    auto tau = array<const double>(tau_h, "tau", 3, false);
+    check_shape("tau", tau.shape, {B, ne, d});
+    auto F = array<double>(F_h, "F", 3, true);
+    check_shape("F", F.shape, Q.shape);
+    nb::gil_scoped_release release;
+    std::vector<double> Qe(static_cast<size_t>(ne * d));
+    for (int64_t b = 0; b < B; ++b) {
+        double* Fb = F.data + b * n * d;
+        for (int64_t i = 0; i < n * d; ++i) Fb[i] = 0.0;
+        sar::edge_coordinates_one(Q.data + b * n * d, mo.parents, n, d, Qe.data());
+        sar::joint_forces_one(mo, Qe.data(), tau.data + b * ne * d, d, Fb);
+    }
 }
 
 bool tree_factor(nb::handle model_r, nb::handle Qe_h, nb::handle S_h) {
@@ -606,7 +630,7 @@ public:
         const BatchInputs in = batch_inputs(inputs, B, ne, d, 1, true);
         if (in.k != R.k) fail("Buffers.inputs.w must have the actions' shape");
         if (in.mode == sar::LAW || in.mode == sar::PASSIVE)
-            fail("the env step takes tangential or projected inputs");
+            fail("the env step takes tangential, projected or joint-torque inputs");
         R.mode = in.mode;
         R.w = in.w;
         R.in_frame = in.frame;
@@ -695,6 +719,7 @@ NB_MODULE(_core, m) {
     m.attr("TANGENTIAL") = sar::TANGENTIAL;
     m.attr("PROJECTED") = sar::PROJECTED;
     m.attr("PASSIVE") = sar::PASSIVE;
+    m.attr("JOINT_TORQUE") = sar::JOINT_TORQUE;
     m.attr("ROOT_FREE") = sar::ROOT_FREE;
     m.attr("ROOT_PINNED") = sar::ROOT_PINNED;
     m.attr("ROOT_RAIL") = sar::ROOT_RAIL;
@@ -725,6 +750,7 @@ NB_MODULE(_core, m) {
           "lam"_a, "status"_a);
     m.def("edge_inputs", &edge_inputs, "inputs"_a, "Qe"_a, "Qe_dot"_a, "lengths"_a, "U"_a);
     m.def("recursive_forces", &recursive_forces, "model"_a, "U"_a, "f_l"_a, "F"_a);
+    m.def("joint_forces", &joint_forces, "model"_a, "Q"_a, "tau"_a, "F"_a);
     m.def("tree_factor", &tree_factor, "model"_a, "Qe"_a, "S"_a);
     m.def("tree_solve", &tree_solve, "model"_a, "Qe"_a, "c"_a, "G"_a, "S"_a, "lam"_a, "acc"_a);
     m.def("shape_many", &shape_many);

@@ -79,7 +79,8 @@ inline bool accelerations_one(const Model& model, const double* Q, const double*
 
 // -- Section IV: the edge inputs and the force structure ---------------------------------------
 
-// U of Section IV from an EdgeInputs record at stage sample idx.
+// U of Section IV from an EdgeInputs record at stage sample idx (JOINT_TORQUE: the joint
+// torques τ_j instead, see joint_forces_one).
 //
 // LAW: u_j = P_j(-k_c e_c,j - k_v e_v,j + r̈_ej,d), eq. (proposed_future_control);
 // PROJECTED: u_j = P_j w_j; TANGENTIAL: u_j = w_j n̂_j with n̂_j = r_ej turned +90° over ℓ_j in
@@ -91,7 +92,14 @@ inline void edge_inputs_one(const EdgeInputs& inputs, int64_t idx, const double*
                             double* U) {
     const int64_t mode = inputs.mode, k = inputs.k;
     const double* w = inputs.w;
-    if (mode != LAW && mode != PROJECTED) {  // tangential
+    if (mode == JOINT_TORQUE && d == 2) {  // the torque τ_j itself (a scalar in the plane)
+        for (int64_t j = 0; j < ne; ++j) {
+            U[j * 2] = w[j * k];
+            U[j * 2 + 1] = 0.0;
+        }
+        return;
+    }
+    if (mode != LAW && mode != PROJECTED) {  // tangential, or the torque vector τ_j in space
         if (d == 2) {
             for (int64_t j = 0; j < ne; ++j) {
                 const double s = w[j * k] / lengths[j];
@@ -156,14 +164,71 @@ inline void recursive_forces_one(const Model& model, const double* U, const doub
     for (int64_t i = 0; i < n; ++i) F[i * d + d - 1] += model.m[i] * model.g;
 }
 
-// F at stage sample idx: the edge inputs, then the force structure (zero if PASSIVE), plus the
-// pushes exo.push.
+// A couple of torque τ on the rod r = q_head − q_tail, times sign: the force pair ±f at head and
+// tail with f = (τ × r)/|r|², which turns the rod with torque r × f = P_r τ (τ's part ⊥ r: a rod
+// of point masses takes no torque about its own axis). In the plane τ is a scalar along +z, so
+// f = τ (−r_y, r_x)/|r|²: τ > 0 turns the rod counter-clockwise, from x toward y.
+inline void add_couple(const double* tau, const double* r, int64_t head, int64_t tail,
+                       double sign, int64_t d, double* F) {
+    double rr = 0.0;
+    for (int64_t a = 0; a < d; ++a) rr += r[a] * r[a];
+    const double s = sign / rr;
+    double f[3];
+    if (d == 2) {
+        f[0] = -s * tau[0] * r[1];
+        f[1] = s * tau[0] * r[0];
+    } else {
+        f[0] = s * (tau[1] * r[2] - tau[2] * r[1]);
+        f[1] = s * (tau[2] * r[0] - tau[0] * r[2]);
+        f[2] = s * (tau[0] * r[1] - tau[1] * r[0]);
+    }
+    for (int64_t a = 0; a < d; ++a) {
+        F[head * d + a] += f[a];
+        F[tail * d + a] -= f[a];
+    }
+}
+
+// Joint torques as node forces, added into F (issue 22; SARSystem.joint_forces). The motor of rod
+// j sits at its tail k = parents[j+1] and its torque τ_j (tau row j: a scalar in the plane, a
+// vector in space) acts +τ_j on rod j and −τ_j on the rod upstream: the parent rod (head k); at
+// a free root the first rod leaving it, which has no motor of its own (internal torques: the
+// total force and, in the plane, the total torque stay zero); at a pinned or railed root the
+// ground, as a motor fixed to the base (MuJoCo's hinge motors), so nothing acts in the tree.
+inline void joint_forces_one(const Model& model, const double* Qe, const double* tau, int64_t d,
+                             double* F) {
+    const int64_t ne = model.n - 1;
+    int64_t first = -1;  // the first rod leaving the root
+    for (int64_t j = 0; j < ne && first < 0; ++j)
+        if (model.parents[j + 1] == 0) first = j;
+    for (int64_t j = 0; j < ne; ++j) {
+        const double* t = tau + j * d;
+        bool zero = true;
+        for (int64_t a = 0; a < d; ++a) zero = zero && t[a] == 0.0;
+        if (zero) continue;  // no motor, or no torque: F stays bitwise as it was
+        const int64_t i = j + 1, k = model.parents[i];
+        add_couple(t, Qe + j * d, i, k, 1.0, d, F);
+        if (k != 0) {
+            add_couple(t, Qe + (k - 1) * d, k, model.parents[k], -1.0, d, F);
+        } else if (model.root == ROOT_FREE && j != first) {
+            add_couple(t, Qe + first * d, first + 1, 0, -1.0, d, F);
+        }
+    }
+}
+
+// F at stage sample idx: the edge inputs, then the force structure (zero if PASSIVE; the
+// leader's f_l and the joint torques' couples, nothing else, if JOINT_TORQUE), plus the pushes
+// exo.push.
 inline void forces_one(const Model& ctrl, const EdgeInputs& inputs, int64_t idx,
                        const Exogenous& exo, const double* Qe, const double* Qe_dot, int64_t d,
                        double* U, double* F) {
     const int64_t n = ctrl.n;
     if (inputs.mode == PASSIVE) {
         for (int64_t i = 0; i < n * d; ++i) F[i] = 0.0;
+    } else if (inputs.mode == JOINT_TORQUE) {
+        for (int64_t i = 0; i < n * d; ++i) F[i] = 0.0;
+        for (int64_t a = 0; a < d; ++a) F[a] = exo.f_l[idx * d + a];
+        edge_inputs_one(inputs, idx, Qe, Qe_dot, ctrl.lengths, n - 1, d, U);
+        joint_forces_one(ctrl, Qe, U, d, F);
     } else {
         edge_inputs_one(inputs, idx, Qe, Qe_dot, ctrl.lengths, n - 1, d, U);
         recursive_forces_one(ctrl, U, exo.f_l + idx * d, exo.f_ff + idx * d, d, F);

@@ -11,7 +11,7 @@
 namespace sar {
 
 // Codes shared with sar_gym/model.py (checked at import by sar_gym/kernel.py).
-constexpr int64_t LAW = 0, TANGENTIAL = 1, PROJECTED = 2, PASSIVE = 3;
+constexpr int64_t LAW = 0, TANGENTIAL = 1, PROJECTED = 2, PASSIVE = 3, JOINT_TORQUE = 4;
 constexpr int64_t ROOT_FREE = 0, ROOT_PINNED = 1, ROOT_RAIL = 2;
 constexpr int64_t DENSE_MAX_EDGES = 10;
 // The kernel's status codes (kernel.STATUS_MESSAGES).
@@ -40,7 +40,8 @@ struct Model {
 // EdgeInputs (sar_gym.model.EdgeInputs) of one system.
 struct EdgeInputs {
     int64_t mode;
-    double* w;  // (ne, k) the agent's inputs (the env step writes them)
+    double* w;  // (ne, k) the agent's inputs (the env step writes them); JOINT_TORQUE: the
+                // torque of the motor at rod j's tail, N m (zero where there is none)
     int64_t k;
     const double* kc;  // (ne,)
     const double* kv;  // (ne,)
