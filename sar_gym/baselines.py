@@ -49,6 +49,10 @@ class DecentralizedController:
             getattr(env, "unwrapped", env), "sar_spec", None)
         if spec is None:
             raise ValueError(f"expected a sar_gym environment, got {env!r}")
+        if spec.action_mode == "joint_torque":
+            raise ValueError("DecentralizedController drives the rods' thrust; with "
+                             "action_mode='joint_torque' use sar_gym.torque_control's "
+                             "TorqueMappedController or ComputedTorqueController")
         self.spec: SARSpec = spec
         self.lengths = np.array(spec.lengths)
         self.n_edges = spec.n_edges

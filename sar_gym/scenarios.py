@@ -9,7 +9,9 @@ gravity along -z), so that a planar scenario's (x, y) becomes (x, 0, y). :func:`
 leaves that plane, and :func:`random_tree` with ``dim=3`` draws its directions on the sphere.
 :func:`cart_two_pendulums` is the paper's motivating example (Section III-A), on a rail.
 :func:`safe_fold` and :func:`safe_fold_3d` are the Safe tasks of issue 20, where the paper's law
-cuts one rod through another (their env kwargs: :data:`SAFE_DEFAULTS`).
+cuts one rod through another (their env kwargs: :data:`SAFE_DEFAULTS`). :func:`swing_up` and
+:func:`reorient` are the joint-torque tasks of issue 22, which the paper's law cannot drive: an
+underactuated swing-up and a free-floating reorientation (their motors: :data:`TORQUE_DEFAULTS`).
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ from sar_gym.dynamics import SARSystem
 from sar_gym.graph import Tree
 from sar_gym.trajectories import EdgeAngleShape, SinusoidalForce, flapping
 
-__all__ = ["CART", "RANDOM_LENGTHS", "RANDOM_MASSES", "SAFE_DEFAULTS", "SAFE_FOLD", "Scenario",
-           "cart_two_pendulums", "chain", "five_link", "five_link_3d", "nodes_from_edges",
-           "random_tree", "safe_fold", "safe_fold_3d", "star", "two_link"]
+__all__ = ["CART", "RANDOM_LENGTHS", "RANDOM_MASSES", "REORIENT", "SAFE_DEFAULTS", "SAFE_FOLD",
+           "SWING_UP", "TORQUE_DEFAULTS", "Scenario", "cart_two_pendulums", "chain", "five_link",
+           "five_link_3d", "nodes_from_edges", "random_tree", "reorient", "safe_fold",
+           "safe_fold_3d", "star", "swing_up", "two_link"]
 
 Array = NDArray[np.float64]
 
@@ -43,6 +46,8 @@ class Scenario:
         kc, kv: the gains k_c, k_v of eq. (final_control_u).
         Q0, Qdot0: the initial node positions and velocities, (n, d), on the constraint manifold
             (a held root at rest along its held axes).
+        rest_start: random starts perturb the angles only and start at rest (a free robot
+            driven by internal torques alone cannot shed the momentum a random rate gives it).
     """
 
     name: str
@@ -53,6 +58,7 @@ class Scenario:
     kv: float
     Q0: Array
     Qdot0: Array
+    rest_start: bool = False
 
     def __post_init__(self) -> None:
         sysm = self.system
@@ -392,3 +398,68 @@ def safe_fold_3d() -> Scenario:
     Q0, Qdot0 = _at_rest(tree, ell, np.r_[start, pad], 3, chi0)
     return Scenario("safe_fold_3d", system, desired, _force([0.0, 0.0], 3), 10.0, 10.0, Q0,
                     Qdot0)
+
+
+# SwingUp (issue 22): Acrobot's double pendulum with point masses: 1 kg at the elbow and at the
+# tip, rods of 0.5 m, hanging from a pin. The elbow's motor may give half the torque that holds
+# the forearm out horizontally (m g l / 2), so that it must pump energy rather than lift.
+SWING_UP = {"masses": (1.0, 1.0, 1.0), "lengths": (0.5, 0.5), "gravity": 9.81,
+            "torque_fraction": 0.5}
+# Reorient (issue 22): a free chain of three rods in zero gravity, to turn by ``target`` rad.
+REORIENT = {"masses": (1.0, 1.0, 1.0, 1.0), "lengths": (0.5, 0.5, 0.5),
+            "start": (0.0, 1.0, 0.0), "target": np.pi / 2, "torque_max": 1.0}
+# The joint-torque tasks' motors when action_mode="joint_torque" (the env's defaults for
+# ``actuated`` and ``torque_max`` there; every other task: every joint, tasks.default_torque_max).
+TORQUE_DEFAULTS = {
+    "swing_up": {"actuated": (False, True),
+                 "torque_max": SWING_UP["torque_fraction"] * SWING_UP["masses"][2]
+                 * SWING_UP["gravity"] * SWING_UP["lengths"][1]},
+    "reorient": {"actuated": None, "torque_max": REORIENT["torque_max"]},
+}
+
+
+def swing_up(dim: int = 2) -> Scenario:
+    """SwingUp: a pinned double pendulum, hanging down, to swing up and hold upright.
+
+    Tree([-1, 0, 1]) pinned at node 0, point masses of 1 kg at the elbow and the tip, rods of
+    0.5 m (:data:`SWING_UP`), gravity 9.81. It starts hanging straight down at rest; the
+    reference is both rods straight up, held (phi_d = pi/2, no motion). Driven by joint torques,
+    with the base joint passive and a motor at the elbow only, as Acrobot (Gymnasium's
+    ``Acrobot-v1``) with point masses: the paper's law, which needs a force on every mass, has no
+    counterpart, and the motor's torque limit (:data:`TORQUE_DEFAULTS`) is below what lifts the
+    forearm, so it must pump energy first. Gains 10, 10 (the paper's) for the analytic laws.
+    """
+    dim = _dim(dim)
+    p = SWING_UP
+    tree = Tree([-1, 0, 1])
+    ell = np.array(p["lengths"])
+    system = SARSystem(tree, p["masses"], ell, gravity=p["gravity"], dim=dim, root="pinned")
+    desired = EdgeAngleShape(ell, phi0=np.full(2, np.pi / 2), dim=dim)
+    Q0, Qdot0 = _at_rest(tree, ell, np.full(2, -np.pi / 2), dim)
+    return Scenario(_name("swing_up", dim), system, desired, _force([0.0, 0.0], dim), 10.0, 10.0,
+                    Q0, Qdot0)
+
+
+def reorient(dim: int = 2) -> Scenario:
+    """Reorient: the falling cat. A free chain in zero gravity turns its whole shape by a target
+    angle with internal torques alone, and ends in its starting shape.
+
+    Tree([-1, 0, 1, 2]), four masses of 1 kg, rods of 0.5 m (:data:`REORIENT`), g = 0, no leader
+    force. It starts at rest in a bent shape (rod angles ``start``); the reference is that shape
+    turned by ``target`` (pi/2), held. Joint torques are internal: they leave the centre of mass
+    and the angular momentum (zero) where they are, so the robot can turn only through a
+    geometric phase, by a closed cycle of shapes that encloses area in its two-dimensional shape
+    space (two relative angles: with one, a cycle turns nothing). Random starts perturb the angles
+    at rest (``rest_start``). :mod:`sar_gym.shape_cycle` gives a hand-made cycle that reaches the
+    target.
+    """
+    dim = _dim(dim)
+    p = REORIENT
+    tree = Tree([-1, 0, 1, 2])
+    ell = np.array(p["lengths"])
+    system = SARSystem(tree, p["masses"], ell, gravity=0.0, dim=dim, root="free")
+    start = np.array(p["start"])
+    desired = EdgeAngleShape(ell, phi0=start + p["target"], dim=dim)
+    Q0, Qdot0 = _at_rest(tree, ell, start, dim)
+    return Scenario(_name("reorient", dim), system, desired, _force([0.0, 0.0], dim), 10.0, 10.0,
+                    Q0, Qdot0, rest_start=True)

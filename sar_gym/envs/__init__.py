@@ -15,10 +15,18 @@
 | ``sar_gym/SafeFold-v0`` | a pinned bird folds its wings from over its back to | ``collisions`` |
 | | under its belly; the paper's law cuts them through the hub | (``"cost"``) |
 | ``sar_gym/SafeFold3D-v0`` | the bird in space with a fuselage across the fold | as SafeFold |
+| ``sar_gym/SwingUp-v0`` | a pinned double pendulum swings up and holds upright, | joint |
+| | its elbow's motor alone, as Acrobot | torques |
+| ``sar_gym/Reorient-v0`` | the falling cat: a free chain in zero gravity turns by | joint |
+| | 90° with internal torques and ends in its starting shape | torques |
 
 Every id takes ``collisions="off"|"cost"|"terminate"``, ``rod_radius`` and ``obstacles``
 (:mod:`sar_gym.geometry`): ``"off"`` (default) everywhere but on the Safe ids, where it is
 ``"cost"``, with 1 cm rods and 5 s episodes (:data:`sar_gym.scenarios.SAFE_DEFAULTS`).
+
+Every id takes ``action_mode="joint_torque"`` (motors at the joints, issue 22), with
+``actuated`` (a mask of the joints with a motor) and ``torque_max``; it is the default on the
+torque ids.
 
 Every planar task also takes ``dim=3`` (the task in the vertical x-z plane of space), and every
 task ``root="free"|"pinned"|"rail"``.
@@ -47,7 +55,8 @@ from sar_gym.envs.sar_env import SAREnv
 from sar_gym.envs.vector import SARVectorEnv
 from sar_gym.scenarios import SAFE_DEFAULTS
 
-__all__ = ["ENV_IDS", "SAFE_IDS", "SAREnv", "SARVectorEnv", "SB3VecEnv", "register_envs"]
+__all__ = ["ENV_IDS", "SAFE_IDS", "TORQUE_IDS", "SAREnv", "SARVectorEnv", "SB3VecEnv",
+           "register_envs"]
 
 ENV_IDS = {
     "sar_gym/TwoLink-v0": {"task": "two_link"},
@@ -62,9 +71,15 @@ ENV_IDS = {
                             **SAFE_DEFAULTS["safe_fold"]},
     "sar_gym/SafeFold3D-v0": {"task": "safe_fold_3d", "collisions": "cost",
                               **SAFE_DEFAULTS["safe_fold_3d"]},
+    "sar_gym/SwingUp-v0": {"task": "swing_up", "action_mode": "joint_torque",
+                           "reward_weights": (1.0, 0.01, 0.01)},
+    "sar_gym/Reorient-v0": {"task": "reorient", "action_mode": "joint_torque",
+                            "leader_force": "none"},
 }
 # The Safe ids: collisions between the robot's parts are their cost (issue 20).
 SAFE_IDS = ("sar_gym/SafeFold-v0", "sar_gym/SafeFold3D-v0")
+# The joint-torque ids: motors at the joints, tasks only learning solves (issue 22).
+TORQUE_IDS = ("sar_gym/SwingUp-v0", "sar_gym/Reorient-v0")
 
 
 def __getattr__(name: str) -> Any:

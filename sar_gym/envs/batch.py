@@ -21,7 +21,7 @@ from sar_gym.conditions import FF_DELAYED
 from sar_gym.envs import step as S
 from sar_gym.envs.disturbances import Disturbances
 from sar_gym.envs.spec import N_STAT, SARSpec
-from sar_gym.model import PROJECTED, TANGENTIAL, Model, Trace, edge_inputs
+from sar_gym.model import JOINT_TORQUE, PROJECTED, TANGENTIAL, Model, Trace, edge_inputs
 from sar_gym.trajectories import SinusoidalForce
 
 Array = NDArray[np.float64]
@@ -98,8 +98,15 @@ class SARBatch:
         self.out = S.Outputs(np.zeros((num, spec.obs.size), dtype=np.float32),
                              np.zeros((num, N_STAT)), np.zeros((num, ne)), np.zeros((num, d)),
                              np.zeros((num, 3, ne, d)), np.zeros((num, ne, 3)))
-        mode = PROJECTED if spec.action_mode == "projected" else TANGENTIAL
-        k = spec.action_shape[0] // ne
+        mode = {"projected": PROJECTED, "joint_torque": JOINT_TORQUE}.get(spec.action_mode,
+                                                                         TANGENTIAL)
+        k = d - 1 if mode == JOINT_TORQUE else spec.action_shape[0] // ne
+        # joint torques: the action has a row per motor, the step's buffer one per rod (zeros
+        # where a rod's tail has no motor)
+        motors = np.array(spec.actuated_rods, dtype=np.intp)
+        self._motors = (motors if mode == JOINT_TORQUE and not np.array_equal(motors,
+                                                                             np.arange(ne))
+                        else None)
         self.buf = S.Buffers(
             np.zeros((num, ne, k)), edge_inputs(mode, ne, d, batch=(num,)),
             Trace(np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)),
@@ -285,6 +292,9 @@ class SARBatch:
             raise ValueError(f"action must have shape {shape}, got {a.shape}")
         if a.dtype.kind not in "iuf":
             raise ValueError(f"action must hold real numbers, got dtype {a.dtype}: {a!r}")
+        if self._motors is not None:
+            self.buf.actions[:, self._motors] = a.reshape(self.num, len(self._motors), -1)
+            return
         view = self._action_views.get(shape)
         np.copyto(self.buf.actions.reshape(shape) if view is None else view, a)
 

@@ -11,7 +11,9 @@ there is no second copy of anything and its transitions are the single env's, bi
 | | the leader): 2 × 10 numbers in the plane (2 × 12 with ``observe_tree``), 2 × 18 in |
 | | space with tangential inputs (2 × 15 projected) |
 | action | rod j's entries of the env's action: u_j = u_max a_j n̂_j (1 number, tangential in |
-| | the plane; 2 on the rod's frame in space) or u_max P_j a_j (d numbers, projected) |
+| | the plane; 2 on the rod's frame in space) or u_max P_j a_j (d numbers, projected); with |
+| | ``action_mode="joint_torque"`` the motor at rod j's tail, d − 1 numbers (a rod without |
+| | one, unactuated or a free root's first rod, must send zeros: anything else raises) |
 | reward | ``"team"``: the env's reward, the same for every rod; ``"local"``: rod j's own |
 | | terms −(w_c ‖e_c,j‖²/ℓ_j² + w_v ‖e_v,j‖²/ℓ_j² + w_u ‖a_j‖²), whose mean is the team's |
 | termination | every agent together, when the system fails (reason in each info) |
@@ -71,7 +73,11 @@ class SARParallelEnv(ParallelEnv):
         low = env.observation_space.low[:self._per_rod]
         high = env.observation_space.high[:self._per_rod]
         self._obs_space = spaces.Box(np.r_[low, low], np.r_[high, high], dtype=np.float32)
-        k = spec.action_shape[0] // n_edges
+        torques = spec.action_mode == "joint_torque"
+        k = spec.dim - 1 if torques else spec.action_shape[0] // n_edges
+        # joint torques: the env takes the rows of the rods with a motor; the others must be 0
+        self._motors = np.array(spec.actuated_rods if torques else range(n_edges), dtype=np.intp)
+        self._no_motor = np.setdiff1d(np.arange(n_edges), self._motors)
         self._act_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
         # float64, the dtype the single env's action buffer holds: an action reaches the step as
         # it would through the single env (a float64 action is not rounded to float32, and 1e300
@@ -161,7 +167,14 @@ class SARParallelEnv(ParallelEnv):
             if act.shape != (k,) or act.dtype.kind not in "iuf":
                 raise ValueError(f"the action of {a} must be {k} real numbers, got {act!r}")
             self._actions[j] = act
-        obs, team, terminated, truncated, info = self.env.step(self._actions.reshape(-1))
+        idle = self._actions[self._no_motor]
+        if np.any(idle != 0.0):
+            rods = [self.possible_agents[j] for j in self._no_motor]
+            raise ValueError(f"{rods} have no motor at their tail (action_mode='joint_torque'; "
+                             f"motors at rods {self.sar_spec.actuated_rods}): their actions must "
+                             f"be zeros, got {idle.tolist()}")
+        obs, team, terminated, truncated, info = self.env.step(
+            self._actions[self._motors].reshape(-1))
         observations, infos = self._observations(obs), self._infos(info)
         rewards = self._rewards(team)
         terms = dict.fromkeys(self.possible_agents, bool(terminated))

@@ -311,6 +311,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         collisions: str = "off",
         rod_radius: float | None = None,
         obstacles: Any = None,
+        actuated: Any = None,
+        torque_max: float | None = None,
         render_mode: str | None = None,
         draw_forces: bool = True,
     ) -> None:
@@ -321,7 +323,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             leader_feedforward=leader_feedforward, obs_noise=obs_noise, action_delay=action_delay,
             push_force=push_force, push_prob=push_prob, actuator_limit=actuator_limit,
             observe_tree=observe_tree, dim=dim, root=root, collisions=collisions,
-            rod_radius=rod_radius, obstacles=obstacles)
+            rod_radius=rod_radius, obstacles=obstacles, actuated=actuated,
+            torque_max=torque_max)
         tasks.check_action_delay(self.config.conditions.action_delay,
                                  self.config.max_episode_steps)
         tasks.check_modes(initial_state, leader_force)

@@ -150,7 +150,8 @@ class SARSpec:
         task: the scenario's name.
         obs: the observation layout.
         action_mode: ``"tangential"`` (d - 1 numbers per rod: one in the plane, two on the rod's
-            frame in space) or ``"projected"`` (d per rod).
+            frame in space), ``"projected"`` (d per rod) or ``"joint_torque"`` (d - 1 per
+            motor, issue 22).
         lengths: ℓ_j, (n-1,).
         u_max: the edge-input scale, m/s².
         kc, kv: the scenario's controller gains (the paper's 10 and 10).
@@ -161,6 +162,8 @@ class SARSpec:
             then ``lengths`` are the longest a rod can be, and each episode's ℓ_j are in the
             observation (``action_scale`` · u_max).
         root: how the leader is held: ``"free"``, ``"pinned"`` or ``"rail"``.
+        actuated_rods: with ``action_mode="joint_torque"``, the rods whose tail joint has a
+            motor, in the action's order (then ``u_max`` is the torque scale torque_max, N m).
     """
 
     task: str
@@ -175,6 +178,7 @@ class SARSpec:
     omega_max: float
     tree_varies: bool = False
     root: str = "free"
+    actuated_rods: tuple[int, ...] = ()
 
     @property
     def n_edges(self) -> int:
@@ -186,9 +190,19 @@ class SARSpec:
 
     @property
     def action_shape(self) -> tuple[int, ...]:
-        """((d-1)(n-1),) tangential, (d(n-1),) projected."""
+        """((d-1)(n-1),) tangential, (d(n-1),) projected, ((d-1) n_motors,) joint torques."""
+        if self.action_mode == "joint_torque":
+            return ((self.dim - 1) * len(self.actuated_rods),)
         per = self.dim - 1 if self.action_mode == "tangential" else self.dim
         return (per * self.n_edges,)
+
+    @property
+    def torque_max(self) -> float:
+        """The joint torque scale, N m (``action_mode="joint_torque"``; it is ``u_max``)."""
+        if self.action_mode != "joint_torque":
+            raise AttributeError("torque_max is the joint-torque scale; this task's action_mode "
+                                 f"is {self.action_mode!r} (see u_max)")
+        return self.u_max
 
     def action_space(self) -> spaces.Box:
         return spaces.Box(-1.0, 1.0, self.action_shape, dtype=np.float32)

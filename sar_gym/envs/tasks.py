@@ -44,6 +44,8 @@ TASKS: dict[str, Callable[..., Scenario]] = {
         scenarios.cart_two_pendulums()),
     "safe_fold": lambda n_links=None, tree_seed=None, dim=2: scenarios.safe_fold(dim),
     "safe_fold_3d": lambda n_links=None, tree_seed=None, dim=3: scenarios.safe_fold_3d(),
+    "swing_up": lambda n_links=None, tree_seed=None, dim=2: scenarios.swing_up(dim),
+    "reorient": lambda n_links=None, tree_seed=None, dim=2: scenarios.reorient(dim),
     "chain": lambda n_links=5, tree_seed=None, dim=2: scenarios.chain(n_links, dim=dim),
     "star": lambda n_links=5, tree_seed=None, dim=2: scenarios.star(n_links, dim=dim),
     # tree_seed None: a new tree every episode (tree 0 stands in until the first reset)
@@ -52,12 +54,12 @@ TASKS: dict[str, Callable[..., Scenario]] = {
 }
 # the paper's systems and the spatial flapper take no n_links
 FIXED_SIZE = ("two_link", "five_link", "five_link_3d", "cart_two_pendulums", "safe_fold",
-              "safe_fold_3d")
+              "safe_fold_3d", "swing_up", "reorient")
 # the tasks of one dimension only
 FIXED_DIM = {"five_link_3d": 3, "cart_two_pendulums": 2, "safe_fold_3d": 3}
 DIMS = (2, 3)
 ONE_TREE = ("chain", "star")  # one tree per n_links: no tree_seed
-ACTION_MODES = ("tangential", "projected")
+ACTION_MODES = ("tangential", "projected", "joint_torque")
 INITIAL_STATES = ("paper", "random")
 LEADER_FORCES = ("paper", "none", "random")
 EPISODE_SECONDS = 10.0  # as the paper's runs; max_episode_steps = round(EPISODE_SECONDS / dt)
@@ -103,11 +105,14 @@ class EnvConfig:
     collisions: str = "off"  # geometry.COLLISION_MODES
     rod_radius: float = 0.0  # m, the rods' capsule radius
     obstacles: Obstacles | None = None  # None: no obstacle
+    actuated_rods: tuple[int, ...] = ()  # joint_torque: the rods whose tail joint has a motor
 
     @property
     def on_frame(self) -> bool:
-        """Tangential inputs in space: two numbers per rod on its transported frame."""
-        return self.action_mode == "tangential" and self.scenario.system.dim == 3
+        """Tangential inputs or joint torques in space: two numbers per rod on its transported
+        frame."""
+        return (self.action_mode in ("tangential", "joint_torque")
+                and self.scenario.system.dim == 3)
 
     @property
     def max_episode_steps(self) -> int:
@@ -135,7 +140,8 @@ class EnvConfig:
                        action_mode=self.action_mode, lengths=lengths,
                        u_max=self.u_max, kc=sc.kc, kv=sc.kv, dt=self.dt,
                        max_episode_steps=self.max_episode_steps, omega_max=self.omega_max,
-                       tree_varies=self.tree_varies, root=sc.system.root)
+                       tree_varies=self.tree_varies, root=sc.system.root,
+                       actuated_rods=self.actuated_rods)
 
     def episode_scenario(self, rng: np.random.Generator) -> Scenario | None:
         """This episode's tree, drawn from ``rng``, when the tree varies; else None."""
@@ -241,6 +247,8 @@ def make_config(
     collisions: str = "off",
     rod_radius: float | None = None,
     obstacles: Any = None,
+    actuated: Any = None,
+    torque_max: float | None = None,
 ) -> EnvConfig:
     """Validate the env kwargs and build the task's configuration (see SAREnv for each, and
     :mod:`sar_gym.conditions` for the seven conditions). ``tree_seed=None`` on ``random_tree``
@@ -250,7 +258,10 @@ def make_config(
     only); ``root`` holds the leader (the task's own by default: a rail for the cart).
     ``collisions`` ("off", "cost" or "terminate") checks the clearances of rods of radius
     ``rod_radius`` (None: :func:`default_rod_radius`) and of ``obstacles`` after every RK4
-    substep (:mod:`sar_gym.geometry`).
+    substep (:mod:`sar_gym.geometry`). ``action_mode="joint_torque"`` drives motors at the
+    joints instead of the rods' thrust (issue 22): ``actuated`` masks the joints that have one
+    (:attr:`sar_gym.SARSystem.joints`; all by default) and ``torque_max`` (N m; None:
+    :func:`default_torque_max`) scales the action.
 
     Raises:
         ValueError: naming the parameter, what was expected and the bad value.
@@ -290,6 +301,23 @@ def make_config(
     episode_seconds = _real("episode_seconds", episode_seconds)
     if u_max is not None:
         u_max = _real("u_max (m/s²)", u_max)
+    torques = action_mode == "joint_torque"
+    if not torques and (actuated is not None or torque_max is not None):
+        raise ValueError("actuated and torque_max set the joint motors of "
+                         f"action_mode='joint_torque'; got action_mode={action_mode!r}")
+    if torques:
+        if u_max is not None:
+            raise ValueError("u_max scales the rods' thrust; with action_mode='joint_torque' "
+                             "the action is scaled by torque_max (N m)")
+        if tree_varies:
+            raise ValueError("action_mode='joint_torque' needs a fixed tree, whose joints the "
+                             "action addresses; tree_seed=None draws a new tree every episode")
+        if leader_feedforward != "exact":
+            raise ValueError("leader_feedforward is the followers' thrust feed-forward of the "
+                             "leader force; action_mode='joint_torque' has no thrust to feed it "
+                             f"forward, got leader_feedforward={leader_feedforward!r}")
+        if torque_max is not None:
+            torque_max = _real("torque_max (N m)", torque_max)
     if substeps is not None:
         substeps = _integer("substeps", substeps)
     try:
@@ -312,7 +340,15 @@ def make_config(
                else float(np.max(scenario.system.lengths)))
     if substeps is None:
         substeps = default_substeps(dt, depth)
-    if u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
+    actuated_rods: tuple[int, ...] = ()
+    if torques:
+        own = scenarios.TORQUE_DEFAULTS.get(task, {})  # the joint-torque tasks' own motors
+        actuated_rods = check_actuated(scenario.system,
+                                       own.get("actuated") if actuated is None else actuated)
+        if torque_max is None:
+            torque_max = own.get("torque_max") or default_torque_max(scenario)
+        u_max = float(torque_max)
+    elif u_max is None:  # the PD term's size at the worst edge error, 2 l: the paper's law fits
         u_max = 2.0 * scenario.kc * longest
     masses = (scenarios.RANDOM_MASSES if tree_varies
               else (float(np.min(scenario.system.masses)), float(np.max(scenario.system.masses))))
@@ -320,7 +356,48 @@ def make_config(
     safety = check_collisions(scenario, collisions, rod_radius, obstacles, tree_varies)
     return EnvConfig(scenario, dt, substeps, float(u_max), action_mode, float(w[0]), float(w[1]),
                      float(w[2]), omega_max, episode_seconds, conditions, bool(tree_varies),
-                     bool(observe_tree), *safety)
+                     bool(observe_tree), *safety, actuated_rods)
+
+
+def check_actuated(system: SARSystem, actuated: Any) -> tuple[int, ...]:
+    """The rods whose tail joint has a motor: ``actuated`` is None (every joint) or one bool per
+    joint of :attr:`sar_gym.SARSystem.joints`, with at least one True.
+
+    Raises:
+        ValueError: naming the joints, on a mask of the wrong length or type, or with no motor.
+    """
+    joints = system.joints.tolist()
+    if actuated is None:
+        return tuple(joints)
+    mask = np.asarray(actuated)
+    if mask.shape != (len(joints),) or mask.dtype != bool:
+        raise ValueError(f"actuated must be {len(joints)} bools, one per joint (the tails of rods "
+                         f"{joints}; a free root's first rod has none), got {actuated!r}")
+    if not mask.any():
+        raise ValueError("actuated has no motor: at least one joint must be actuated, got "
+                         f"{actuated!r}")
+    return tuple(j for j, on in zip(joints, mask.tolist(), strict=True) if on)
+
+
+def default_torque_max(sc: Scenario) -> float:
+    """The joint torque scale (N m): at the worst joint, the torque that holds the subtree
+    beyond it straight out against gravity and gives it the paper's PD angular acceleration
+    at a 2 rad error, 2 k_c (the analogue of u_max = 2 k_c max ℓ_j): max over joints of
+    Σ_i m_i d_i (g + 2 k_c d_i), i over the subtree's nodes and d_i their distance along the
+    tree from the joint."""
+    system = sc.system
+    tree, m, ell = system.tree, system.masses, system.lengths
+    parents = tree.parents
+    best = 0.0
+    for j in system.joints.tolist():
+        dist = {j + 1: float(ell[j])}
+        for i in tree.order.tolist():  # root to leaves: a node after its parent
+            k = int(parents[i])
+            if k in dist and i not in dist:
+                dist[i] = dist[k] + float(ell[i - 1])
+        torque = sum(m[i] * d * (system.gravity + 2.0 * sc.kc * d) for i, d in dist.items())
+        best = max(best, torque)
+    return float(best)
 
 
 # The default rod radius: this fraction of the task's shortest rod (a rod 20x longer than thick).
@@ -393,6 +470,8 @@ def initial_state(sc: Scenario, mode: str, rng: np.random.Generator) -> tuple[Ar
         return _initial_state_3d(sc, Qe0, rng)
     phi = np.arctan2(Qe0[:, 1], Qe0[:, 0]) + rng.uniform(-ANGLE_NOISE, ANGLE_NOISE, ell.size)
     rate = rng.uniform(-RATE_NOISE, RATE_NOISE, ell.size)
+    if sc.rest_start:  # drawn all the same, so that the stream of draws stays as elsewhere
+        rate = np.zeros_like(rate)
     radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
     tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
     Q = tree.nodes_from_edges(ell[:, None] * radial)
