@@ -310,15 +310,15 @@ def _links(n_links: int) -> int:
 SAFE_FOLD = {"arm": 0.15, "forearm": 0.22, "fold": 1.2, "flap": 0.15, "flap_hz": 0.5,
              "body": 0.2}
 # The env kwargs of each Safe task (its registered id reads them): rods of radius 1 cm (7% of an
-# arm, 5% of a forearm), no static obstacle (the hazard is the robot itself), 5 s episodes and
-# u_max = 2 k_c max_j l_j, the env's default scale. Measured on 50 random starts: the law with the
-# tuned gains (320, 80) holds the reference within 5% of each rod from about 1.3 s, the paper's
-# (10, 10) from about 4.5 s, and unfolding-then-refolding (the law through a waypoint, gains 40,
-# 12) from about 1.9 s.
+# arm, 5% of a forearm), no static obstacle (the hazard is the robot itself) and 5 s episodes;
+# u_max is the env's default, 2 k_c max_j l_j = 4.4 m/s² (not a kwarg here, so that the ids also
+# take action_mode="joint_torque", which has no u_max). Measured on 50 random starts: the law
+# with the tuned gains (320, 80) holds the reference within 5% of each rod from about 1.3 s, the
+# paper's (10, 10) from about 4.5 s, and unfolding-then-refolding (the law through a waypoint,
+# gains 40, 12) from about 1.9 s.
 SAFE_DEFAULTS = {
-    "safe_fold": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0, "u_max": 4.4},
-    "safe_fold_3d": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0,
-                     "u_max": 4.4},
+    "safe_fold": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0},
+    "safe_fold_3d": {"rod_radius": 0.01, "obstacles": None, "episode_seconds": 5.0},
 }
 SAFE_FOLD_TREE = [-1, 0, 1, 0, 3]  # rods: right arm, right forearm, left arm, left forearm
 SAFE_FOLD_3D_TREE = [*SAFE_FOLD_TREE, 0, 0]  # and the fuselage: head (+y), tail (-y)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -75,12 +76,14 @@ def test_scenarios_are_valid(build):
 def test_safe_defaults(task):
     d = SAFE_DEFAULTS[task]
     assert (d["rod_radius"], d["episode_seconds"]) == (R, SECONDS)
-    assert set(d) == {"rod_radius", "obstacles", "episode_seconds", "u_max"}
+    assert set(d) == {"rod_radius", "obstacles", "episode_seconds"}
     assert geometry.check_radius(d["rod_radius"]) == d["rod_radius"] > 0
     sc = getattr(scenarios, task)()
     assert geometry.make_obstacles(d["obstacles"], sc.system.dim).count == 0
     assert 0 < d["episode_seconds"] <= tasks.EPISODE_SECONDS
-    assert d["u_max"] == pytest.approx(2 * sc.kc * sc.system.lengths.max())  # the env's default
+    env_id = "sar_gym/SafeFold-v0" if task == "safe_fold" else "sar_gym/SafeFold3D-v0"
+    u_max = gym.make(env_id).unwrapped.sar_spec.u_max  # the env's default, as before issue 22
+    assert u_max == pytest.approx(2 * sc.kc * sc.system.lengths.max()) == pytest.approx(4.4)
     # rods a few percent of their length thick
     assert 0.02 < d["rod_radius"] / sc.system.lengths.min() < 0.1
 
