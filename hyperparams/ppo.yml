@@ -60,3 +60,13 @@ sar_gym/SafeFold-v0:  # issue 20: the folding bird; the cost is in info (collisi
 sar_gym/SafeFold3D-v0:
   <<: *defaults
   n_timesteps: !!float 3e5
+
+sar_gym/SwingUp-v0:  # issue 22: the elbow's motor alone swings a double pendulum up (Acrobot)
+  <<: *defaults
+  n_timesteps: !!float 1e6
+  gamma: 0.995  # the swing-up pays off seconds after the pumping that earns it
+
+sar_gym/Reorient-v0:  # issue 22: the falling cat, a turn by shape cycles alone
+  <<: *defaults
+  n_timesteps: !!float 1e6
+  gamma: 0.995
