@@ -18,7 +18,7 @@ from benchmarks import harness
 
 SUITE = ("benchmarks.simulate", "benchmarks.env_step", "benchmarks.vector", "benchmarks.scale",
          "benchmarks.spatial", "benchmarks.floor", "benchmarks.collisions",
-         "benchmarks.safety_filter", "benchmarks.first_step")
+         "benchmarks.safety_filter", "benchmarks.joint_torques", "benchmarks.first_step")
 # Left out of --quick: 18 fresh processes do not fit its 60 s (python -m benchmarks.first_step).
 NOT_QUICK = ("benchmarks.first_step",)
 QUICK_WALL_TARGET = 60.0  # seconds for one --quick run

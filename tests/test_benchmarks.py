@@ -123,6 +123,20 @@ def test_spatial_benchmark_runs_on_a_tiny_budget(monkeypatch):
     assert row.details["3d"]["sim_dt"] == row.details["2d"]["sim_dt"]
 
 
+def test_joint_torque_benchmark_runs_on_a_tiny_budget(monkeypatch):
+    """benchmarks.joint_torques times a joint-torque step against the tangential one, both
+    stepping actions of their own action spaces."""
+    from benchmarks import joint_torques
+
+    monkeypatch.setitem(joint_torques.SIZES, True, (20, 2, 5))
+    rows = joint_torques.run(quick=True)
+    assert [r.key for r in rows] == ["joint_torques.FiveLink-v0", "joint_torques.FiveLink3D-v0"]
+    assert rows[0].target == Target("ratio", "<=", 1.2) and rows[1].target is None
+    for row in rows:
+        assert row.sar_gym > 0 and row.peer > 0
+        assert row.ratio == pytest.approx(row.sar_gym / row.peer)
+
+
 def test_first_step_benchmark_times_fresh_processes(monkeypatch):
     """benchmarks.first_step times import, make, reset and one step in fresh processes, against
     Acrobot-v1's in the same run; --quick leaves it out."""
