@@ -29,7 +29,7 @@ a0 = τ_j · b_j / torque_max and a1 = τ_j · (r̂_j × b_j) / torque_max.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -63,6 +63,9 @@ def _perp_basis(Qe: Array) -> Array:
     return np.stack([e1, np.cross(r_hat, e1)], axis=-2)
 
 
+_C = TypeVar("_C", bound="_JointTorqueController")
+
+
 class _JointTorqueController:
     """What both controllers share: the system, the motors, the gains, the law's U, the affine
     map τ → Q̈ and the observation's parsing (see the module docstring)."""
@@ -89,9 +92,9 @@ class _JointTorqueController:
         self.spec: SARSpec | None = spec
 
     @classmethod
-    def from_system(cls, system: SARSystem, kc: float | ArrayLike, kv: float | ArrayLike,
-                    actuated_rods: ArrayLike | None = None, torque_max: float = 1.0,
-                    obs: ObsLayout | None = None) -> Any:
+    def from_system(cls: type[_C], system: SARSystem, kc: float | ArrayLike,
+                    kv: float | ArrayLike, actuated_rods: ArrayLike | None = None,
+                    torque_max: float = 1.0, obs: ObsLayout | None = None) -> _C:
         """The controller of ``system`` without an env.
 
         Args:

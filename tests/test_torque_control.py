@@ -10,6 +10,7 @@ here in numpy, independently of the kernel's.
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -17,6 +18,7 @@ from hypothesis import strategies as st
 
 from sar_gym import minimal_coordinates as mc
 from sar_gym.dynamics import SARSystem
+from sar_gym.envs import SARVectorEnv
 from sar_gym.envs.spec import ObsLayout
 from sar_gym.torque_control import ComputedTorqueController, TorqueMappedController
 
@@ -285,3 +287,62 @@ def test_bad_inputs_are_named():
         tm.torques(np.zeros((1, 3, 2)), *np.zeros((4, 1, 2, 2)))
     with pytest.raises(ValueError, match="sar_gym environment"):
         TorqueMappedController(object())
+
+
+# -- the env face --------------------------------------------------------------------------------
+def tracking(env, policy, steps=150):
+    """Mean of the largest edge error over the last 20 of ``steps`` control periods."""
+    obs, _ = env.reset(seed=0)
+    errs = []
+    for _ in range(steps):
+        a = (np.zeros(env.action_space.shape, np.float32) if policy is None
+             else policy.predict(obs)[0])
+        assert env.action_space.contains(a)
+        obs, _, terminated, truncated, info = env.step(a)
+        assert not (terminated or truncated)
+        errs.append(np.abs(info["edge_error"]).max())
+    return float(np.mean(errs[-20:]))
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), [
+    ("sar_gym/TwoLink-v0", {"root": "pinned"}),
+    ("sar_gym/TwoLink-v0", {"root": "pinned", "dim": 3}),  # the actions on the rod's frame
+    ("sar_gym/FiveLink-v0", {"root": "rail"}),
+])
+def test_both_laws_track_in_the_env(env_id, kwargs):
+    """End to end (observation parsing, action order, torque_max, the frame in space): with
+    motors on every joint both laws bring the paper's flapping error down by more than 5x from
+    what the passive robot does (measured: 8-10x)."""
+    env = gym.make(env_id, action_mode="joint_torque", **kwargs)
+    spec = env.unwrapped.sar_spec
+    assert spec.actuated_rods == tuple(range(spec.n_edges))
+    passive = tracking(env, None)
+    for cls in (TorqueMappedController, ComputedTorqueController):
+        ctrl = cls(env)
+        assert ctrl.torque_max == spec.u_max and ctrl.system is env.unwrapped.config.scenario.system
+        assert tracking(env, ctrl) < passive / 5
+
+
+def test_env_masks_vector_envs_and_the_free_root():
+    env = gym.make("sar_gym/TwoLink-v0", action_mode="joint_torque", root="pinned",
+                   actuated=[False, True])
+    ct = ComputedTorqueController(env, kc=4.0, kv=3.0)
+    assert ct.actuated_rods == (1,) and np.all(ct.kc == 4.0) and np.all(ct.kv == 3.0)
+    obs, _ = env.reset(seed=1)
+    a, _ = ct.predict(obs)
+    assert a.shape == env.action_space.shape == (1,)
+    tau = ct.torques(*ct.state(obs))[0]
+    assert tau[0] == 0.0 and a[0] == np.float32(np.clip(tau[1] / ct.torque_max, -1, 1))
+    venv = SARVectorEnv(3, task="two_link", action_mode="joint_torque", root="pinned")
+    obs, _ = venv.reset(seed=2)
+    tm = TorqueMappedController(venv)
+    np.testing.assert_array_equal(tm.predict(obs)[0],
+                                  np.stack([tm.predict(o)[0] for o in obs]))
+    free = gym.make("sar_gym/Reorient-v0")
+    with pytest.raises(ValueError, match="'free'"):
+        ComputedTorqueController(free)
+    obs, _ = free.reset(seed=3)
+    a, _ = TorqueMappedController(free).predict(obs)
+    assert free.action_space.contains(a)
+    with pytest.raises(ValueError, match="joint_torque"):
+        TorqueMappedController(gym.make("sar_gym/TwoLink-v0"))
