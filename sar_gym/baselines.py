@@ -25,7 +25,7 @@ from sar_gym.model import LAW, edge_inputs
 if TYPE_CHECKING:
     from sar_gym.safety_filter import SafetyFilter
 
-__all__ = ["DecentralizedController", "SafetyFilter"]
+__all__ = ["DecentralizedController", "SafetyFilter", "analytic_controller"]
 
 
 class DecentralizedController:
@@ -129,6 +129,21 @@ class DecentralizedController:
             raise ValueError("observation must be finite")
         a = self.actions(obs)
         return (a[0] if obs.ndim == 1 else a), None
+
+
+def analytic_controller(env: Any, kc: float | NDArray | None = None,
+                        kv: float | NDArray | None = None) -> Any:
+    """The paper's law as a policy for ``env``'s actuation: :class:`DecentralizedController` on
+    the rods' thrust, and on joint torques (``action_mode="joint_torque"``, issue 22)
+    :class:`~sar_gym.torque_control.TorqueMappedController`, the law's forces projected onto
+    what the motors can produce; ``kc``, ``kv`` default to the scenario's gains."""
+    spec = env if isinstance(env, SARSpec) else getattr(getattr(env, "unwrapped", env),
+                                                        "sar_spec", None)
+    if spec is not None and spec.action_mode == "joint_torque":
+        from sar_gym.torque_control import TorqueMappedController
+
+        return TorqueMappedController(env, kc=kc, kv=kv)
+    return DecentralizedController(env, kc=kc, kv=kv)
 
 
 def __getattr__(name: str) -> Any:

@@ -33,7 +33,7 @@ from agents.training.artifacts import (
     find_run,
 )
 from agents.training.residual import Residual
-from sar_gym.baselines import DecentralizedController
+from sar_gym.baselines import analytic_controller
 
 POLICY_NAMES = ("ppo", "baseline", "baseline_tuned", "safety_filter")
 
@@ -160,10 +160,10 @@ def _check_fits(run: SavedRun, env_id: str, model: PPO, env: gym.Env) -> None:
                                    f"{env_id} has {what} of shape {theirs.shape}")
 
 
-def baseline_policy(env: Any, kc: float | None = None,
-                    kv: float | None = None) -> DecentralizedController:
-    """The paper's decentralized controller (kc, kv default to the paper's gains)."""
-    return DecentralizedController(env, kc=kc, kv=kv)
+def baseline_policy(env: Any, kc: float | None = None, kv: float | None = None) -> Any:
+    """The paper's decentralized controller (kc, kv default to the paper's gains); on joint
+    torques the law mapped onto the motors (:func:`sar_gym.baselines.analytic_controller`)."""
+    return analytic_controller(env, kc=kc, kv=kv)
 
 
 def checks_collisions(env: Any) -> bool:

@@ -2,11 +2,12 @@
 is CPU work (about 5 s per GIF), so the build does not redo it.
 
 For every registered id, ``<Name>.gif`` shows the analytic law
-(:class:`sar_gym.baselines.DecentralizedController`, the paper's gains) acting on
-``gym.make(id, render_mode="rgb_array")`` from seed 0's start for ``--seconds`` seconds; where a
-learned policy is committed (``results/<Name>/model.zip``), ``<Name>-learned.gif`` shows it on
-the same episode, loaded by ``agents.evaluation.policies.PPOPolicy.load`` as ``agents.evaluate``
-does (that needs the ``train`` extra; without it the learned GIFs are skipped, with a message).
+(:func:`sar_gym.baselines.analytic_controller`: the paper's law at its gains, mapped onto the
+motors on joint torques) acting on ``gym.make(id, render_mode="rgb_array")`` from seed 0's
+start for ``--seconds`` seconds; where a learned policy is committed
+(``results/<Name>/model.zip``), ``<Name>-learned.gif`` shows it on the same episode, loaded by
+``agents.evaluation.policies.PPOPolicy.load`` as ``agents.evaluate`` does (that needs the
+``train`` extra; without it the learned GIFs are skipped, with a message).
 
 Frames are every ``--every``-th control step, ``--size`` pixels square, on one adaptive palette
 per GIF; a GIF over ``--max-kb`` (500 KB) is made again with fewer frames (up to every
@@ -85,7 +86,7 @@ def learned_policy(env_id: str) -> Any | None:
 
 def main(argv: list[str] | None = None) -> int:
     import sar_gym  # noqa: F401  (registers the ids)
-    from sar_gym.baselines import DecentralizedController
+    from sar_gym.baselines import analytic_controller
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--ids", default=None, help="comma-separated ids (default: every sar_gym id)")
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         name = env_id.removeprefix("sar_gym/")
         probe = gym.make(env_id)
         dt = probe.unwrapped.sar_spec.dt
-        policies = {name: DecentralizedController(probe)}
+        policies = {name: analytic_controller(probe)}
         learned = None if args.no_learned else learned_policy(env_id)
         if learned is not None:
             policies[f"{name}-learned"] = learned
