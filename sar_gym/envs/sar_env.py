@@ -48,6 +48,12 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `sar_gym/RandomTree3D-v0` | RandomTree in space: directions on the sphere | `n_links` |
     | `sar_gym/CartPendulums-v0` | Sec. III-A, Fig. 1: two pendulums on a cart on a rail | 2 |
     | | (x); they swing in antiphase about ±30° while f_l = (1.5 cos πt/2, 0) N pushes it | |
+    | `sar_gym/SafeFold-v0` | a pinned bird folds its wings under its belly; collisions cost | 4 |
+    | `sar_gym/SafeFold3D-v0` | the bird in space, with a fuselage across the fold | 6 |
+    | `sar_gym/SwingUp-v0` | joint torques: a pinned double pendulum swings up from hanging | 2 |
+    | | and holds upright, its elbow's motor alone (as Acrobot) | |
+    | `sar_gym/Reorient-v0` | joint torques: a free chain in zero gravity turns by 90° and | 3 |
+    | | ends in its starting shape (the falling cat) | |
 
     Every planar task also runs in space with `dim=3`: the same task in the vertical x-z plane
     (z up, gravity along −z; the plane's (x, y) is space's (x, 0, z)). `root="pinned"` fixes the
@@ -76,6 +82,24 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     never flips, it turns only as the rod turns, and it is observed. At reset (and `set_state`)
     b_j starts as the y axis made orthogonal to r_ej (the x axis when r_ej is within ~25° of
     ±y), so that for a rod in the x-z plane b_j = y and a_j2 is the plane's tangential input.
+
+    `action_mode="joint_torque"` (issue 22; the default on SwingUp and Reorient) drives motors at
+    the joints instead of the rods' thrust: `Box(-1, 1, ((d−1) · motors,), float32)`, one number
+    per motor in the plane, two in space. The motor of rod j sits at its tail, the joint it
+    shares with the rod upstream, and its torque τ_j = `torque_max` · a acts +τ_j on rod j and
+    −τ_j on the rod upstream: the parent rod; at a pinned or railed root the ground or the cart
+    (a motor fixed to the base, as MuJoCo's hinge motors); at a free root, the first rod leaving
+    it, which has no motor of its own (`SARSystem.joints` lists the joints). Each couple is the
+    force pair ±(τ × r)/|r|² on the rod's two masses, formed at every RK4 stage; in the plane
+    τ > 0 turns the rod counter-clockwise, in space τ_j = `torque_max` (a_j1 P_j b_j +
+    a_j2 r̂_j × b_j) on the rod's frame, as the tangential input is. Then F is f_l at the leader
+    plus the couples: gravity is not compensated, and at a free root the torques are internal, so
+    they move neither the centre of mass nor, in the plane, the angular momentum. `actuated`
+    (one bool per joint) says which joints have a motor; the action has entries for those only,
+    in rod order (`sar_spec.actuated_rods`). The paper's law needs a force on every mass, so its
+    analytic counterparts here are `sar_gym.torque_control.TorqueMappedController` (the law's
+    forces projected onto what the motors can produce) and, on a held root,
+    `ComputedTorqueController` (inverse dynamics through Theorem 1).
 
     Actions are held over the control period `dt`. Entries outside [-1, 1] are clipped; a wrong
     shape, a complex or non-numeric dtype, or a NaN raises `ValueError`. An action keeps its dtype
@@ -125,7 +149,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     `initial_state="paper"`: the paper's start exactly (TwoLink: both rods hanging down; FiveLink:
     r_e1 = r_e2 = (0, −ℓ), r_e3..5 = (0, ℓ)), at rest, leader at the origin, t = 0.
     `initial_state="random"` (default): each rod's angle is perturbed uniformly within ±0.5 rad
-    and given an angular rate uniform in ±1 rad/s, from the env's seeded generator.
+    and given an angular rate uniform in ±1 rad/s, from the env's seeded generator (Reorient
+    starts at rest: internal torques could never shed the angular momentum a rate gives it).
+    SwingUp starts hanging straight down; Reorient in a bent shape, rods at 0, 1 and 0 rad.
 
     `reset(seed=s)` takes None or an integer s >= 0, a Python int or a numpy integer (np.int64(5)
     seeds as 5 does), and refuses a bool (`seed=True`), a float or anything else with one
@@ -181,10 +207,12 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `tree_seed` | 0 | RandomTree's tree; None: a new tree every episode |
     | `initial_state` | `"random"` | `"paper"` or `"random"` |
     | `leader_force` | `"paper"` | `"paper"`, `"none"`, `"random"` or a callable |
-    | `action_mode` | `"tangential"` | `"tangential"` or `"projected"` |
+    | `action_mode` | `"tangential"` | `"tangential"`, `"projected"` or `"joint_torque"` |
     | `dt` | 0.02 | control period, s (`env.unwrapped.dt`); `render_fps` is 1/dt |
     | `substeps` | max(2, ⌈dt/h⌉) | RK4 steps per period, h = 10 ms (less for trees over 250 deep) |
     | `u_max` | 2 k_c max ℓ_j | edge-input scale, m/s² (TwoLink 2.0, FiveLink 6.0) |
+    | `actuated` | every joint | joint torques: one bool per joint, which have a motor (4) |
+    | `torque_max` | see (4) | joint torques: the torque scale, N m |
     | `reward_weights` | (1.0, 0.05, 0.01) | (tracking, velocity, effort) |
     | `omega_max` | 50.0 | angular-speed limit, rad/s (at most 1e6) |
     | `episode_seconds` | 10.0 | episode length, s (`max_episode_steps` = its round(·/dt)) |
@@ -208,6 +236,14 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (2) At most `max_episode_steps` - 1: a longer delay would apply no action in an episode.
     (3) See "Collisions" below; a task with nothing that can collide (every two rods share a
     node, no obstacle: TwoLink, Star) refuses it, as it does a start already in collision.
+    (4) With `action_mode="joint_torque"` only (elsewhere a `ValueError`, as is `u_max` with it):
+    a mask of the wrong length, or with no motor, raises `ValueError`. `torque_max` defaults to
+    the torque that holds the subtree beyond the worst joint straight out against gravity and
+    gives it the paper's PD angular acceleration at a 2 rad error, max_j Σ_i m_i d_i (g + 2 k_c d_i)
+    (`sar_gym.envs.tasks.default_torque_max`); SwingUp's elbow gets half the torque that holds
+    the forearm out (2.45 N m, so it must pump), Reorient 1 N m (`scenarios.TORQUE_DEFAULTS`).
+    Per-episode trees (`tree_seed=None`) and `leader_feedforward` other than `"exact"` are
+    refused with it.
 
     `u_max` is sized so that the paper's controller never saturates on TwoLink and FiveLink from
     the paper's start (its peak |u_j| there is 1.0 and 3.36 m/s²). From random starts it
@@ -278,7 +314,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     * v0: Initial version. Later additions, all off by default: the conditions, `Star-v0`,
       `observe_tree`, per-episode trees (`tree_seed=None`; it was tree 0 before), and `dim`,
       `root`, `FiveLink3D-v0`, `RandomTree3D-v0` and `CartPendulums-v0`; `collisions`,
-      `rod_radius`, `obstacles` and the Safe ids `SafeFold-v0`, `SafeFold3D-v0`.
+      `rod_radius`, `obstacles` and the Safe ids `SafeFold-v0`, `SafeFold3D-v0`;
+      `action_mode="joint_torque"`, `actuated`, `torque_max` and the torque ids `SwingUp-v0`,
+      `Reorient-v0`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
