@@ -13,7 +13,7 @@ from agents.evaluation.episodes import make_eval_env, run_episodes
 from agents.evaluation.policies import PPOPolicy
 from agents.seeds import VALIDATION_SEED
 from agents.training.residual import Residual, ResidualSettings
-from sar_gym.baselines import DecentralizedController
+from sar_gym.baselines import analytic_controller
 
 
 class CompareCallback(BaseCallback):
@@ -44,7 +44,7 @@ class CompareCallback(BaseCallback):
         self.shield = None if shield is None else dict(shield)
         self.baselines: dict[str, dict[str, float]] = {}
         for name, gains in analytic.items():
-            policy = DecentralizedController(self.env, gains.get("kc"), gains.get("kv"))
+            policy = analytic_controller(self.env, gains.get("kc"), gains.get("kv"))
             m = run_episodes(self.env, policy, VALIDATION_SEED).metrics
             self.baselines[name] = {k: float(np.mean(v)) for k, v in m.items()}
         self.points: list[dict[str, float]] = []

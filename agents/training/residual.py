@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from sar_gym.baselines import DecentralizedController
+from sar_gym.baselines import analytic_controller
 from sar_gym.envs.spec import ObsLayout
 
 GATE_RATE = 10.0  # rad/s of rate error that weigh like one rod length of position error
@@ -98,7 +98,7 @@ class Residual:
     def __init__(self, env: Any, settings: ResidualSettings) -> None:
         self.settings = settings
         self.layout = env.unwrapped.sar_spec.obs
-        self.baseline = DecentralizedController(env, settings.kc, settings.kv)
+        self.baseline = analytic_controller(env, settings.kc, settings.kv)
 
     def action(self, obs: NDArray, correction: NDArray) -> NDArray[np.float32]:
         """clip(baseline(obs) + scale * w * correction, -1, 1), for one observation or a batch."""
