@@ -155,6 +155,23 @@ def test_documented_commands_stay_top_level_with_main():
         assert any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body), impl
 
 
+def test_imported_commands_are_their_implementations():
+    """Imported, ``agents.<command>`` is the implementation's module itself, so its names, and a
+    monkeypatch through it, are the implementation's."""
+    import agents.evaluate
+    import agents.evaluation.evaluate
+    import agents.rllib
+    import agents.studies.study
+    import agents.studies.transfer
+    import agents.study
+    import agents.transfer
+
+    assert agents.evaluate.main is agents.evaluation.evaluate.main
+    assert agents.study.main is agents.studies.study.main
+    assert agents.transfer.main is agents.studies.transfer.main
+    assert agents.rllib.__name__ == "agents.distributed.rllib"
+
+
 def test_every_subpackage_documents_its_modules():
     """Each subpackage's docstring has a table naming every module in it."""
     for init in sorted(AGENTS.glob("*/__init__.py")):
