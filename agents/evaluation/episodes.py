@@ -24,7 +24,10 @@ feed-forward and gravity compensation): with a = clip(action, −1, 1) and u_max
 edge-input scale (``sar_spec.u_max``), ‖u_j‖ = u_max ‖a_j‖ for tangential actions (|a_j| in
 the plane; in space a_j's two numbers are on an orthonormal basis of the plane ⊥ r_ej) and
 ‖P_j u_max a_j‖ for projected ones, P_j = I − r̂_j r̂_jᵀ with r̂_j the rod's direction in the
-observation the policy acted on. An action delay does not change it (it is what was chosen).
+observation the policy acted on. On joint torques (``action_mode="joint_torque"``, issue 22)
+it is the mean over steps and motors of ‖τ_j‖ = torque_max ‖a_j‖ (N m; ``sar_spec.u_max`` is
+torque_max there, and in space a_j's two numbers are on an orthonormal pair ⊥ r_j). An action
+delay does not change it (it is what was chosen).
 
 ``success``'s "last second" is the last round(1 / dt) samples of the episode (50 at
 dt = 0.02 s): a rod that merely crosses its target at the final step does not count, and one that
@@ -129,9 +132,14 @@ def bind_policy(env: Any, policy: Any) -> tuple[Any, Any, bool]:
 
 
 def action_effort(spec: SARSpec, obs: NDArray, actions: NDArray) -> NDArray[np.float64]:
-    """Mean over rods of ‖u_j‖ (m/s²) for a batch of actions (B, action size) chosen on the
-    observations ``obs`` (B, obs size); see the module docstring."""
+    """Mean over rods of ‖u_j‖ (m/s²), on joint torques over motors of ‖τ_j‖ (N m), for a batch
+    of actions (B, action size) chosen on the observations ``obs`` (B, obs size); see the module
+    docstring."""
     B = np.shape(obs)[0]
+    if spec.action_mode == "joint_torque":  # a row per motor, not per rod: ‖τ_j‖, N m
+        a = np.clip(np.asarray(actions, dtype=float).reshape(B, len(spec.actuated_rods), -1),
+                    -1.0, 1.0)
+        return np.linalg.norm(spec.u_max * a, axis=-1).mean(axis=1)
     a = np.clip(np.asarray(actions, dtype=float).reshape(B, spec.n_edges, -1), -1.0, 1.0)
     w = spec.u_max * a
     if spec.action_mode == "tangential":  # on an orthonormal basis of the plane ⊥ r_ej
