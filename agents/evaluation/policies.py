@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import pickle
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +35,13 @@ from agents.training.artifacts import (
 )
 from agents.training.residual import Residual
 from sar_gym.baselines import analytic_controller
+from sar_gym.envs.spec import SARSpec
 
-POLICY_NAMES = ("ppo", "baseline", "baseline_tuned", "safety_filter")
+# The analytic policies' names by actuation: the paper's law on the rods' thrust, and on joint
+# torques (issue 22) the law mapped onto the motors and, on a held root, computed torque.
+PAPER_NAMES = ("baseline", "baseline_tuned")
+TORQUE_NAMES = ("torque_mapped", "torque_mapped_tuned", "computed_torque")
+POLICY_NAMES = ("ppo", *PAPER_NAMES, "safety_filter", *TORQUE_NAMES)
 
 
 class PPOPolicy:
@@ -209,14 +215,80 @@ class SafetyFilterPolicy:
                          "(agents.evaluation.episodes.bind_policy)")
 
 
+@dataclass(frozen=True)
+class AnalyticNames:
+    """The analytic policies' names on one env (:func:`analytic_names`).
+
+    Attributes:
+        paper: the analytic law at the scenario's (the paper's) gains: what a run's time to beat
+            the paper is measured against.
+        tuned: the same law at the tuned gains (:mod:`agents.evaluation.tuning`): the study's
+            reference for P(improvement).
+        extra: the other analytic laws the env admits (``computed_torque`` on joint torques at
+            a pinned or railed root), at the tuned gains.
+        joint_torque: whether the env's action is joint torques.
+    """
+
+    paper: str
+    tuned: str
+    extra: tuple[str, ...] = ()
+    joint_torque: bool = False
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Every analytic name but ``safety_filter``: paper, tuned, then the extra ones."""
+        return (self.paper, self.tuned, *self.extra)
+
+    @property
+    def needs_tuning(self) -> tuple[str, ...]:
+        """The names whose policy is built at the tuned gains."""
+        return (self.tuned, *self.extra)
+
+
+def _spec(env: Any) -> SARSpec:
+    spec = env if isinstance(env, SARSpec) else getattr(getattr(env, "unwrapped", env),
+                                                        "sar_spec", None)
+    if not isinstance(spec, SARSpec):
+        raise ValueError(f"expected a sar_gym environment (or its SARSpec), got {env!r}")
+    return spec
+
+
+def analytic_names(env: Any) -> AnalyticNames:
+    """The analytic policies' names on ``env`` (any face, wrapped or not, or its ``SARSpec``).
+
+    On the rods' thrust (tangential or projected actions): ``baseline`` and ``baseline_tuned``,
+    the paper's law at the paper's and at the tuned gains, as always. On joint torques
+    (``action_mode="joint_torque"``, issue 22): ``torque_mapped`` and ``torque_mapped_tuned``,
+    :class:`sar_gym.torque_control.TorqueMappedController` at the scenario's and at the tuned
+    gains, and where the root is ``"pinned"`` or ``"rail"`` also ``computed_torque``,
+    :class:`sar_gym.torque_control.ComputedTorqueController` at the tuned gains (those the
+    search found for the mapped law: one search for both laws, so computed torque competes at
+    the strongest gains found, not at the paper's 10 and 10; a free root has no computed-torque
+    law, internal torques not moving the centre of mass).
+    """
+    spec = _spec(env)
+    if spec.action_mode != "joint_torque":
+        return AnalyticNames(*PAPER_NAMES)
+    extra = ("computed_torque",) if spec.root in ("pinned", "rail") else ()
+    return AnalyticNames("torque_mapped", "torque_mapped_tuned", extra, joint_torque=True)
+
+
 def analytic_policies(env: Any, tuned: dict[str, Any] | None,
                       safety: bool | None = None) -> dict[str, Any]:
-    """``baseline`` (the paper's gains), given the tuned gains ``baseline_tuned``, and with
-    ``safety`` ``safety_filter`` (:func:`safety_filter_policy`; None: where ``env`` checks
-    collisions, :func:`checks_collisions`)."""
-    policies = {"baseline": baseline_policy(env)}
+    """The analytic policies of :func:`analytic_names` on ``env``: the law at the paper's gains
+    (``baseline``; on joint torques ``torque_mapped``), given the tuned gains ``tuned`` the law
+    at those (``baseline_tuned``; ``torque_mapped_tuned``) and on joint torques at a held root
+    ``computed_torque`` (at the tuned gains too), and with ``safety`` ``safety_filter``
+    (:func:`safety_filter_policy`; None: where ``env`` checks collisions,
+    :func:`checks_collisions`)."""
+    names = analytic_names(env)
+    policies = {names.paper: baseline_policy(env)}
     if tuned is not None:
-        policies["baseline_tuned"] = baseline_policy(env, tuned["kc"], tuned["kv"])
+        policies[names.tuned] = baseline_policy(env, tuned["kc"], tuned["kv"])
+        if "computed_torque" in names.extra:
+            from sar_gym.torque_control import ComputedTorqueController
+
+            policies["computed_torque"] = ComputedTorqueController(env, tuned["kc"], tuned["kv"])
     if checks_collisions(env) if safety is None else safety:
         policies["safety_filter"] = SafetyFilterPolicy()
     return policies

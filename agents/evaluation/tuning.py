@@ -3,8 +3,11 @@
 A small, documented grid search: k_c in KC_GRID times k_v in KV_GRID, each pair scored by its mean
 return over TUNING_EPISODES random-start episodes seeded from TUNING_SEED (disjoint from the
 training, validation and evaluation seeds, :mod:`agents.seeds`). The best pair wins.
-Tuned gains belong to one env: :func:`tuned_gains_for` reuses a run's saved search only when the
-run trained on that very env.
+On joint torques (``action_mode="joint_torque"``, issue 22) the policy searched is the law mapped
+onto the motors (:func:`agents.evaluation.policies.baseline_policy` is
+:func:`sar_gym.baselines.analytic_controller`): its result is ``torque_mapped_tuned``'s gains, and
+``computed_torque``'s. Tuned gains belong to one env: :func:`tuned_gains_for` reuses a run's
+saved search only when the run trained on that very env.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The policies a study compares: five learned variants and three analytic ones.
+"""The policies a study compares: five learned variants and three analytic ones (three others on
+joint torques).
 
 | variant | what it is |
 |---|---|
@@ -15,6 +16,11 @@
 | ``safety_filter`` | the CBF-QP filter around the paper's law, where the env checks collisions |
 | | (:class:`sar_gym.safety_filter.SafetyFilter`, |
 | | :func:`agents.evaluation.policies.analytic_policies`) |
+| ``torque_mapped`` | on joint torques (issue 22), in place of ``baseline``: the paper's law |
+| | mapped onto the motors (:class:`sar_gym.torque_control.TorqueMappedController`), paper gains |
+| ``torque_mapped_tuned`` | on joint torques, for ``baseline_tuned``: the same, tuned gains |
+| ``computed_torque`` | on joint torques at a pinned or railed root: inverse dynamics |
+| | (:class:`sar_gym.torque_control.ComputedTorqueController`), tuned gains |
 
 Every variant is evaluated on the same nominal (or preset) episodes; ``ppo_robust`` differs from
 ``ppo`` only in its training env's kwargs. On an env that checks collisions (issue 20: a
@@ -38,6 +44,8 @@ from agents.training.residual import ResidualSettings
 
 LEARNED = ("ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded")
 ANALYTIC = ("baseline", "baseline_tuned", "safety_filter")  # safety_filter: with collisions on
+# on joint torques (agents.evaluation.policies.analytic_names); computed_torque: a held root only
+TORQUE_ANALYTIC = ("torque_mapped", "torque_mapped_tuned", "computed_torque")
 # ppo_robust's training distribution: the disturbances that are drawn per episode or step
 # (masses, the uncommunicated leader force, noise, pushes) around the nominal task, milder than
 # the `all` preset. Measured on TwoLink at 300k steps (plain PPO's settings): under the whole
