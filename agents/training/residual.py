@@ -7,6 +7,12 @@ e_j = sqrt(‖e_c,j‖²/ℓ_j² + (‖e_v,j‖/ℓ_j / GATE_RATE)²) is the rod
 the correction fades out on target, so a network's small constant output cannot bias the
 steady state.
 
+On joint torques (``action_mode="joint_torque"``, issue 22) the analytic action is the law
+mapped onto the motors (:class:`sar_gym.torque_control.TorqueMappedController`, through
+:func:`sar_gym.baselines.analytic_controller`), and the action has a row per motor, not per rod:
+the motor of row i sits at the tail of rod ``sar_spec.actuated_rods[i]`` and turns it, so its
+entries are gated by that rod's w_j (:func:`motor_gate`).
+
 The settings travel as one record, :class:`ResidualSettings` (from the yml's ``env_wrapper``
 kwargs, into and out of ``policy.json``); :class:`Residual` binds them to an env. The same rule
 serves a single Gymnasium env (:class:`ResidualActionWrapper`, usable as rl-zoo3's
@@ -91,14 +97,36 @@ def error_gate(obs: NDArray, layout: ObsLayout, gate: float) -> NDArray:
     return np.tanh(np.sqrt(e_c + e_v / GATE_RATE**2) / gate)
 
 
+def motor_gate(w: NDArray, actuated_rods: tuple[int, ...] | None) -> NDArray:
+    """The gate of each action row: per rod, w (B, n-1), as it is; on joint torques the gate of
+    the rod each motor drives, w[:, actuated_rods] (B, len(actuated_rods)). ``actuated_rods``:
+    the env's ``sar_spec.actuated_rods`` on joint torques, None on the rods' thrust."""
+    return w if actuated_rods is None else w[:, list(actuated_rods)]
+
+
+def _task_view(env: Any) -> Any:
+    """``env``, or for SB3's adapter of the native batch (:class:`sar_gym.envs.SB3VecEnv`, which
+    has no ``config`` of its own) its first sub-env's view, which reads like an SAREnv: the
+    joint-torque laws read the task's SARSystem from ``unwrapped.config`` (every sub-env shares
+    the task)."""
+    base = getattr(env, "unwrapped", env)
+    if not hasattr(base, "config") and hasattr(env, "get_attr"):
+        return env.get_attr("unwrapped", [0])[0]
+    return env
+
+
 class Residual:
     """The residual rule bound to one env (any face: single, vector, SB3): its baseline
     controller and its observation layout."""
 
     def __init__(self, env: Any, settings: ResidualSettings) -> None:
         self.settings = settings
-        self.layout = env.unwrapped.sar_spec.obs
-        self.baseline = analytic_controller(env, settings.kc, settings.kv)
+        spec = env.unwrapped.sar_spec
+        self.layout = spec.obs
+        # on joint torques a row per motor, each gated by the rod it drives
+        self.actuated_rods = (tuple(int(j) for j in spec.actuated_rods)
+                              if spec.action_mode == "joint_torque" else None)
+        self.baseline = analytic_controller(_task_view(env), settings.kc, settings.kv)
 
     def action(self, obs: NDArray, correction: NDArray) -> NDArray[np.float32]:
         """clip(baseline(obs) + scale * w * correction, -1, 1), for one observation or a batch."""
@@ -106,7 +134,7 @@ class Residual:
         c = np.clip(np.asarray(correction, dtype=np.float32), -1.0, 1.0)
         s = self.settings
         if s.gate is not None:
-            w = error_gate(obs, self.layout, s.gate)
+            w = motor_gate(error_gate(obs, self.layout, s.gate), self.actuated_rods)
             c = (c.reshape(*w.shape, -1) * w[..., None]).reshape(c.shape)
         return np.clip(base + s.scale * c, -1.0, 1.0).astype(np.float32)
 
