@@ -24,11 +24,15 @@ POLICY_LABELS = {"ppo": "PPO", "ppo_residual": "PPO (residual)",
                  "ppo_lagrangian": "PPO-Lagrangian", "ppo_shielded": "PPO (shielded)",
                  "baseline": "paper controller (paper gains)",
                  "baseline_tuned": "paper controller (tuned gains)",
-                 "safety_filter": "CBF-QP safety filter (paper law nominal)"}
+                 "safety_filter": "CBF-QP safety filter (paper law nominal)",
+                 "torque_mapped": "paper law mapped onto the motors (paper gains)",
+                 "torque_mapped_tuned": "paper law mapped onto the motors (tuned gains)",
+                 "computed_torque": "computed torque (tuned gains)"}
 POLICY_COLORS = {"ppo": "tab:blue", "ppo_residual": "tab:purple", "ppo_robust": "tab:red",
                  "ppo_lagrangian": "tab:cyan", "ppo_shielded": "tab:olive",
                  "baseline": "tab:orange", "baseline_tuned": "tab:green",
-                 "safety_filter": "tab:brown"}
+                 "safety_filter": "tab:brown", "torque_mapped": "tab:orange",
+                 "torque_mapped_tuned": "tab:green", "computed_torque": "tab:pink"}
 COLUMNS = ("return", "rms_edge_error", "worst_half_rms", "final_edge_error", "effort",
            "peak_lambda", "success")
 COST_COLUMNS = ("cost", "collision_rate", "min_clearance")  # where the env checks collisions
@@ -104,21 +108,36 @@ def write(out: Path, summary: dict[str, Any], meta: dict[str, Any]) -> None:
              f"{meta.get('seed')} onwards); each cell is the mean over episodes "
              "[95% bootstrap CI].", "", markdown_table(summary), "",
              metric_notes(meta.get("success_fraction", 0.05),
-                          cost="collision_rate" in next(iter(summary.values()), {}))]
-    lines += _meta_lines(meta)
+                          cost="collision_rate" in next(iter(summary.values()), {}),
+                          torque=_torque(summary))]
+    lines += _meta_lines(meta, _torque(summary))
     (out / "report.md").write_text("\n".join(lines) + "\n")
 
 
-def metric_notes(success_fraction: float = 0.05, cost: bool = False) -> str:
+def _torque(policies: Any) -> bool:
+    """Whether a comparison's policies are joint-torque ones (their analytic names say so:
+    :func:`agents.evaluation.policies.analytic_names`)."""
+    return "torque_mapped" in policies or "torque_mapped_tuned" in policies
+
+
+def metric_notes(success_fraction: float = 0.05, cost: bool = False,
+                 torque: bool = False) -> str:
     """The footnote that defines every column of :data:`COLUMNS` (and, with ``cost``, of
-    :data:`COST_COLUMNS`)."""
+    :data:`COST_COLUMNS`; with ``torque``, effort on joint torques)."""
     return ("- return: sum of rewards; rms_edge_error: RMS of ‖r_ej − r_ej,d‖ over the episode "
             "(m); worst_half_rms: mean RMS of the worst half of the episodes; final_edge_error: "
             "RMS over rods at the last step (m); effort: mean over steps and rods of ‖u_j‖, the "
             "edge input the policy chose (u_max·|a_j| for tangential actions), m/s²; "
             "peak_lambda: max |λ_j| (N/m); success: the episode ran its full length and every "
             "rod's RMS edge error over the last second is below "
-            f"{100 * success_fraction:.0f}% of its length." + (COST_NOTES if cost else ""))
+            f"{100 * success_fraction:.0f}% of its length." + (TORQUE_NOTES if torque else "")
+            + (COST_NOTES if cost else ""))
+
+
+TORQUE_NOTES = ("\n- joint torques (issue 22): effort is the mean over steps and motors of "
+                "‖τ_j‖ = torque_max ‖a_j‖ (N m); torque_mapped: the paper's law mapped onto the "
+                "motors (least squares in the M⁻¹ metric), computed_torque: inverse dynamics "
+                "through Theorem 1 (sar_gym/torque_control.py).")
 
 
 COST_NOTES = ("\n- cost: the episode cost, the sum over steps of info[\"cost\"] (1 for a control "
@@ -128,9 +147,14 @@ COST_NOTES = ("\n- cost: the episode cost, the sum over steps of info[\"cost\"] 
               "(m, negative: in contact).")
 
 
-def _meta_lines(meta: dict[str, Any]) -> list[str]:
+def _meta_lines(meta: dict[str, Any], torque: bool = False) -> list[str]:
     lines = []
-    if meta.get("tuned_gains"):
+    if meta.get("tuned_gains") and torque:
+        g = meta["tuned_gains"]
+        lines.append(f"- torque_mapped_tuned, computed_torque: k_c = {g['kc']:g}, k_v = "
+                     f"{g['kv']:g} (grid search of the mapped law on the env's reward, "
+                     "agents/evaluation/tuning.py); torque_mapped: the scenario's gains.")
+    elif meta.get("tuned_gains"):
         g = meta["tuned_gains"]
         lines.append(f"- baseline_tuned: k_c = {g['kc']:g}, k_v = {g['kv']:g} (grid search on "
                      "the env's reward, agents/evaluation/tuning.py); baseline: the paper's k_c = "
@@ -162,11 +186,13 @@ def write_conditions(out: Path, summaries: dict[str, dict[str, Any]],
         lines += [f"## {name}", "", f"env kwargs: `{json.dumps(kwargs.get(name, {}))}`", "",
                   markdown_table(summary), ""]
     first = next(iter(next(iter(summaries.values()), {}).values()), {})
-    lines.append(metric_notes(meta.get("success_fraction", 0.05), cost="collision_rate" in first))
+    torque = _torque(next(iter(summaries.values()), {}))
+    lines.append(metric_notes(meta.get("success_fraction", 0.05), cost="collision_rate" in first,
+                              torque=torque))
     if meta.get("robustness"):
         lines.append(f"- robustness: mean RMS edge error against each sweep's magnitude in "
                      f"{meta['robustness']['figure']} (data in {meta['robustness']['data']}).")
-    lines += _meta_lines(meta)
+    lines += _meta_lines(meta, torque)
     (out / "report.md").write_text("\n".join(lines) + "\n")
 
 
@@ -182,7 +208,8 @@ def learning_curve(points: list[dict[str, float]], baselines: dict[str, float], 
     if points:
         steps = [p["timesteps"] for p in points]
         ax.plot(steps, [p[metric] for p in points], "o-", color="tab:blue", label="PPO")
-    styles = {"baseline": ("tab:orange", "--"), "baseline_tuned": ("tab:green", ":")}
+    styles = {"baseline": ("tab:orange", "--"), "baseline_tuned": ("tab:green", ":"),
+              "torque_mapped": ("tab:orange", "--"), "torque_mapped_tuned": ("tab:green", ":")}
     for name, value in baselines.items():
         color, ls = styles.get(name, ("gray", "-."))
         ax.axhline(value, color=color, ls=ls, label=POLICY_LABELS.get(name, name))
