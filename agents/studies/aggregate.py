@@ -1,19 +1,24 @@
 """The study's statistics, with rliable: pure functions, arrays in and dicts out.
 
-**The score** is each episode's RMS edge error (m, :mod:`agents.evaluation.episodes`): lower is
-better. Per policy and preset the scores form a matrix (seeds, episodes) (analytic policies: (1,
-episodes)); :func:`aggregate` computes
+**The score** is each episode's RMS edge error (m, :mod:`agents.evaluation.episodes`), on the
+joint-torque ids (:data:`sar_gym.envs.TORQUE_IDS`, issue 22) its final edge error (m: SwingUp's
+final upright error, Reorient's final orientation-and-shape error; tasks judged by where they end,
+not by how they get there): :func:`score_metric`. Lower is better. Per policy and preset the
+scores form a matrix (seeds, episodes) (analytic policies: (1, episodes)); :func:`aggregate`
+computes
 
 - ``iqm``: the interquartile mean (25% trimmed mean) over all seeds × episodes, m;
 - ``ci``: its 95% stratified-bootstrap CI, resampling seeds within each episode and the episodes
   themselves (rliable's ``task_bootstrap``), so it holds both the training-seed and the episode
   uncertainty (an analytic policy's CI is the episodes' alone);
-- ``per_seed``: each seed's mean RMS over the episodes (one entry for an analytic policy);
+- ``per_seed``: each seed's mean score over the episodes (one entry for an analytic policy);
 - ``p_improvement_safety_filter``: the same against ``safety_filter``, where a study has it (the
   Safe tasks, issue 20);
-- ``p_improvement``: P(the policy's RMS < ``baseline_tuned``'s on the same episode), rliable's
-  probability of improvement on the negated scores, averaged over episodes (0.5: a tie);
-- performance profiles: the fraction of (seed, episode) runs with RMS ≤ τ, against τ (m), with
+- ``p_improvement``: P(the policy's score < the reference's on the same episode), rliable's
+  probability of improvement on the negated scores, averaged over episodes (0.5: a tie); the
+  reference is ``baseline_tuned`` (on joint torques ``torque_mapped_tuned``,
+  :func:`agents.evaluation.policies.analytic_names`);
+- performance profiles: the fraction of (seed, episode) runs with a score ≤ τ, against τ (m), with
   95% stratified-bootstrap bands.
 
 **The episode cost** (issue 20, on an env that checks collisions): each episode's cost, the sum
@@ -26,7 +31,8 @@ the ``collision_rate`` (the fraction of seeds × episodes with a cost > 0) with
 
 **Time to first beat the paper gains**, per trial (:func:`time_to_beat`): the first
 training-time evaluation (:mod:`agents.training.callbacks`, on the validation episodes) whose RMS is
-below the paper-gain controller's on the same episodes, at that point's ``wall_time_s`` (or, for
+below the paper-gain controller's on the same episodes (by the env's score; on joint torques
+the mapped law at the paper's gains, ``torque_mapped``), at that point's ``wall_time_s`` (or, for
 runs that lack it, training ``wall_time_s`` × timesteps / total timesteps, ``estimated: true``); per
 variant, the median over the seeds that beat it.
 
@@ -46,11 +52,22 @@ from numpy.typing import NDArray
 from rliable import library as rly
 from rliable import metrics
 
-SCORE = "rms_edge_error"
+SCORE = "rms_edge_error"  # the score everywhere but on TORQUE_SCORE's ids
+# issue 22's joint-torque ids, judged by the edge error at the episode's last step
+TORQUE_SCORE = "final_edge_error"
 COST = "cost"
 REFERENCE = "baseline_tuned"
 REPS = 2000
 TAU_POINTS = 101
+
+
+def score_metric(env_id: str) -> str:
+    """The study's score on ``env_id``: :data:`TORQUE_SCORE` on the joint-torque ids
+    (:data:`sar_gym.envs.TORQUE_IDS`), else :data:`SCORE`; both a per-episode metric of
+    :mod:`agents.evaluation.episodes`, lower is better."""
+    from sar_gym.envs import TORQUE_IDS
+
+    return TORQUE_SCORE if env_id in TORQUE_IDS else SCORE
 
 
 class StratifiedBootstrap(rly.StratifiedBootstrap):
@@ -92,11 +109,12 @@ SAFE_REFERENCE = "safety_filter"  # the analytic safe baseline of the Safe tasks
 
 def aggregate(scores: Mapping[str, Mapping[str, NDArray]], reference: str = REFERENCE,
               reps: int = REPS, level: float = 0.95, seed: int = 0) -> dict[str, Any]:
-    """The study's statistics from scores[policy][preset], each (seeds, episodes) of RMS edge
-    errors (m, lower is better; the same episode columns for every policy). See the module
-    docstring for each figure. Returns {"variants": {policy: {"conditions": {preset: {"iqm",
-    "ci", "per_seed", "mean", "p_improvement"?}}}}, "profiles": {preset: {"tau", "policies":
-    {policy: {"fraction", "ci_low", "ci_high"}}}}, "reference", "reps", "confidence"}."""
+    """The study's statistics from scores[policy][preset], each (seeds, episodes) of scores
+    (RMS or final edge errors, :func:`score_metric`: m, lower is better; the same episode
+    columns for every policy). See the module docstring for each figure. Returns {"variants":
+    {policy: {"conditions": {preset: {"iqm", "ci", "per_seed", "mean", "p_improvement"?}}}},
+    "profiles": {preset: {"tau", "policies": {policy: {"fraction", "ci_low", "ci_high"}}}},
+    "reference", "reps", "confidence"}."""
     arrays = {p: {c: np.atleast_2d(np.asarray(v, dtype=float)) for c, v in by.items()}
               for p, by in scores.items()}
     presets = list(dict.fromkeys(c for by in arrays.values() for c in by))
@@ -175,16 +193,18 @@ def aggregate_cost(costs: Mapping[str, Mapping[str, NDArray]], reps: int = REPS,
 
 
 def time_to_beat(curve: Mapping[str, Any], training: Mapping[str, Any],
-                 baseline: str = "baseline") -> dict[str, Any]:
-    """When a trial's learning curve first beat ``baseline``'s RMS (see the module docstring)."""
+                 baseline: str = "baseline", metric: str = SCORE) -> dict[str, Any]:
+    """When a trial's learning curve first beat ``baseline``'s ``metric`` (see the module
+    docstring). The reference's value is ``paper_rms`` for the RMS edge error (as always), else
+    ``paper_score`` beside the ``metric``'s name."""
     points = curve.get("points") or []
-    ref = (curve.get("baselines") or {}).get(baseline, {}).get(SCORE)
-    out: dict[str, Any] = {"timesteps": None, "wall_time_s": None, "estimated": None,
-                           "paper_rms": ref}
+    ref = (curve.get("baselines") or {}).get(baseline, {}).get(metric)
+    out: dict[str, Any] = {"timesteps": None, "wall_time_s": None, "estimated": None}
+    out.update({"paper_rms": ref} if metric == SCORE else {"paper_score": ref, "metric": metric})
     if ref is None:
         return out
     for pt in points:
-        if pt.get(SCORE) is not None and pt[SCORE] < ref:
+        if pt.get(metric) is not None and pt[metric] < ref:
             steps = float(pt["timesteps"])
             out["timesteps"] = steps
             if pt.get("wall_time_s") is not None:

@@ -4,7 +4,7 @@
         --variants ppo,ppo_residual,ppo_robust --total-timesteps 300000 --out runs/study \
         [--episodes 50] [--jobs 2] [--conditions all] [--no-sweeps] \
         [--backend sequential|ray] [--address HEAD:6379] [--cpus-per-trial 1] [--quiet] \
-        [--cost-limit C]
+        [--cost-limit C] [--tuned-gains '{"kc": 160, "kv": 40}']
 
 ``--seeds K`` is seeds 0 .. K−1; a comma list (``0,3,7``, or ``7,`` for seed 7 alone) names them.
 
@@ -14,7 +14,8 @@ an evaluation under every preset; a trial recorded with other settings is refuse
 ``--backend ray`` runs them as Ray Tune trials (:mod:`agents.distributed.tune_backend`: a local Ray,
 or the cluster at ``--address``), with checkpoints and retries. Both give the same numbers. The
 analytic policies (``baseline``: the paper's gains; ``baseline_tuned``) do not depend on the
-training seed: they are evaluated once per preset, on the same episodes. The
+training seed: they are evaluated once per preset, on the same episodes; their gain search runs
+once (or ``--tuned-gains`` gives its result) and every trial's train.py reuses it. The
 statistics are :mod:`agents.studies.aggregate`'s (rliable), the outputs
 :mod:`agents.studies.study_report`'s; with ``--sweeps`` (default) the robustness sweeps run over
 every trial's model, each variant's seeds × episodes pooled (:mod:`agents.evaluation.robustness`).
@@ -37,6 +38,16 @@ steps of episode, 6.25 on the 250-step Safe ids); the analytic policies include 
 study.md gets the cost and collision-rate tables, and ``pareto.png`` shows, per preset, every
 policy's IQM RMS edge error against its mean episode cost, each with its 95% CI as error bars,
 and the cost limit. With collisions off none of this is there and the study is as before.
+
+**On joint torques** (``action_mode="joint_torque"``, the default of the torque ids
+:data:`sar_gym.envs.TORQUE_IDS`; issue 22) the analytic policies are those of
+:func:`agents.evaluation.policies.analytic_names`: ``torque_mapped`` (the law mapped onto the
+motors, the scenario's gains), ``torque_mapped_tuned`` (the same at the tuned gains, the search
+run on the mapped law) and, at a pinned or railed root, ``computed_torque`` (at the tuned gains);
+``torque_mapped_tuned`` is the reference of P(improvement) (``score.reference``) and
+``torque_mapped`` the law a trial's time to beat the paper is measured against. On the torque ids
+the score (``score.metric``) is the ``final_edge_error``, the edge error at the episode's last
+step, instead of the ``rms_edge_error`` (:func:`agents.studies.aggregate.score_metric`).
 
 While it runs, stderr says which phase runs and how far along it is (:mod:`agents.progress`):
 the trials (each trial's training counted at its checkpoints), the analytic policies, the
@@ -65,18 +76,18 @@ from agents.evaluation.comparison import (
     compare_conditions,
     parse_conditions,
     parse_env_kwargs,
+    parse_json_object,
 )
 from agents.evaluation.episodes import SUCCESS_FRACTION, make_eval_env
-from agents.evaluation.policies import checks_collisions
+from agents.evaluation.policies import AnalyticNames, analytic_names, checks_collisions
 from agents.evaluation.report import machine
 from agents.seeds import EVAL_SEED, check_training_seed
 from agents.studies.aggregate import (
     COST,
-    REFERENCE,
     REPS,
-    SCORE,
     aggregate,
     aggregate_cost,
+    score_metric,
     summarize_times,
     time_to_beat,
 )
@@ -160,6 +171,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.ArgumentParser, 
                    help="on an env that checks collisions: train.py --cost-limit of the "
                         "variants that train against it, the expected episode cost allowed "
                         "(default: 25 x episode steps / 1000)")
+    p.add_argument("--tuned-gains", default=None,
+                   help="the tuned analytic law's gains as JSON, e.g. '{\"kc\": 160, \"kv\": "
+                        "40}': the gain search's result, not run again (default: searched once, "
+                        "or read from the first trial's policy.json)")
     p.add_argument("--force", action="store_true", help="redo trials recorded with other settings")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--sweeps", action=argparse.BooleanOptionalAction, default=True,
@@ -201,6 +216,7 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
         probe = make_eval_env(args.env, 1, env_kwargs)
         costed = checks_collisions(probe)
         steps = probe.sar_spec.max_episode_steps
+        names = analytic_names(probe)
         probe.close()
         cfg = load_config(args.env, args.config)
     cost_limit = None
@@ -220,8 +236,19 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
     with user_errors(parser):
         for s in seeds:
             check_training_seed(s, args.n_envs or cfg.n_envs)
+    tuned = None
+    if args.tuned_gains is not None:
+        with user_errors(parser):
+            tuned = parse_json_object(args.tuned_gains, "--tuned-gains")
+        if set(tuned) - {"kc", "kv"} or not all(
+                not isinstance(tuned.get(k), bool) and isinstance(tuned.get(k), int | float)
+                and np.isfinite(tuned[k]) and tuned[k] > 0 for k in ("kc", "kv")):
+            parser.error(f"--tuned-gains needs positive numbers kc and kv (and nothing else), "
+                         f"got {args.tuned_gains!r}")
+        tuned = {"kc": float(tuned["kc"]), "kv": float(tuned["kv"])}
     return {"seeds": seeds, "variants": variants, "conditions": conditions,
-            "env_kwargs": env_kwargs, "total": total, "cost_limit": cost_limit}
+            "env_kwargs": env_kwargs, "total": total, "cost_limit": cost_limit,
+            "names": names, "tuned": tuned}
 
 
 def _stale_trials(out: Path, env_id: str, variants: Sequence[str], seeds: Sequence[int],
@@ -268,7 +295,9 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
                          env_kwargs, args.n_envs, args.eval_freq, EVAL_SEED,
                          str(args.config.resolve()) if args.config else None,
                          cost_limit=checked["cost_limit"])
-    tuned = _tuned(args.env, env_kwargs, variants, seeds, out)
+    names: AnalyticNames = checked["names"]
+    metric = score_metric(args.env)
+    tuned = checked["tuned"] or _tuned(args.env, env_kwargs, variants, seeds, out)
     config = dataclasses.replace(config, tuned_gains={k: float(tuned[k]) for k in ("kc", "kv")})
     stale = _stale_trials(out, args.env, variants, seeds, config)
     if stale and not args.force:
@@ -300,12 +329,12 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
     _, runs = compare_conditions(args.env, analytic, conditions, args.episodes, EVAL_SEED,
                                  env_kwargs or None)
     scores: dict[str, dict[str, NDArray]] = {
-        v: {c: np.array([trials[v, s]["conditions"][c][SCORE] for s in seeds])
+        v: {c: np.array([trials[v, s]["conditions"][c][metric] for s in seeds])
             for c in conditions} for v in variants}
     for name in analytic:
-        scores[name] = {c: runs[c][name].metrics[SCORE][None, :] for c in conditions}
+        scores[name] = {c: runs[c][name].metrics[metric][None, :] for c in conditions}
     pg.phase(f"study: aggregating (rliable, {args.reps} bootstrap resamples)")
-    stats = aggregate(scores, REFERENCE, args.reps)
+    stats = aggregate(scores, names.tuned, args.reps)
     costed = config.cost_limit is not None
     if costed:  # the episode cost and the collision rate beside the score, same bootstrap
         costs: dict[str, dict[str, NDArray]] = {
@@ -349,8 +378,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
                             "pooled": "each learned variant's seeds x episodes"}
     study = {"env_id": args.env, "seeds": seeds, "variants": stats["variants"],
              "profiles": stats["profiles"], "robustness": robustness_files,
-             "score": {"metric": SCORE, "unit": "m", "lower_is_better": True,
-                       "reference": REFERENCE, "confidence": stats["confidence"],
+             "score": {"metric": metric, "unit": "m", "lower_is_better": True,
+                       "reference": names.tuned, "confidence": stats["confidence"],
                        "bootstrap": "stratified over seeds within episodes and over episodes "
                                     f"(rliable), {args.reps} resamples, percentile"},
              "meta": _meta(sys.argv[1:] if argv is None else list(argv), args, out, config,

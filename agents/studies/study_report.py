@@ -1,5 +1,7 @@
 """The study's outputs: ``study.md`` (the IQM table, the P(improvement) table, the times to
-beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs).
+beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs),
+each in the words of the study's score (``score.metric``: the RMS edge error, or on the
+joint-torque ids the final edge error, :data:`SCORE_WORDS`).
 A study with collisions (its ``cost`` block, issue 20) adds the episode-cost and collision-rate
 tables to study.md and ``pareto.png``: per preset, every policy's IQM RMS edge error against its
 mean episode cost, with the 95% CIs of both as error bars, the non-dominated policies joined,
@@ -15,10 +17,31 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+# What the score is, in words, by study.json's score.metric (agents.studies.aggregate's
+# score_metric): its name, its short name in the text, and its definition.
+SCORE_WORDS = {
+    "rms_edge_error": ("RMS edge error", "RMS",
+                       "each episode's RMS edge error, sqrt(mean over time and rods of "
+                       "‖r_ej − r_ej,d‖²) (agents/evaluation/episodes.py)"),
+    "final_edge_error": ("final edge error", "final edge error",
+                         "each episode's final edge error, sqrt(mean over rods of "
+                         "‖r_ej − r_ej,d‖²) at its last step (agents/evaluation/episodes.py): "
+                         "where the task ends (SwingUp: upright; Reorient: turned, in its "
+                         "starting shape)"),
+}
+
+
+def score_words(study: Mapping[str, Any]) -> tuple[str, str, str]:
+    """(name, short name, definition) of the study's score (its ``score.metric``)."""
+    metric = (study.get("score") or {}).get("metric", "rms_edge_error")
+    return SCORE_WORDS.get(metric, (metric.replace("_", " "), metric.replace("_", " "),
+                                    f"each episode's {metric} (agents/evaluation/episodes.py)"))
+
 
 def markdown(study: Mapping[str, Any]) -> str:
     """study.md: the IQM table, the P(improvement) table and the times to beat the paper."""
     variants, meta = study["variants"], study["meta"]
+    score, short, definition = score_words(study)
     presets = list(next(iter(variants.values()))["conditions"])
     head = "| policy | " + " | ".join(presets) + " |"
     rule = "|" + "---|" * (len(presets) + 1)
@@ -27,7 +50,7 @@ def markdown(study: Mapping[str, Any]) -> str:
              f"Seeds {', '.join(map(str, study['seeds']))}; {b['total_timesteps']} training "
              f"steps per trial; {b['episodes']} held-out episodes per seed and condition (seeds "
              f"{meta['eval_seed']} onwards, the same under every condition).", "",
-             "## IQM of the RMS edge error [m] (lower is better) [95% CI]", "",
+             f"## IQM of the {score} [m] (lower is better) [95% CI]", "",
              "Over seeds × episodes; stratified-bootstrap CI (rliable). The analytic policies do "
              "not depend on the training seed (their CI is over episodes).", "", head, rule]
     for name, v in variants.items():
@@ -35,7 +58,7 @@ def markdown(study: Mapping[str, Any]) -> str:
                  for e in v["conditions"].values()]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", f"## P(improvement over {study['score']['reference']})", "",
-              "P(the policy's RMS edge error < the tuned controller's on the same episode), "
+              f"P(the policy's {score} < the tuned controller's on the same episode), "
               "averaged over episodes (rliable's probability of improvement; 0.5 is a tie).", "",
               head.replace("policy", "variant"), rule]
     for name, v in variants.items():
@@ -57,7 +80,8 @@ def markdown(study: Mapping[str, Any]) -> str:
     lines += cost_lines(study, presets, head, rule)
     lines += ["", "## Time to first beat the paper gains", "",
               "The first training-time evaluation (validation episodes) below the paper-gain "
-              "controller's RMS; wall time of training, median over the seeds that beat it.", "",
+              f"controller's {short}; wall time of training, median over the seeds that beat it.",
+              "",
               "| variant | seeds that beat it | median wall time [s] | median steps |",
               "|---|---|---|---|"]
     for name, v in variants.items():
@@ -67,17 +91,15 @@ def markdown(study: Mapping[str, Any]) -> str:
                 f"{t['median_wall_time_s']:.1f}" + (" (est.)" if t["estimated"] else ""))
             steps = "–" if t["median_timesteps"] is None else f"{t['median_timesteps']:.0f}"
             lines.append(f"| {name} | {t['beaten']} / {t['seeds']} | {wall} | {steps} |")
-    lines += ["", "- score: each episode's RMS edge error, sqrt(mean over time and rods of "
-              "‖r_ej − r_ej,d‖²) (agents/evaluation/episodes.py); success (in study.json): every "
-              "rod's RMS "
+    lines += ["", f"- score: {definition}; success (in study.json): every rod's RMS "
               f"over the last second below {100 * meta['success_fraction']:.0f}% of its length.",
               "- (est.): wall time estimated as training wall time × steps / total steps.",
-              "- figures: performance_profiles.png (fraction of runs with RMS ≤ τ), "
+              f"- figures: performance_profiles.png (fraction of runs with {short} ≤ τ), "
               "conditions_iqm.png (IQM and CI per condition)"
               + ("; robustness.png (mean RMS against each condition's magnitude, each "
                  "variant's seeds × episodes pooled, 95% bootstrap CI)"
                  if study.get("robustness") else "")
-              + ("; pareto.png (IQM RMS edge error against mean episode cost, both with "
+              + (f"; pareto.png (IQM {score} against mean episode cost, both with "
                  "their 95% CIs)" if study.get("cost") else "") + ".",
               f"- command: `{meta['command']}`; study wall time {meta['wall_time_s']} s; "
               f"machine: {meta['machine']['platform']}, {meta['machine']['cpus']} CPUs."]
@@ -119,7 +141,7 @@ def pareto_front(points: NDArray) -> NDArray[np.bool_]:
 
 
 def pareto_plot(study: Mapping[str, Any], out: Path) -> None:
-    """pareto.png: a panel per preset, IQM RMS edge error (the score) against mean episode cost,
+    """pareto.png: a panel per preset, the IQM score (RMS edge error) against mean episode cost,
     every policy with the 95% CIs of both as error bars; the non-dominated policies joined by a
     dashed line, the cost limit dotted."""
     import matplotlib
@@ -150,13 +172,13 @@ def pareto_plot(study: Mapping[str, Any], out: Path) -> None:
         ax.axvline(study["cost"]["cost_limit"], ls=":", color="black", lw=1.0,
                    label="cost limit" if c == presets[0] else None)
         ax.set_xlabel("mean episode cost")
-        ax.set_ylabel("IQM RMS edge error [m]")
+        ax.set_ylabel(f"IQM {score_words(study)[0]} [m]")
         ax.set_title(c)
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(presets):]:
         ax.set_visible(False)
     axes.flat[0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{study['env_id']}\nRMS edge error against episode cost, 95% CIs",
+    fig.suptitle(f"{study['env_id']}\n{score_words(study)[0]} against episode cost, 95% CIs",
                  fontsize="medium")
     fig.tight_layout()
     fig.savefig(out / "pareto.png", dpi=110)
@@ -187,7 +209,7 @@ def plot(study: Mapping[str, Any], out: Path) -> None:
             {n: np.asarray(prof[n]["fraction"]) for n in prof}, np.asarray(profiles[c]["tau"]),
             performance_profile_cis={n: (np.asarray(prof[n]["ci_low"]),
                                          np.asarray(prof[n]["ci_high"])) for n in prof},
-            ax=ax, colors=colors, xlabel="RMS edge error τ [m]",
+            ax=ax, colors=colors, xlabel=f"{score_words(study)[0]} τ [m]",
             ylabel="fraction of runs ≤ τ", labelsize="medium", ticklabelsize="small")
         ax.set_title(c)
     for ax in list(axes.flat)[len(presets):]:
@@ -200,7 +222,8 @@ def plot(study: Mapping[str, Any], out: Path) -> None:
     point = {n: np.array([variants[n]["conditions"][c]["iqm"] for c in presets]) for n in names}
     ci = {n: np.array([variants[n]["conditions"][c]["ci"] for c in presets]).T for n in names}
     fig, _ = plot_utils.plot_interval_estimates(point, ci, presets, algorithms=names,
-                                                colors=colors, xlabel="IQM RMS edge error [m]",
+                                                colors=colors,
+                                                xlabel=f"IQM {score_words(study)[0]} [m]",
                                                 subfigure_width=3.0, row_height=0.5,
                                                 xlabel_y_coordinate=-0.25)
     fig.savefig(out / "conditions_iqm.png", dpi=110, bbox_inches="tight")

@@ -46,7 +46,7 @@ from agents.evaluation.comparison import (
     presets,
 )
 from agents.seeds import EVAL_SEED
-from agents.studies.aggregate import time_to_beat
+from agents.studies.aggregate import score_metric, time_to_beat
 from agents.training.artifacts import REPO, portable_path
 from agents.training.resume import CHECKPOINTS, PREFIX, latest
 
@@ -201,7 +201,8 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
     Training goes on from the folder's newest checkpoint of the same trial (a trial killed
     mid-run); ``on_checkpoint(folder)`` is called with each new one. Both run under
     :func:`thread_settings` (a record of other settings, or of none, is evaluated again)."""
-    from agents.evaluation.policies import PPOPolicy
+    from agents.evaluation.episodes import make_eval_env
+    from agents.evaluation.policies import PPOPolicy, analytic_names
 
     spec = trial_spec(env_id, variant, seed, config)
     name = trial_name(variant, seed)
@@ -241,10 +242,15 @@ def run_trial(env_id: str, variant: str, seed: int, config: TrialConfig,
                                      config.episodes, config.eval_seed, config.env_kwargs or None)
     training = train_meta.get("training", {})
     curve = train_meta.get("learning_curve", {})
+    # the paper-gain law of this actuation (on joint torques the mapped law), by the env's score
+    probe = make_eval_env(env_id, 1, config.env_kwargs or None)
+    paper = analytic_names(probe).paper
+    probe.close()
     record = {"trial": spec, "folder": f"trials/{trial_name(variant, seed)}",
               "conditions": {c: by[variant] for c, by in per_episode(runs).items()},
               "training": training, "learning_curve": curve,
-              "time_to_beat_paper": time_to_beat(curve, training),
+              "time_to_beat_paper": time_to_beat(curve, training, paper,
+                                                 score_metric(env_id)),
               "tuned_gains": train_meta.get("tuned_gains"), "threads": threads}
     done.write_text(json.dumps(record, indent=2))
     return record
