@@ -23,6 +23,13 @@ What happens, in order:
    and write DIR/report.json, DIR/report.md, the learning curve, the tracking plot and a GIF per
    policy.
 
+On joint torques (``action_mode="joint_torque"``, the default of ``sar_gym/SwingUp-v0`` and
+``sar_gym/Reorient-v0``; issue 22) the analytic policies are ``torque_mapped`` (the paper's law
+mapped onto the motors, paper gains), ``torque_mapped_tuned`` (its gains searched) and, at a pinned
+or railed root, ``computed_torque`` (agents.evaluation.policies.analytic_names); the residual
+option corrects the mapped law, and on the torque ids the closing comparison is by the final edge
+error (agents.studies.aggregate.score_metric).
+
 While it runs, stdout gets the results (the gains, the evaluations during training, the table)
 and stderr what it is doing and how far along (agents/progress.py): a line as each stage starts,
 then a bar (redrawn on a terminal; a line at most every 10 s in a log). ``--quiet`` drops
@@ -60,9 +67,16 @@ from agents.cli import ENV_ERRORS, fail, user_errors
 from agents.evaluation import report
 from agents.evaluation.comparison import parse_json_object, run_comparison
 from agents.evaluation.episodes import make_eval_env
-from agents.evaluation.policies import PPOPolicy, analytic_policies, checks_collisions
+from agents.evaluation.policies import (
+    AnalyticNames,
+    PPOPolicy,
+    analytic_names,
+    analytic_policies,
+    checks_collisions,
+)
 from agents.evaluation.tuning import tune_gains
 from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
+from agents.studies.aggregate import score_metric
 from agents.training.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
 from agents.training.callbacks import CompareCallback
 from agents.training.lagrangian import PPOLagrangian, as_lagrangian, default_cost_limit
@@ -187,6 +201,24 @@ def _json_object(parser: argparse.ArgumentParser, flag: str, text: str | None) -
         return parse_json_object(text, flag)
 
 
+def comparison_line(summary: dict, names: AnalyticNames, metric: str, seconds: float,
+                    episodes: int) -> str:
+    """The run's closing line: PPO's mean ``metric`` against each analytic policy's in
+    ``summary`` (the paper's and the tuned gains; on joint torques also computed torque)."""
+    ppo = summary["ppo"][metric]["mean"]
+    head = f"\ntrained in {seconds:.0f} s on {episodes} held-out episodes per policy: "
+    if not names.joint_torque:  # the paper's law: the line as it always was
+        base, tuned = (summary[k][metric]["mean"] for k in names.names)
+        return (head + f"RMS edge error PPO {ppo:.4f} m, paper gains {base:.4f} m, tuned gains "
+                f"{tuned:.4f} m -> PPO is {'better' if ppo < base else 'worse'} than the "
+                f"paper's gains and {'better' if ppo < tuned else 'worse'} than the tuned gains.")
+    others = {k: summary[k][metric]["mean"] for k in names.names if k in summary}
+    return (head + f"{metric.replace('_', ' ')} PPO {ppo:.4f} m, "
+            + ", ".join(f"{k} {v:.4f} m" for k, v in others.items()) + " -> PPO is "
+            + ", ".join(f"{'better' if ppo < v else 'worse'} than {k}"
+                        for k, v in others.items()) + ".")
+
+
 class StepsBar(BaseCallback):
     """Training's progress (agents/progress.py) when SB3's own bar is off: steps done of the
     run's total, a line at most every 10 s in a log."""
@@ -217,6 +249,7 @@ def _main(args: Args) -> dict:
     with user_errors(PROG, f"--env {args.env}: ", ENV_ERRORS):
         probe = make_eval_env(args.env, 1, env_kwargs)
         costed = checks_collisions(probe)
+        names = analytic_names(probe)  # on joint torques: torque_mapped, torque_mapped_tuned
         cost_limit = args.cost_limit
         if args.variant == "ppo_lagrangian" and cost_limit is None:
             cost_limit = default_cost_limit(probe.sar_spec.max_episode_steps)
@@ -269,7 +302,7 @@ def _main(args: Args) -> dict:
                                       if k != "lagrangian"))
 
     def compare() -> CompareCallback:
-        return CompareCallback(args.env, {"baseline": {}, "baseline_tuned": tuned},
+        return CompareCallback(args.env, {names.paper: {}, names.tuned: tuned},
                                eval_freq=eval_freq, residual=cfg.residual, verbose=1,
                                env_kwargs=eval_kwargs, shield=cfg.shield)
 
@@ -338,16 +371,11 @@ def _main(args: Args) -> dict:
     }
     summary = run_comparison(args.env, policies, out, episodes=args.eval_episodes,
                              seed=EVAL_SEED, meta=meta, gifs=args.gifs, env_kwargs=eval_kwargs)
+    metric = score_metric(args.env)  # on the torque ids the final edge error
     report.learning_curve(compare_cb.points,
-                          {k: v["rms_edge_error"] for k, v in compare_cb.baselines.items()},
-                          out / "learning_curve.png")
-
-    ppo, base, tuned_rms = (summary[k]["rms_edge_error"]["mean"]
-                            for k in ("ppo", "baseline", "baseline_tuned"))
-    print(f"\ntrained in {train_seconds:.0f} s on {args.eval_episodes} held-out episodes per "
-          f"policy: RMS edge error PPO {ppo:.4f} m, paper gains {base:.4f} m, tuned gains "
-          f"{tuned_rms:.4f} m -> PPO is {'better' if ppo < base else 'worse'} than the paper's "
-          f"gains and {'better' if ppo < tuned_rms else 'worse'} than the tuned gains.")
+                          {k: v[metric] for k, v in compare_cb.baselines.items()},
+                          out / "learning_curve.png", metric=metric)
+    print(comparison_line(summary, names, metric, train_seconds, args.eval_episodes))
     print(f"artifacts in {out}/ (report.md, report.json, model.zip, learning_curve.png, ...)")
     return summary
 

@@ -6,7 +6,10 @@
 paper's controller (``baseline``, the paper's gains) and with the controller tuned for the env's
 reward (``baseline_tuned``, :mod:`agents.evaluation.tuning`), on the same held-out episodes
 (:mod:`agents.evaluation.comparison`); ``--policy baseline`` evaluates the analytic controller
-alone.
+alone. On joint torques (``action_mode="joint_torque"``, the torque ids' default; issue 22) the
+analytic policies are ``torque_mapped``, ``torque_mapped_tuned`` and, at a pinned or railed
+root, ``computed_torque`` (:func:`agents.evaluation.policies.analytic_names`), and ``--policy``
+takes those names there.
 
 ``--conditions all`` (or a comma list of :data:`sar_gym.conditions.CONDITIONS`' presets, e.g.
 ``nominal,noise,delay``) evaluates every policy under every preset on the same episodes, one
@@ -50,7 +53,12 @@ from agents.evaluation.comparison import (
     run_conditions_report,
 )
 from agents.evaluation.episodes import make_eval_env
-from agents.evaluation.policies import POLICY_NAMES, PPOPolicy, analytic_policies
+from agents.evaluation.policies import (
+    POLICY_NAMES,
+    PPOPolicy,
+    analytic_names,
+    analytic_policies,
+)
 from agents.evaluation.tuning import tune_gains, tuned_gains_for
 from agents.seeds import EVAL_SEED
 from agents.training.artifacts import (
@@ -158,6 +166,11 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str
     with user_errors(parser, f"--env {args.env} with --env-kwargs {json.dumps(env_kwargs)}: ",
                      ENV_ERRORS):
         probe = make_eval_env(args.env, 1, env_kwargs)
+    names = analytic_names(probe)  # on joint torques: torque_mapped, ... (not baseline)
+    if args.policy in POLICY_NAMES and args.policy not in ("ppo", "safety_filter", *names.names):
+        parser.error(f"--policy {args.policy} does not apply to --env {args.env} ("
+                     + ("joint torques" if names.joint_torque else "thrust on the rods")
+                     + f"): its analytic policies are {', '.join(names.names)}")
     with user_errors(parser):  # ModelEnvMismatch, a missing file, a file that is no model
         if "ppo" in want and rllib:
             from agents.distributed.rllib import RLlibPolicy
@@ -173,7 +186,7 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str
                      "to replace it")
     # -- the analytic controllers, tuned gains looked up for this env only
     tuned = None
-    if "baseline_tuned" in want:
+    if any(n in want for n in names.needs_tuning):
         saved = rllib_meta if rllib else run.meta if run is not None else None
         tuned = tuned_gains(args.env, env_kwargs, saved)
     analytic = analytic_policies(probe, tuned,
