@@ -1,0 +1,195 @@
+"""The falling cat (issue 22, Reorient-v0): sar_gym.shape_cycle's hand-made cycle, simulated
+through the compiled kernel, turns the free chain by the target and ends in its start shape; the
+turn is a geometric phase (it flips with the loop, equals ∮ a · dα of the L = 0 connection in the
+slow limit, and is nothing for one shape angle); internal torques keep the momenta."""
+
+from __future__ import annotations
+
+from itertools import pairwise
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import sar_gym  # noqa: F401  (registers the ids)
+from sar_gym import SARSystem
+from sar_gym.scenarios import REORIENT
+from sar_gym.shape_cycle import (
+    REORIENT_CYCLE,
+    ShapeCycleController,
+    _at_rest,
+    net_turn,
+    shape_angles,
+)
+
+TARGET = REORIENT["target"]  # π/2
+
+
+def chain(n_rods: int = 3) -> SARSystem:
+    """The Reorient chain (four 1 kg masses, rods of 0.5 m, g = 0, free), or a shorter one."""
+    return SARSystem(list(range(-1, n_rods)), REORIENT["masses"][:n_rods + 1],
+                     REORIENT["lengths"][:n_rods], gravity=0.0, dim=2, root="free")
+
+
+@pytest.fixture(scope="module")
+def system() -> SARSystem:
+    return chain()
+
+
+@pytest.fixture(scope="module")
+def cycle(system):
+    return net_turn(system, ShapeCycleController(system), REORIENT_CYCLE["seconds"])
+
+
+def test_cycle_turns_by_the_target_and_ends_in_its_start_shape(system, cycle):
+    assert system.joints.tolist() == [1, 2]
+    assert TARGET <= cycle.turn <= TARGET + np.radians(5)  # measured: +92.0°
+    assert cycle.shape_error < np.radians(2)  # measured: 0.48°
+    assert cycle.saturation == 0.0 and cycle.peak_torque < REORIENT_CYCLE["torque_max"]
+
+
+def test_reversing_the_loop_reverses_the_turn(system, cycle):
+    back = net_turn(system, ShapeCycleController(system, direction=1), 8.0)
+    assert back.turn < 0
+    assert back.turn == pytest.approx(-cycle.turn, rel=0.01)  # −91.94° against +92.00°
+    assert back.shape_error < np.radians(2)
+
+
+def _connection(system: SARSystem, alpha: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """a(α) of dθ_0 = a · dα at L = 0: L = I θ̇_0 + Σ_k b_k α̇_k with I = Σ m |x|² and
+    b_k = Σ m x × ∂x/∂α_k (rigid rotation plus the shape's own motion), so a = −b / I."""
+    m, X = system.masses, _at_rest(system, alpha)
+    b = []
+    for k in range(len(alpha)):
+        dX = (_at_rest(system, alpha + eps * np.eye(len(alpha))[k])
+              - _at_rest(system, alpha - eps * np.eye(len(alpha))[k])) / (2 * eps)
+        b.append(m @ (X[:, 0] * dX[:, 1] - X[:, 1] * dX[:, 0]))
+    return -np.array(b) / (m @ np.sum(X * X, axis=1))
+
+
+def test_slow_turn_is_the_loops_geometric_phase(system):
+    """One loop, four times slower than in the cycle: the simulated turn approaches
+    ∮ a · dα along the reference path (the moves to and from the loop retrace and cancel)."""
+    ctrl = ShapeCycleController(system, cycles=1, seconds=32.0, transfer=2.0)
+    path = np.array([ctrl.desired(t)[0] for t in np.linspace(0.0, 32.0, 1201)])
+    phase = sum(_connection(system, 0.5 * (p + q)) @ (q - p) for p, q in pairwise(path))
+    run = net_turn(system, ctrl, 32.0)
+    assert np.degrees(phase) == pytest.approx(27.78, abs=0.02)
+    assert run.turn == pytest.approx(phase, rel=2e-3)  # measured: 27.80° against 27.78°
+
+
+def test_one_shape_angle_turns_nothing():
+    """Two rods: one joint, a one-dimensional shape space; three strokes of α_1 and back."""
+    two = chain(2)
+    ctrl = ShapeCycleController(two, start=None, center=(1.0,), amplitude=(1.0,), cycles=3,
+                                seconds=8.0, transfer=0.0)
+    run = net_turn(two, ctrl, 10.0)
+    assert run.shape_error < 1e-9
+    assert abs(run.turn) < 1e-6  # measured: 5e-16
+
+
+def test_moving_alpha_1_alone_turns_only_by_the_tracking_error(system, cycle):
+    """Three rods, α_2 held by its PD while α_1 strokes: the loop closes only through α_2's
+    tracking error, whose area (and turn) vanishes as the strokes slow down."""
+    turns = []
+    for seconds in (8.0, 16.0):
+        ctrl = ShapeCycleController(system, start=None, center=(1.0, 1.0), amplitude=(1.0, 0.0),
+                                    cycles=3, seconds=seconds, transfer=0.0)
+        run = net_turn(system, ctrl, seconds + 2.0)
+        assert run.shape_error < 1e-6
+        turns.append(abs(run.turn))
+    assert turns[0] < 0.005 * cycle.turn  # measured: 2.8e-3 rad against 1.6 rad
+    assert turns[1] < turns[0] / 8  # measured: 12x smaller
+
+
+def test_momenta_over_the_run(system, cycle):
+    """The centre of mass and the linear momentum are kept exactly; |L| stays at the RK4
+    truncation error (L is quadratic, RK4 keeps only linear invariants), O(h⁴)."""
+    assert cycle.com_drift < 1e-10 and cycle.linear_momentum < 1e-10  # measured: 5e-15
+    assert cycle.angular_momentum < 1e-6 * cycle.angular_momentum_scale  # 8.5e-8 relative
+    fine = net_turn(system, ShapeCycleController(system), 8.0, substeps=16)
+    assert fine.angular_momentum < 1e-10 * fine.angular_momentum_scale  # 2.5e-11 relative
+    assert cycle.angular_momentum / fine.angular_momentum > 8 ** 4 / 2  # h⁴: 3200x
+    assert fine.turn == pytest.approx(cycle.turn, abs=1e-5)
+
+
+@settings(max_examples=30, deadline=None)
+@given(alpha=st.lists(st.floats(-2.5, 2.5), min_size=2, max_size=2),
+       theta=st.floats(-np.pi, np.pi),
+       rates=st.lists(st.floats(-5, 5), min_size=3, max_size=3),
+       tau=st.lists(st.floats(-10, 10), min_size=2, max_size=2))
+def test_internal_torques_keep_the_momenta(system, alpha, theta, rates, tau):
+    """Theorem 1 under joint torques (SARSystem.joint_forces): Σ m q̈ = 0 and
+    dL/dt = Σ m (q − c) × q̈ = 0 to 1e-10 relative, at any shape and rates."""
+    R = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    Q = _at_rest(system, np.array(alpha)) @ R.T
+    Qe = system.edge_coordinates(Q)
+    Qdot = system.tree.nodes_from_edges(np.array(rates)[:, None] * Qe @ np.array([[0, 1],
+                                                                                 [-1, 0]]))
+    Qdot -= system.masses @ Qdot / system.total_mass
+    F = system.joint_forces(Q, tau)
+    Qddot, _ = system.accelerations(Q, Qdot, F)
+    m = system.masses
+    scale = m @ (np.linalg.norm(Qddot, axis=1) * (1 + np.linalg.norm(Q, axis=1)))
+    assert np.linalg.norm(m @ Qddot) <= 1e-10 * scale
+    assert abs(m @ (Q[:, 0] * Qddot[:, 1] - Q[:, 1] * Qddot[:, 0])) <= 1e-10 * scale
+
+
+def test_controller_tracks_its_reference(system):
+    ctrl = ShapeCycleController(system)
+    a0, a0_dot = ctrl.desired(0.0)
+    np.testing.assert_allclose(a0, REORIENT_CYCLE["start"])
+    np.testing.assert_allclose(a0_dot, 0.0, atol=1e-12)
+    np.testing.assert_allclose(ctrl.desired(ctrl.seconds + 1.0)[0], REORIENT_CYCLE["start"])
+    Q = _at_rest(system, a0)
+    np.testing.assert_allclose(shape_angles(system, system.edge_coordinates(Q),
+                                            np.zeros((3, 2)))[0], a0, atol=1e-12)
+    t = 3.1  # on the loop: the PD's torque, τ = k_p (α_d − α) at rest
+    tau = ctrl.torques(system.edge_coordinates(Q), np.zeros((3, 2)), t)
+    a_d, a_d_dot = ctrl.desired(t)
+    np.testing.assert_allclose(tau, np.clip(ctrl.kp * (a_d - a0) + ctrl.kd * a_d_dot, -8, 8))
+
+
+def test_env_face_turns_the_same(cycle):
+    """predict on Reorient-v0's observations (every joint actuated, this torque_max) turns the
+    env's chain as net_turn turns it: one kernel, float32 actions."""
+    env = gym.make("sar_gym/Reorient-v0", torque_max=REORIENT_CYCLE["torque_max"])
+    system = env.unwrapped.config.scenario.system
+    ctrl = ShapeCycleController(system)
+    obs, info = env.reset(seed=0, options={"initial_state": "paper"})
+    m, X0 = system.masses, info["node_positions"] - system.masses @ info["node_positions"] / 4
+    turn = prev = 0.0
+    for k in range(400):
+        action, _ = ctrl.predict(obs, episode_start=k == 0)
+        obs, _, terminated, _, info = env.step(action)
+        assert not terminated
+        X = info["node_positions"] - m @ info["node_positions"] / m.sum()
+        now = np.arctan2(m @ (X0[:, 0] * X[:, 1] - X0[:, 1] * X[:, 0]), m @ np.sum(X0 * X, 1))
+        turn, prev = turn + np.angle(np.exp(1j * (now - prev))), now
+    env.close()
+    assert turn == pytest.approx(cycle.turn, abs=1e-6)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"amplitude": (1.0,)}, "amplitude must be 2"),
+    ({"start": (0.0, 0.0, 0.0)}, "start must be 2"),
+    ({"direction": 0}, "direction"),
+    ({"cycles": 1.5}, "cycles"),
+    ({"seconds": 1.0, "transfer": 0.75}, "seconds must exceed"),
+    ({"torque_max": 0.0}, "torque_max"),
+    ({"kp": -1.0}, "kp"),
+])
+def test_bad_arguments_are_named(system, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ShapeCycleController(system, **kwargs)
+
+
+def test_bad_system_and_observation(system):
+    with pytest.raises(ValueError, match="planar"):
+        ShapeCycleController(SARSystem([-1, 0, 1, 2], np.ones(4), np.ones(3), dim=3))
+    with pytest.raises(ValueError, match="controller's system"):
+        net_turn(chain(), ShapeCycleController(system), 1.0)
+    with pytest.raises(ValueError, match="observation must have shape"):
+        ShapeCycleController(system).predict(np.zeros(7))
