@@ -406,8 +406,10 @@ def safe_fold_3d() -> Scenario:
 SWING_UP = {"masses": (1.0, 1.0, 1.0), "lengths": (0.5, 0.5), "gravity": 9.81,
             "torque_fraction": 0.5}
 # Reorient (issue 22): a free chain of three rods in zero gravity, to turn by ``target`` rad.
+# torque_max: the hand-made cycle of sar_gym.shape_cycle turns it 92° in 8 s peaking at 7.2 N m
+# (it still works, clipped, down to 5.5 N m; at 1 N m it would need 20 s).
 REORIENT = {"masses": (1.0, 1.0, 1.0, 1.0), "lengths": (0.5, 0.5, 0.5),
-            "start": (0.0, 1.0, 0.0), "target": np.pi / 2, "torque_max": 1.0}
+            "start": (0.0, 1.0, 0.0), "target": np.pi / 2, "torque_max": 8.0}
 # The joint-torque tasks' motors when action_mode="joint_torque" (the env's defaults for
 # ``actuated`` and ``torque_max`` there; every other task: every joint, tasks.default_torque_max).
 TORQUE_DEFAULTS = {

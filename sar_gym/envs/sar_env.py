@@ -241,7 +241,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     the torque that holds the subtree beyond the worst joint straight out against gravity and
     gives it the paper's PD angular acceleration at a 2 rad error, max_j Σ_i m_i d_i (g + 2 k_c d_i)
     (`sar_gym.envs.tasks.default_torque_max`); SwingUp's elbow gets half the torque that holds
-    the forearm out (2.45 N m, so it must pump), Reorient 1 N m (`scenarios.TORQUE_DEFAULTS`).
+    the forearm out (2.45 N m, so it must pump), Reorient 8 N m (`scenarios.TORQUE_DEFAULTS`).
     Per-episode trees (`tree_seed=None`) and `leader_feedforward` other than `"exact"` are
     refused with it.
 
