@@ -325,6 +325,9 @@ class SARSystem:
                              f"got {t.shape} for Q of shape {np.shape(Q)}")
         if not np.all(np.isfinite(t)):
             raise ValueError("tau must be finite, got NaN or inf")
+        if np.any(np.sum(self.tree.edge_coordinates(Q_b) ** 2, axis=-1) == 0.0):
+            raise ValueError("Q has a rod of zero length, which no couple can turn (its force "
+                             "pair is τ × r / |r|²): every |r_ej| must be > 0")
         t_b = t if batched else t[None]
         B = max(len(Q_b), len(t_b))
         single = single and not batched

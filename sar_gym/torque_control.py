@@ -235,12 +235,12 @@ class _JointTorqueController:
             parts.append(np.asarray(F, dtype=float).reshape(B, 1, n, d))
         Fall = np.concatenate(parts, axis=1)
         m = Fall.shape[1]
-        Qdd, _ = self.system.accelerations(np.repeat(Q, m, axis=0), np.repeat(Qdot, m, axis=0),
+        Qddot, _ = self.system.accelerations(np.repeat(Q, m, axis=0), np.repeat(Qdot, m, axis=0),
                                            Fall.reshape(B * m, n, d))
-        Qdd = Qdd.reshape(B, m, n, d)
-        c = Qdd[:, 0]
-        AB = Qdd[:, 1:k + 1] - c[:, None]
-        AF = Qdd[:, k + 1] - c if F is not None else None
+        Qddot = Qddot.reshape(B, m, n, d)
+        c = Qddot[:, 0]
+        AB = Qddot[:, 1:k + 1] - c[:, None]
+        AF = Qddot[:, k + 1] - c if F is not None else None
         return c, AB, cols, AF
 
     def _combine(self, cols: Array, coef: Array) -> Array:
@@ -377,9 +377,9 @@ class ComputedTorqueController(_JointTorqueController):
             Qe**2, axis=-1)[..., None, None]
         edge = self.system.tree.edge_coordinates
 
-        def tangential(Qdd: Array) -> Array:
-            return np.einsum("...jab,...jb->...ja", P if Qdd.ndim == 3 else P[:, None],
-                             edge(Qdd))
+        def tangential(Qddot: Array) -> Array:
+            return np.einsum("...jab,...jb->...ja", P if Qddot.ndim == 3 else P[:, None],
+                             edge(Qddot))
 
         Pc, PAB = tangential(c), tangential(AB)
         coef = np.empty(AB.shape[:2])

@@ -80,6 +80,7 @@ def _check_stats(entry: dict, where: str) -> None:
 # -- the smoke run's artifacts -------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_smoke_run_writes_every_artifact(smoke):
     """train.py writes the model, normalisation stats, metadata, reports and figures."""
     out, _ = smoke
@@ -93,6 +94,7 @@ def test_smoke_run_writes_every_artifact(smoke):
         assert im.format == "PNG"
 
 
+@pytest.mark.slow
 def test_smoke_run_gifs_are_valid(smoke):
     """With GIFs on, each policy gets an animated GIF with more than one frame."""
     out, _ = smoke
@@ -104,6 +106,7 @@ def test_smoke_run_gifs_are_valid(smoke):
             assert im.n_frames > 1, name
 
 
+@pytest.mark.slow
 def test_smoke_run_tensorboard_events(smoke):
     """TensorBoard event files are written under out/tb."""
     out, _ = smoke
@@ -111,6 +114,7 @@ def test_smoke_run_tensorboard_events(smoke):
     assert events and all(e.stat().st_size > 0 for e in events)
 
 
+@pytest.mark.slow
 def test_report_json_policies_and_cis(smoke, smoke_report):
     """report.json has the three policies and meta; every metric's CI brackets its mean."""
     _, summary = smoke
@@ -121,6 +125,7 @@ def test_report_json_policies_and_cis(smoke, smoke_report):
     assert _summary_only(smoke_report) == summary  # what main returned is what it wrote
 
 
+@pytest.mark.slow
 def test_report_json_meta(smoke_report):
     """meta records the training wall time and steps, the tuned gains and the learning curve."""
     meta = smoke_report["meta"]
@@ -139,6 +144,7 @@ def test_report_json_meta(smoke_report):
     assert all("rms_edge_error" in p for p in points)
 
 
+@pytest.mark.slow
 def test_report_md_contains_table(smoke, smoke_report):
     """report.md holds the markdown table of the summary, one row per policy."""
     text = (smoke[0] / "report.md").read_text()
@@ -147,6 +153,7 @@ def test_report_md_contains_table(smoke, smoke_report):
         assert f"| {name} |" in text
 
 
+@pytest.mark.slow
 def test_policy_json_matches_config(smoke):
     """policy.json records the residual option of the config the run used, in the keys the
     committed results/*/policy.json files have."""
@@ -160,6 +167,7 @@ def test_policy_json_matches_config(smoke):
     assert meta["variant"] == "ppo" and meta["train_env_kwargs"] == {}
 
 
+@pytest.mark.slow
 def test_report_json_has_no_absolute_paths(smoke, smoke_report):
     """No path of this machine in report.json: the config is stored relative to the repo."""
     strings = list(_strings(smoke_report))
@@ -181,6 +189,7 @@ def _strings(tree):
             yield from _strings(v)
 
 
+@pytest.mark.slow
 def test_ppo_policy_acts_on_raw_obs_like_training_stack(smoke):
     """PPOPolicy.load normalises raw obs with the saved stats and adds the residual's baseline."""
     out, _ = smoke
@@ -217,6 +226,7 @@ def test_baseline_evaluation_is_deterministic():
     assert a["baseline"]["rms_edge_error"]["mean"] != c["baseline"]["rms_edge_error"]["mean"]
 
 
+@pytest.mark.slow
 def test_evaluate_cli_reproduces_training_report(smoke, smoke_report, tmp_path):
     """`python -m agents.evaluate --model model.zip` reproduces the smoke run's report numbers."""
     out, _ = smoke
@@ -484,6 +494,7 @@ def test_residual_vec_env_matches_single_wrappers(corrections, gate):
 # -- tuning ----------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_tune_gains_picks_the_grid_best_and_is_deterministic(smoke_report):
     """tune_gains returns the grid's best (kc, kv), the same as the smoke run's tuning."""
     res = tuning.tune_gains(ENV)
@@ -501,6 +512,7 @@ def test_tune_gains_picks_the_grid_best_and_is_deterministic(smoke_report):
 # -- rl-zoo3 and train.py's defaults ---------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_rl_zoo3_trains_from_hyperparams(tmp_path):
     """rl-zoo3's own trainer reads hyperparams/ppo.yml and saves."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}

@@ -137,6 +137,7 @@ def test_joint_torque_benchmark_runs_on_a_tiny_budget(monkeypatch):
         assert row.ratio == pytest.approx(row.sar_gym / row.peer)
 
 
+@pytest.mark.slow
 def test_first_step_benchmark_times_fresh_processes(monkeypatch):
     """benchmarks.first_step times import, make, reset and one step in fresh processes, against
     Acrobot-v1's in the same run; --quick leaves it out."""

@@ -44,12 +44,14 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out / "html"
 
 
+@pytest.mark.slow
 def test_site_builds_without_warnings(site: Path) -> None:
     for page in ("index", "environments/index", "results/index", "api/index", "api/glossary",
                  "guides/paper", "guides/safety"):
         assert (site / f"{page}.html").is_file(), page
 
 
+@pytest.mark.slow
 def test_every_registered_id_has_its_page(site: Path) -> None:
     assert {"sar_gym/SafeFold-v0", "sar_gym/SafeFold3D-v0"} <= set(IDS)
     index = (site / "environments" / "index.html").read_text()
@@ -63,6 +65,7 @@ def test_every_registered_id_has_its_page(site: Path) -> None:
     assert pages == {gen_env_pages.page_name(i) for i in IDS}, "a page of no registered id"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", IDS)
 def test_page_spaces_tables_are_the_live_spaces(site: Path, env_id: str) -> None:
     """The spaces tables of the page the builder read (its ``_sources`` copy) equal the live
@@ -102,6 +105,7 @@ def test_parse_spaces_sees_a_wrong_table() -> None:
     assert good["action"]["shape"] == (5,) and good["observation"]["shape"] == (50,)
 
 
+@pytest.mark.slow
 def test_every_page_has_a_gif_of_the_law_and_of_the_committed_policy(site: Path) -> None:
     gifs = DOCS / "_static" / "gifs"
     for env_id in IDS:
@@ -116,6 +120,7 @@ def test_every_page_has_a_gif_of_the_law_and_of_the_committed_policy(site: Path)
             assert f"{name}-learned.gif" in html
 
 
+@pytest.mark.slow
 def test_results_pages_cover_every_committed_study_and_run(site: Path) -> None:
     results = ROOT / "results"
     expected = list(results.glob("**/study.json"))
@@ -226,6 +231,7 @@ def test_guide_examples_run(where: str, code: str) -> None:
     exec(compile(code, where, "exec"), {})
 
 
+@pytest.mark.slow
 def test_every_export_is_in_the_exports_table(site: Path) -> None:
     html = (site / "api" / "sar_gym.html").read_text()
     for name in sar_gym.__all__:

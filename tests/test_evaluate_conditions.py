@@ -168,6 +168,7 @@ def test_evaluate_env_kwargs_compose_with_conditions(tmp_path):
     assert rep["meta"]["env_kwargs"] == CONDITIONS["noise"]
 
 
+@pytest.mark.slow
 def test_evaluate_cli_sweeps(tmp_path):
     """With sweeps (the default), the robustness figure: one curve per sweep and policy, over
     the sweep's magnitudes, nominal (magnitude 0) first and equal to the nominal preset."""

@@ -331,6 +331,7 @@ def test_lagrangian_with_the_per_rod_policy():
     assert model.lagrangian_multiplier >= 0.0
 
 
+@pytest.mark.slow
 def test_train_ppo_lagrangian_on_a_safe_id_records_the_constraint(tmp_path):
     import json
 

@@ -32,6 +32,7 @@ def test_progress_is_off_in_tests_and_nests():
     assert not pg.enabled()
 
 
+@pytest.mark.slow
 def test_tune_gains_prints_its_phase_and_progress_to_stderr_only(capsys, fast_log, monkeypatch):
     monkeypatch.setattr(tuning, "KC_GRID", (40.0, 160.0, 640.0))  # 6 pairs, not 48: fast
     monkeypatch.setattr(tuning, "KV_GRID", (10.0, 40.0))
@@ -76,6 +77,7 @@ def _stdout_of(text: str, out) -> str:
     return re.sub(r"trained in \d+ s", "trained in N s", text.replace(str(out), "OUT"))
 
 
+@pytest.mark.slow
 def test_train_shows_its_stages_on_stderr_and_stdout_is_the_same(tmp_path, capsys, fast_log):
     train.main(_train_argv(tmp_path / "quiet", "--quiet"))
     quiet_out, quiet_err = capsys.readouterr()

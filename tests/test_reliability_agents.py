@@ -70,6 +70,7 @@ def _usage_error(main, argv: list[str], capsys) -> str:
 # -- item 1: no silent evaluation without the normalisation statistics ----------------------------
 
 
+@pytest.mark.slow
 def test_evaluate_refuses_a_run_without_its_vecnormalize(run, tmp_path, capsys):
     bare = tmp_path / "bare"
     bare.mkdir()
@@ -149,6 +150,7 @@ def test_a_damaged_checkpoint_is_one_line_naming_it(run, tmp_path, capsys, how):
     assert not (tmp_path / "ran").exists() and not (tmp_path / "model.zip").exists()
 
 
+@pytest.mark.slow
 def test_resume_fallback_skips_the_damaged_and_keeps_it(run, tmp_path, capsys):
     """--resume-fallback goes on from step-512, names what it skipped and why, never replaces
     the damaged step-1024 (this run did not write it), ignores a stray step-latest/ with a

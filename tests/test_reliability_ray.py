@@ -42,6 +42,7 @@ def test_an_address_is_probed_before_ray_init():
         check_address("nonsense")
 
 
+@pytest.mark.slow
 def test_study_on_an_address_with_no_cluster_fails_fast_naming_it(tmp_path):
     address = f"127.0.0.1:{_free_port()}"
     out = tmp_path / "s"

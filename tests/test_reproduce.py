@@ -102,6 +102,7 @@ def check_motivating_example(text: str) -> None:
     assert "zeros at (2,3) and (3,2)" in text and "M(q)^-1 is dense" in text
 
 
+@pytest.mark.slow
 def test_main_writes_figures_and_prints_table(tmp_path, capsys):
     """main(['--out', DIR]) writes the eight non-empty PNGs (Fig. 2c, Fig. 3c, frames, lambda and
     sigma(J) plots, the residual bound and the 3D run) and prints the Section V error table with

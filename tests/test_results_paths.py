@@ -81,6 +81,7 @@ def results_files() -> list[Path]:
     return sorted(p for p in files if p.is_file())  # a tracked file deleted here is not read
 
 
+@pytest.mark.slow
 def test_results_hold_no_absolute_path() -> None:
     files = results_files()
     assert len(files) > 100  # the committed results are there to be read
@@ -124,6 +125,7 @@ def test_a_path_inside_a_compressed_zip_member_is_found(tmp_path: Path) -> None:
     assert any(f.startswith("data[lr_schedule]: /home/u") for f in found)
 
 
+@pytest.mark.slow
 def test_a_new_training_run_writes_no_absolute_path(tmp_path: Path) -> None:
     """train.py into a folder outside the repository (an absolute --out under /tmp): its
     model.zip and every file it leaves, TensorBoard's events included, name no absolute path

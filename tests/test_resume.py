@@ -42,6 +42,7 @@ def runs(tmp_path_factory):
     return a, b, first, second
 
 
+@pytest.mark.slow
 def test_a_resumed_run_equals_the_uninterrupted_one(runs):
     a, b, first, second = runs
     for member in ("policy.pth", "policy.optimizer.pth"):
@@ -61,6 +62,7 @@ def test_a_resumed_run_equals_the_uninterrupted_one(runs):
         assert first[name] == second[name], name
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_other_settings_is_refused(runs, tmp_path):
     a, *_ = runs
     shutil.copytree(latest(a), tmp_path / CHECKPOINTS / latest(a).name)
@@ -68,6 +70,7 @@ def test_a_checkpoint_of_other_settings_is_refused(runs, tmp_path):
         train.main(_argv(tmp_path, "--resume", "--seed", "7"))
 
 
+@pytest.mark.slow
 def test_a_half_written_checkpoint_is_not_resumed(runs, tmp_path):
     a, *_ = runs
     shutil.copytree(a / CHECKPOINTS / "step-512", tmp_path / CHECKPOINTS / "step-512")

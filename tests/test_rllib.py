@@ -57,6 +57,7 @@ def _module_mean(module, x: np.ndarray) -> np.ndarray:
     return np.clip(logits[:, :k].numpy(), -1.0, 1.0)
 
 
+@pytest.mark.slow
 def test_single_agent_runs_on_the_native_vector_env(local_ray, tmp_path):
     """One iteration on the native vector env; the learner's module saved as plain data
     (module.pt, module.json) loads back equal to it, and to an RLlib checkpoint's module."""
@@ -127,7 +128,7 @@ def test_spaces_round_trip_through_json() -> None:
 def test_the_committed_run_loads_from_its_module_alone():
     """results/rllib-FiveLink-v0-rods holds the module's state and spec, no RLlib pickle, and
     acts on its task."""
-    run = Path(rllib.__file__).resolve().parents[1] / "results" / "rllib-FiveLink-v0-rods"
+    run = Path(__file__).resolve().parents[1] / "results" / "rllib-FiveLink-v0-rods"
     checkpoint = run / rllib.CHECKPOINT_DIR
     assert sorted(p.name for p in checkpoint.iterdir()) == ["module.json", "module.pt"]
     policy = rllib.RLlibPolicy.load(run)
@@ -136,6 +137,7 @@ def test_the_committed_run_loads_from_its_module_alone():
     assert actions.shape == (2, 5) and np.all(np.abs(actions) <= 1.0) and np.any(actions != 0)
 
 
+@pytest.mark.slow
 def test_cli_trains_the_rod_policy_and_writes_a_portable_report(rod_run):
     out, summary = rod_run
     assert {"ppo", "baseline", "baseline_tuned"} <= set(summary)
@@ -149,7 +151,7 @@ def test_cli_trains_the_rod_policy_and_writes_a_portable_report(rod_run):
     assert spec["module_id"] == rllib.MODULE_ID and spec["observation_space"]["shape"] == [20]
     assert sorted(p.name for p in (out / "checkpoint").iterdir()) == ["module.json", "module.pt"]
     assert "--out DIR" in meta["command"]  # outside the repository: no path of this machine
-    repo = str(Path(rllib.__file__).resolve().parents[1])
+    repo = str(Path(__file__).resolve().parents[1])
     for path in [out / "rllib.json", out / "report.json", out / "report.md",
                  *(out / "checkpoint").iterdir()]:
         data = path.read_bytes()
@@ -157,6 +159,7 @@ def test_cli_trains_the_rod_policy_and_writes_a_portable_report(rod_run):
             assert where.encode() not in data, (path.name, where)
 
 
+@pytest.mark.slow
 def test_rod_adapter_acts_as_the_module_on_the_per_rod_env(rod_run):
     """Step ``sar_gym.parallel_env`` copies beside the raw eval vector env: the adapter, given
     the vector env's observations, chooses what the module chooses from each agent's own dict
@@ -186,6 +189,7 @@ def test_rod_adapter_acts_as_the_module_on_the_per_rod_env(rod_run):
                                                                 seen[0]["rod_3"][:10])
 
 
+@pytest.mark.slow
 def test_evaluate_accepts_an_rllib_run(rod_run, tmp_path):
     from agents.evaluation import evaluate
 
@@ -198,6 +202,7 @@ def test_evaluate_accepts_an_rllib_run(rod_run, tmp_path):
     assert not Path(meta["model"]).is_absolute()
 
 
+@pytest.mark.slow
 def test_rod_policy_acts_on_other_trees_and_refuses_other_rows(rod_run, capsys):
     """One network per rod: it acts on a 12-link chain (rows of the same width), and a spatial
     task's wider rows are refused, by the adapter and by agents.evaluate, naming both shapes."""

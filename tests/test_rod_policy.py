@@ -276,6 +276,7 @@ def test_load_rod_model_rejects_another_policy_and_vecnormalize(tmp_path):
         load_rod_model(path, VecNormalize(DummyVecEnv([lambda: TreeEnv(5)])))
 
 
+@pytest.mark.slow
 def test_short_ppo_learn_runs():
     env = TreeEnv(5)
     model = PPO(RodPolicy, env, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu",

@@ -334,6 +334,7 @@ def test_bad_input_raises_value_error(chain):
         f.filter(np.array([0.0, np.inf, 0.0]))
 
 
+@pytest.mark.slow
 def test_an_ill_posed_slack_qp_does_not_stall_the_filter():
     """Under a 30% mass error the filter's QPs go infeasible by ~1e3 and, without iteration
     caps, ProxQP's slack QP ran for minutes on one step (issue 20's study, --conditions

@@ -175,6 +175,7 @@ def test_episode_cost_is_the_env_stepped_by_hand(mode):
     assert s["cost"]["mean"] == pytest.approx(cost.mean())
 
 
+@pytest.mark.slow
 def test_single_envs_run_the_native_vector_envs_episodes():
     """The batch of single envs that a policy acting through its env's state runs on gives the
     native vector env's episodes, bit for bit."""
@@ -189,6 +190,7 @@ def test_single_envs_run_the_native_vector_envs_episodes():
     assert bind_policy(native, base) == (native, base, False)  # observation-only: as before
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not _filter_available(), reason="sar_gym.safety_filter is not there yet")
 def test_safety_filter_episodes_are_the_filter_stepped_by_hand():
     """``safety_filter`` on the vector env is the filter on each single env, stepped by hand:
@@ -207,6 +209,7 @@ def test_safety_filter_episodes_are_the_filter_stepped_by_hand():
         SafetyFilterPolicy().predict(np.zeros(env.single_observation_space.shape))
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not _filter_available(), reason="sar_gym.safety_filter is not there yet")
 def test_a_shielded_ppo_acts_through_the_filter():
     """A ``ppo_shielded`` run (a PPOPolicy with ``shield``) is evaluated behind the filter with
@@ -275,6 +278,7 @@ def test_study_cost_limit_needs_collisions(tmp_path, capsys):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not _filter_available(), reason="sar_gym.safety_filter is not there yet")
 def test_tiny_study_reports_cost_collision_rate_and_the_pareto_figure(tmp_path):
     """One seed of plain PPO (512 steps) and the analytic policies on a Safe id: cost,

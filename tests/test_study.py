@@ -251,6 +251,7 @@ def tiny(twins):
     return twins[0], twins[1]
 
 
+@pytest.mark.slow
 def test_study_writes_its_files_and_schema(tiny):
     out, result = tiny
     for name in ("study.json", "study.md", "performance_profiles.png", "conditions_iqm.png",
@@ -284,6 +285,7 @@ def test_study_writes_its_files_and_schema(tiny):
     assert "| ppo |" in md and "P(improvement over baseline_tuned)" in md
 
 
+@pytest.mark.slow
 def test_study_scores_are_the_trial_and_analytic_episodes(tiny):
     """The aggregated numbers are those of the episodes: the trial's conditions.json for PPO,
     and a fresh comparison of the analytic policies on the same seeds (5 episodes: the IQM,
@@ -306,6 +308,7 @@ def test_study_scores_are_the_trial_and_analytic_episodes(tiny):
         assert e["iqm"] == pytest.approx(iqm(runs[name].metrics["rms_edge_error"]))
 
 
+@pytest.mark.slow
 def test_study_resumes_without_retraining(tiny, capsys):
     out, data = tiny
     before = {p: (out / "trials/ppo-s0" / p).stat().st_mtime_ns
@@ -316,6 +319,7 @@ def test_study_resumes_without_retraining(tiny, capsys):
     assert again["variants"] == data["variants"]
 
 
+@pytest.mark.slow
 def test_study_refuses_a_trial_of_other_settings(tiny, capsys):
     out, _ = tiny
     with pytest.raises(SystemExit) as e:
@@ -324,6 +328,7 @@ def test_study_refuses_a_trial_of_other_settings(tiny, capsys):
     assert "--force" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_trial_is_deterministic_in_its_seed(twins):
     """The same (env, variant, seed, config), trained and evaluated in another process into
     another folder, under other inherited thread settings, gives the very same episodes and
@@ -344,6 +349,7 @@ def test_trial_is_deterministic_in_its_seed(twins):
     assert not (other / "study.md").read_text() == ""
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not RAY, reason="Ray is the [distributed] extra")
 def test_on_ray_a_killed_trial_resumes_and_the_study_completes(twins):
     _, _, other, killed = twins
@@ -354,6 +360,7 @@ def test_on_ray_a_killed_trial_resumes_and_the_study_completes(twins):
     assert any((other / "ray").rglob("checkpoint_*")), "Tune stored no checkpoint"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not RAY, reason="Ray is the [distributed] extra")
 def test_both_backends_give_the_same_numbers(twins):
     """The sequential study and the Ray one (whose trial was killed and resumed)."""

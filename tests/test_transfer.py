@@ -21,6 +21,7 @@ def study(tmp_path_factory):
     return out, result
 
 
+@pytest.mark.slow
 def test_the_study_trains_both_sources_and_reports_every_target(study):
     out, _ = study
     for name in ("random5-s0", "fivelink-s0"):
@@ -62,6 +63,7 @@ def test_the_study_trains_both_sources_and_reports_every_target(study):
     assert "--no-train" in some["meta"]["command"]
 
 
+@pytest.mark.slow
 def test_a_per_rod_model_runs_on_a_tree_of_another_size(study):
     """The issue's command: a model trained on 5-rod trees, evaluated on a 50-link tree."""
     from agents.evaluation import evaluate

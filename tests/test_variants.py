@@ -43,6 +43,7 @@ def test_train_refuses_bad_flags(flag, value, capsys):
     assert flag in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_robust_variant_trains_under_the_conditions_and_records_it(tmp_path):
     """--variant ppo_robust trains under ROBUST_TRAINING and compares on the nominal task;
     --tuned-gains skips the search and is what baseline_tuned uses."""

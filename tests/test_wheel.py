@@ -19,6 +19,7 @@ pytestmark = pytest.mark.skipif(os.environ.get("SAR_GYM_TEST_WHEEL") != "1",
                                 reason="builds a wheel; set SAR_GYM_TEST_WHEEL=1")
 
 
+@pytest.mark.slow
 def test_wheel_installs_and_steps_without_a_compiler(tmp_path):
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", str(ROOT), "-w",

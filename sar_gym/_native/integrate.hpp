@@ -204,7 +204,9 @@ inline void joint_forces_one(const Model& model, const double* Qe, const double*
         const double* t = tau + j * d;
         bool zero = true;
         for (int64_t a = 0; a < d; ++a) zero = zero && t[a] == 0.0;
-        if (zero) continue;  // no motor, or no torque: F stays bitwise as it was
+        // no motor, or no torque: F stays bitwise as it was; a free root's first rod has no
+        // motor whatever its row holds (nothing upstream could take the reaction)
+        if (zero || (j == first && model.root == ROOT_FREE)) continue;
         const int64_t i = j + 1, k = model.parents[i];
         add_couple(t, Qe + j * d, i, k, 1.0, d, F);
         if (k != 0) {
