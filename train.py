@@ -66,7 +66,7 @@ from agents import progress as pg
 from agents.cli import ENV_ERRORS, fail, user_errors
 from agents.evaluation import report
 from agents.evaluation.comparison import parse_json_object, run_comparison
-from agents.evaluation.episodes import make_eval_env
+from agents.evaluation.episodes import make_eval_env, score_metric
 from agents.evaluation.policies import (
     AnalyticNames,
     PPOPolicy,
@@ -76,7 +76,6 @@ from agents.evaluation.policies import (
 )
 from agents.evaluation.tuning import tune_gains
 from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
-from agents.studies.aggregate import score_metric
 from agents.training.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
 from agents.training.callbacks import CompareCallback
 from agents.training.lagrangian import PPOLagrangian, as_lagrangian, default_cost_limit

@@ -46,13 +46,24 @@ from gymnasium.vector import SyncVectorEnv
 from numpy.typing import NDArray
 
 import sar_gym  # noqa: F401  (registers the envs)
-from sar_gym.envs import SARVectorEnv
+from sar_gym.envs import TORQUE_IDS, SARVectorEnv
 from sar_gym.envs.spec import SARSpec
 
 SUCCESS_FRACTION = 0.05
 SUCCESS_SECONDS = 1.0
 METRICS = ("return", "rms_edge_error", "final_edge_error", "effort", "peak_lambda", "success")
 COST_METRICS = ("cost", "min_clearance")  # with collisions on only
+SCORE = "rms_edge_error"  # what a study scores, everywhere but on TORQUE_IDS
+TORQUE_SCORE = "final_edge_error"  # on issue 22's joint-torque ids: where the episode ends
+
+
+def score_metric(env_id: str) -> str:
+    """The metric that scores ``env_id`` (the study's, :mod:`agents.studies.aggregate`; the
+    closing comparison of train.py): :data:`TORQUE_SCORE`, the final edge error, on the
+    joint-torque ids (:data:`sar_gym.envs.TORQUE_IDS`: SwingUp's final upright error,
+    Reorient's final orientation-and-shape error; tasks judged by where they end), else
+    :data:`SCORE`, the RMS edge error. Both lower is better, in m."""
+    return TORQUE_SCORE if env_id in TORQUE_IDS else SCORE
 
 
 @dataclass

@@ -52,22 +52,14 @@ from numpy.typing import NDArray
 from rliable import library as rly
 from rliable import metrics
 
-SCORE = "rms_edge_error"  # the score everywhere but on TORQUE_SCORE's ids
-# issue 22's joint-torque ids, judged by the edge error at the episode's last step
-TORQUE_SCORE = "final_edge_error"
+# The score by env id, defined beside the metrics (train.py reads it without rliable) and
+# re-exported here, with the statistics it feeds.
+from agents.evaluation.episodes import SCORE, TORQUE_SCORE, score_metric  # noqa: F401
+
 COST = "cost"
 REFERENCE = "baseline_tuned"
 REPS = 2000
 TAU_POINTS = 101
-
-
-def score_metric(env_id: str) -> str:
-    """The study's score on ``env_id``: :data:`TORQUE_SCORE` on the joint-torque ids
-    (:data:`sar_gym.envs.TORQUE_IDS`), else :data:`SCORE`; both a per-episode metric of
-    :mod:`agents.evaluation.episodes`, lower is better."""
-    from sar_gym.envs import TORQUE_IDS
-
-    return TORQUE_SCORE if env_id in TORQUE_IDS else SCORE
 
 
 class StratifiedBootstrap(rly.StratifiedBootstrap):
