@@ -109,7 +109,8 @@ def test_a_saved_module_of_another_kind_is_refused(tmp_path):
         rllib.load_module(folder, "other")
     meta = json.loads((folder / "module.json").read_text())
     (folder / "module.json").write_text(json.dumps({**meta, "module_class": "os.system"}))
-    with pytest.raises(ValueError, match=r"module_class must be 'agents\.rllib\.SARPPO"):
+    with pytest.raises(ValueError,
+                       match=r"module_class must be 'agents\.distributed\.rllib\.SARPPO"):
         rllib.load_module(folder, rllib.MODULE_ID)
     with pytest.raises(ValueError, match="only Box spaces"):
         rllib.write_module(tmp_path / "d", rllib.MODULE_ID, {}, gym.spaces.Discrete(2), box, {})

@@ -377,6 +377,9 @@ def save_module(algo: Any, module_id: str, folder: str | Path) -> Path:
                         module.action_space, module.model_config)
 
 
+LEGACY_MODULE_CLASS = "agents.rllib.SARPPOTorchRLModule"
+
+
 def load_module(folder: str | Path, module_id: str | None = None) -> Any:
     """The RLModule saved in ``folder`` by :func:`save_module`, built from ``module.json`` and
     its weights loaded from ``module.pt`` (tensors only: ``torch.load(weights_only=True)``), in
@@ -403,6 +406,9 @@ def load_module(folder: str | Path, module_id: str | None = None) -> Any:
                 "module_class": f"{__name__}.{SARPPOTorchRLModule.__name__}"}
     if module_id is not None:
         expected["module_id"] = module_id
+    # the class's name before agents/ was grouped by role (issue 21): committed runs say it
+    spec = {**spec, "module_class": {LEGACY_MODULE_CLASS: expected["module_class"]}.get(
+        spec.get("module_class"), spec.get("module_class"))}
     for key, want in expected.items():
         if spec.get(key) != want:
             raise ValueError(f"{folder / MODULE_SPEC}: {key} must be {want!r}, got "
