@@ -25,10 +25,37 @@ from sar_gym.model import LAW, edge_inputs
 if TYPE_CHECKING:
     from sar_gym.safety_filter import SafetyFilter
 
-__all__ = ["DecentralizedController", "SafetyFilter", "analytic_controller"]
+__all__ = ["DecentralizedController", "ObservationPolicy", "SafetyFilter",
+           "analytic_controller"]
 
 
-class DecentralizedController:
+class ObservationPolicy:
+    """A policy that is a pure function of the observation, ``actions(obs)`` (B, size) ->
+    (B, action size), with SB3's ``predict``: the analytic laws' shared face."""
+
+    observation_size: int
+
+    def actions(self, obs: NDArray) -> NDArray[np.float32]:
+        raise NotImplementedError
+
+    def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
+        """SB3's policy interface: ``(actions, None)`` for one observation or a batch.
+
+        Raises:
+            ValueError: on an observation of the wrong shape, or not finite.
+        """
+        obs = np.asarray(observation)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.observation_size:
+            raise ValueError(f"observation must have shape ({self.observation_size},) or "
+                             f"(B, {self.observation_size}), got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observation must be finite")
+        a = self.actions(obs)
+        return (a[0] if obs.ndim == 1 else a), None
+
+
+class DecentralizedController(ObservationPolicy):
     """Section IV's leader-follower law as a stable-baselines3-style policy.
 
     Args:
@@ -106,29 +133,13 @@ class DecentralizedController:
             a = U.reshape(U.shape[0], -1)
         else:
             rows = np.asarray(obs, dtype=float).reshape(-1, self.observation_size)
-            direction = self.spec.obs.field(rows, "direction")
             if self.spec.dim == 2:
+                direction = self.spec.obs.field(rows, "direction")
                 n_hat = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # r̂_j, +90°
                 a = np.sum(U * n_hat, axis=-1)
             else:
-                b1 = self.spec.obs.field(rows, "frame")
-                r_hat = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
-                b2 = np.cross(r_hat, b1)
-                a = np.stack([np.sum(U * b1, -1), np.sum(U * b2, -1)], axis=-1).reshape(
-                    U.shape[0], -1)
+                a = self.spec.obs.frame_components(rows, U)
         return np.clip(a / self.u_max, -1.0, 1.0).astype(np.float32)
-
-    def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
-        """SB3's policy interface: ``(actions, None)`` for one observation or a batch."""
-        obs = np.asarray(observation)
-        if obs.ndim not in (1, 2) or obs.shape[-1] != self.observation_size:
-            raise ValueError(f"observation must have shape ({self.observation_size},) or "
-                             f"(B, {self.observation_size}), got {obs.shape}")
-        if not np.all(np.isfinite(obs)):
-            raise ValueError("observation must be finite")
-        a = self.actions(obs)
-        return (a[0] if obs.ndim == 1 else a), None
 
 
 def analytic_controller(env: Any, kc: float | NDArray | None = None,

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sar_gym import kernel
+from sar_gym.baselines import ObservationPolicy
 from sar_gym.dynamics import SARSystem
 from sar_gym.envs.spec import ObsLayout, SARSpec
 from sar_gym.model import LAW, edge_inputs
@@ -66,7 +67,7 @@ def _perp_basis(Qe: Array) -> Array:
 _C = TypeVar("_C", bound="_JointTorqueController")
 
 
-class _JointTorqueController:
+class _JointTorqueController(ObservationPolicy):
     """What both controllers share: the system, the motors, the gains, the law's U, the affine
     map τ → Q̈ and the observation's parsing (see the module docstring)."""
 
@@ -266,29 +267,9 @@ class _JointTorqueController:
         clipped to [−1, 1]."""
         rows = np.asarray(obs, dtype=float).reshape(-1, self.observation_size)
         tau = self.torques(*self.state(rows))[:, self._joint_index]
-        if self.dim == 2:
-            a = tau
-        else:
-            rods = list(self.actuated_rods)
-            direction = self.layout.field(rows, "direction")[:, rods]
-            b1 = self.layout.field(rows, "frame")[:, rods]
-            r_hat = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
-            b2 = np.cross(r_hat, b1)
-            a = np.stack([np.sum(tau * b1, -1), np.sum(tau * b2, -1)], axis=-1).reshape(
-                len(rows), -1)
+        a = (tau if self.dim == 2
+             else self.layout.frame_components(rows, tau, list(self.actuated_rods)))
         return np.clip(a / self.torque_max, -1.0, 1.0).astype(np.float32)
-
-    def predict(self, observation: ArrayLike, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
-        """SB3's policy interface: ``(actions, None)`` for one observation or a batch."""
-        obs = np.asarray(observation)
-        if obs.ndim not in (1, 2) or obs.shape[-1] != self.observation_size:
-            raise ValueError(f"observation must have shape ({self.observation_size},) or "
-                             f"(B, {self.observation_size}), got {obs.shape}")
-        if not np.all(np.isfinite(obs)):
-            raise ValueError("observation must be finite")
-        a = self.actions(obs)
-        return (a[0] if obs.ndim == 1 else a), None
 
 
 class TorqueMappedController(_JointTorqueController):

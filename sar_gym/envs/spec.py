@@ -127,6 +127,18 @@ class ObsLayout:
         """One field of every rod, (..., n_edges, dim), in units of the rod's length."""
         return self.rods(obs)[..., self.slice(name)]
 
+    def frame_components(self, rows: NDArray, V: NDArray, rods: Any = None) -> NDArray:
+        """Vectors V (B, len(rods), d) in space as their components on each rod's frame,
+        (V · b_j, V · (r̂_j × b_j)) with b_j the observed "frame" field of ``rows`` (B, size),
+        flattened rod by rod (B, 2 len(rods)): the action layout of tangential inputs and of
+        joint torques in space; ``rods``: a list of rod indices (None: every rod)."""
+        rods = slice(None) if rods is None else rods
+        direction = self.field(rows, "direction")[:, rods]
+        b1 = self.field(rows, "frame")[:, rods]
+        r_hat = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+        b2 = np.cross(r_hat, b1)
+        return np.stack([np.sum(V * b1, -1), np.sum(V * b2, -1)], axis=-1).reshape(len(rows), -1)
+
     def low_high(self, omega_max: float, scale_high: float = 1.0
                  ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """The observation bounds (the env clips to them): ±1 for directions, ±omega_max for
