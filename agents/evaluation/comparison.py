@@ -144,6 +144,25 @@ def condition_kwargs(env_kwargs: Mapping[str, Any] | None,
     return {**(env_kwargs or {}), **preset}
 
 
+def applicable_conditions(env_id: str, conditions: Mapping[str, Mapping[str, Any]],
+                          env_kwargs: Mapping[str, Any] | None = None
+                          ) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """(the presets ``env_id`` takes with ``env_kwargs``, {each refused preset: the env's
+    ValueError}): every preset on the thrust ids; on joint torques (issue 22) the leader's thrust
+    feed-forward presets (``no_feedforward``, ``delayed_feedforward``, ``all``) are refused, there
+    being no thrust to feed forward."""
+    kept: dict[str, dict[str, Any]] = {}
+    refused: dict[str, str] = {}
+    for name, preset in conditions.items():
+        try:
+            make_eval_env(env_id, 1, condition_kwargs(env_kwargs, preset)).close()
+        except ValueError as e:
+            refused[name] = " ".join(str(e).split())
+        else:
+            kept[name] = dict(preset)
+    return kept, refused
+
+
 def compare_conditions(env_id: str, policies: dict[str, Any],
                        conditions: Mapping[str, Mapping[str, Any]], episodes: int = 50,
                        seed: int = EVAL_SEED, env_kwargs: dict[str, Any] | None = None,

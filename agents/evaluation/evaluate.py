@@ -9,7 +9,8 @@ reward (``baseline_tuned``, :mod:`agents.evaluation.tuning`), on the same held-o
 alone. On joint torques (``action_mode="joint_torque"``, the torque ids' default; issue 22) the
 analytic policies are ``torque_mapped``, ``torque_mapped_tuned`` and, at a pinned or railed
 root, ``computed_torque`` (:func:`agents.evaluation.policies.analytic_names`), and ``--policy``
-takes those names there.
+takes those names there; ``--conditions all`` runs the presets the env takes (no leader thrust
+feed-forward on joint torques), naming the others in the report's ``meta.conditions_skipped``.
 
 ``--conditions all`` (or a comma list of :data:`sar_gym.conditions.CONDITIONS`' presets, e.g.
 ``nominal,noise,delay``) evaluates every policy under every preset on the same episodes, one
@@ -47,6 +48,7 @@ from typing import Any
 from agents import progress as pg
 from agents.cli import ENV_ERRORS, user_errors
 from agents.evaluation.comparison import (
+    applicable_conditions,
     parse_conditions,
     parse_env_kwargs,
     run_comparison,
@@ -167,6 +169,12 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str
                      ENV_ERRORS):
         probe = make_eval_env(args.env, 1, env_kwargs)
     names = analytic_names(probe)  # on joint torques: torque_mapped, ... (not baseline)
+    skipped: dict[str, str] = {}
+    if conditions is not None:  # 'all' on joint torques: the presets the env takes
+        conditions, skipped = applicable_conditions(args.env, conditions, env_kwargs)
+        if skipped and (args.conditions.strip() != "all" or not conditions):
+            parser.error(f"--conditions: {args.env} refuses "
+                         + "; ".join(f"{k} ({why})" for k, why in skipped.items()))
     if args.policy in POLICY_NAMES and args.policy not in ("ppo", "safety_filter", *names.names):
         parser.error(f"--policy {args.policy} does not apply to --env {args.env} ("
                      + ("joint torques" if names.joint_torque else "thrust on the rods")
@@ -197,6 +205,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str
             "model": portable_path(model, out) if model is not None else None}
     if rllib:
         meta["library"] = "rllib"
+    if skipped:
+        meta["conditions_skipped"] = skipped
     if conditions is None:
         return run_comparison(args.env, policies, out, episodes=args.episodes, seed=args.seed,
                               meta=meta, plots=not args.no_plots, gifs=not args.no_plots,

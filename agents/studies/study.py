@@ -48,6 +48,9 @@ run on the mapped law) and, at a pinned or railed root, ``computed_torque`` (at 
 ``torque_mapped`` the law a trial's time to beat the paper is measured against. On the torque ids
 the score (``score.metric``) is the ``final_edge_error``, the edge error at the episode's last
 step, instead of the ``rms_edge_error`` (:func:`agents.studies.aggregate.score_metric`).
+``--conditions all`` runs the presets the env takes (joint torques have no leader thrust to feed
+forward, so ``no_feedforward``, ``delayed_feedforward`` and ``all`` are refused), naming the
+others in ``meta.conditions_skipped``; a list naming a refused preset is a usage error.
 
 While it runs, stderr says which phase runs and how far along it is (:mod:`agents.progress`):
 the trials (each trial's training counted at its checkpoints), the analytic policies, the
@@ -73,6 +76,7 @@ from numpy.typing import NDArray
 from agents import progress as pg
 from agents.cli import ENV_ERRORS, user_errors
 from agents.evaluation.comparison import (
+    applicable_conditions,
     compare_conditions,
     parse_conditions,
     parse_env_kwargs,
@@ -219,6 +223,14 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
         names = analytic_names(probe)
         probe.close()
         cfg = load_config(args.env, args.config)
+    # the presets this env takes: on joint torques no leader thrust feed-forward to remove
+    conditions, skipped = applicable_conditions(args.env, conditions, env_kwargs)
+    if skipped and args.conditions.strip() != "all":
+        parser.error(f"--conditions: {args.env} refuses "
+                     + "; ".join(f"{k} ({why})" for k, why in skipped.items()))
+    if not conditions:
+        parser.error(f"--conditions: {args.env} takes none of them: "
+                     + "; ".join(f"{k} ({why})" for k, why in skipped.items()))
     cost_limit = None
     if args.cost_limit is not None and not costed:
         parser.error(f"--cost-limit needs an env that checks collisions; {args.env} with env "
@@ -248,7 +260,7 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
         tuned = {"kc": float(tuned["kc"]), "kv": float(tuned["kv"])}
     return {"seeds": seeds, "variants": variants, "conditions": conditions,
             "env_kwargs": env_kwargs, "total": total, "cost_limit": cost_limit,
-            "names": names, "tuned": tuned}
+            "names": names, "tuned": tuned, "skipped": skipped}
 
 
 def _stale_trials(out: Path, env_id: str, variants: Sequence[str], seeds: Sequence[int],
@@ -309,6 +321,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
     t0 = time.perf_counter()
     print(f"== study on {args.env}: {len(variants)} variants x {len(seeds)} seeds, "
           f"{checked['total']} steps each, {len(conditions)} conditions -> {out}")
+    if checked["skipped"]:
+        print(f"(conditions {', '.join(checked['skipped'])} skipped: {args.env} refuses them)")
     phases = 4 if args.sweeps else 3
     pg.phase(f"study phase 1/{phases}: the trials ({args.backend} backend)")
     if args.backend == "ray":
@@ -384,6 +398,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
                                     f"(rliable), {args.reps} resamples, percentile"},
              "meta": _meta(sys.argv[1:] if argv is None else list(argv), args, out, config,
                            conditions, tuned, time.perf_counter() - t0)}
+    if checked["skipped"]:  # 'all' on joint torques: the presets the env refuses, and why
+        study["meta"]["conditions_skipped"] = checked["skipped"]
     if costed:
         study["cost"] = {"metric": COST, "unit": "control periods in contact per episode",
                          "lower_is_better": True, "cost_limit": config.cost_limit,
