@@ -7,7 +7,9 @@
 - The score is a function of the env id (:func:`agents.studies.aggregate.score_metric`), and the
   time to beat the paper reads that metric of that law.
 - ``agents.evaluate --policy`` refuses an analytic name the env does not have (computed torque on
-  Reorient's free root, ``baseline`` on joint torques); the study refuses bad ``--tuned-gains``;
+  Reorient's free root, ``baseline`` on joint torques); the study refuses bad ``--tuned-gains``
+  and a named preset the env refuses (the leader's thrust feed-forward, on joint torques; ``all``
+  keeps the others);
   train.py's closing line names the laws of the actuation (the thrust's line as it always was).
 - The residual rule on joint torques gates each motor's correction by the rod it drives
   (``actuated_rods``), checked on an observation where only one rod is on target.
@@ -28,7 +30,7 @@ import pytest
 import sar_gym  # noqa: F401  (registers the envs)
 import train
 from agents.evaluation import evaluate
-from agents.evaluation.comparison import compare
+from agents.evaluation.comparison import applicable_conditions, compare, presets
 from agents.evaluation.episodes import make_eval_env, run_episodes
 from agents.evaluation.policies import analytic_names, analytic_policies
 from agents.studies import study
@@ -142,6 +144,28 @@ def test_study_refuses_bad_tuned_gains(gains, tmp_path, capsys):
     assert e.value.code == 2
     assert "--tuned-gains" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()  # refused before anything ran
+
+
+FEEDFORWARD = ("no_feedforward", "delayed_feedforward", "all")  # presets of the leader's thrust
+
+
+@pytest.mark.parametrize("env_id", [SWING, REORIENT])
+def test_conditions_on_joint_torques_are_those_the_env_takes(env_id):
+    kept, refused = applicable_conditions(env_id, presets())
+    assert set(refused) == set(FEEDFORWARD)
+    assert all("leader_feedforward" in why for why in refused.values())
+    assert list(kept) == [c for c in presets() if c not in FEEDFORWARD]
+    kept, refused = applicable_conditions("sar_gym/TwoLink-v0", presets())
+    assert refused == {} and kept == presets()
+
+
+def test_study_refuses_a_named_preset_the_env_does_not_take(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        study.main(["--env", SWING, "--seeds", "1", "--variants", "ppo", "--conditions",
+                    "nominal,no_feedforward", "--tuned-gains", json.dumps(TUNED),
+                    "--out", str(tmp_path / "s")])
+    assert e.value.code == 2
+    assert "refuses no_feedforward" in capsys.readouterr().err
 
 
 def _summary(**means):
