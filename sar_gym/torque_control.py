@@ -259,7 +259,13 @@ class _JointTorqueController(ObservationPolicy):
         each field times its rod's ℓ_j."""
         o = self.layout.rods(np.asarray(obs, dtype=float).reshape(-1, self.observation_size))
         ell = self.lengths[:, None]
-        return [np.ascontiguousarray(o[..., self.layout.slice(f)] * ell) for f in _STATE_FIELDS]
+        Qe, Qe_dot, *desired = (o[..., self.layout.slice(f)] for f in _STATE_FIELDS)
+        # a noisy (obs_noise) or float32 direction is not a unit vector, nor its rate ⊥ to it:
+        # put the rod back on its length and take the rate's part that keeps it there, the state
+        # Theorem 1 is defined on (the kernel refuses a rod off its length)
+        Qe = Qe / np.linalg.norm(Qe, axis=-1, keepdims=True)
+        Qe_dot = Qe_dot - np.sum(Qe_dot * Qe, axis=-1, keepdims=True) * Qe
+        return [np.ascontiguousarray(x * ell) for x in (Qe, Qe_dot, *desired)]
 
     def actions(self, obs: ArrayLike) -> NDArray[np.float32]:
         """The env action (B, len(actuated_rods)·(d−1)) of :meth:`torques`: τ_j / torque_max in

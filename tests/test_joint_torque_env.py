@@ -213,3 +213,18 @@ def test_joint_torque_on_an_unactuated_mask_gives_the_passive_joint_no_torque():
     F, Q = info["forces"], info["node_positions"]
     assert abs(np.sum(Q[:, 0] * F[:, 1] - Q[:, 1] * F[:, 0])) < 1e-12
     assert np.linalg.norm(F) > 0.1
+
+
+@pytest.mark.parametrize("env_id", TORQUE_IDS)
+def test_the_torque_laws_run_on_noisy_observations(env_id):
+    """Under obs_noise the observed directions are off unit length: the laws put each rod back
+    on its length (else Theorem 1 refuses the state) and act finitely."""
+    from sar_gym.baselines import analytic_controller
+
+    env = gym.make(env_id, obs_noise=0.1)
+    law = analytic_controller(env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        action, _ = law.predict(obs)
+        assert np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1.0)
+        obs, *_ = env.step(action)
