@@ -90,6 +90,18 @@ def _machine(meta: dict[str, Any]) -> str:
     return ", ".join(f"{k} {v}" for k, v in m.items()) if m else "not recorded"
 
 
+def _gains_line(names: Any, g: dict[str, float]) -> str:
+    """The gains each analytic law ran at: on thrust `baseline_tuned` at the tuned gains and
+    `baseline` at the paper's; on joint torques (issue 22) `torque_mapped_tuned` and
+    `computed_torque` at the tuned ones and `torque_mapped` at the paper's."""
+    tuned = f"k_c = {g['kc']:g}, k_v = {g['kv']:g}"
+    if "torque_mapped_tuned" in names:
+        at_tuned = " and `computed_torque`" if "computed_torque" in names else ""
+        return (f"- `torque_mapped_tuned`{at_tuned}: {tuned}; `torque_mapped`: the paper's "
+                "k_c = k_v = 10")
+    return f"- `baseline_tuned`: {tuned}; `baseline`: the paper's k_c = k_v = 10"
+
+
 def score_table(variants: dict[str, Any], columns: list[str], lower_is_better: bool = True,
                 scale: float = 1.0) -> list[str]:
     """Variants × columns of "IQM [CI]" (``entry["iqm"]``, ``entry["ci"]``), the best IQM of
@@ -175,9 +187,7 @@ def study_page(path: Path, out: Path) -> tuple[str, str]:
              f"- study wall time: {_g(meta.get('wall_time_s'))} s",
              f"- machine: {_machine(meta)}"]
     if meta.get("tuned_gains"):
-        g = meta["tuned_gains"]
-        lines.append(f"- `baseline_tuned`: k_c = {g['kc']:g}, k_v = {g['kv']:g}; `baseline`: "
-                     "the paper's k_c = k_v = 10")
+        lines.append(_gains_line(variants, meta["tuned_gains"]))
     lines += ["", f"## IQM of the {_metric(score.get('metric', 'score'))} [{unit}] "
               f"[95% CI]", "",
               f"{'Lower' if score.get('lower_is_better', True) else 'Higher'} is better; the "
@@ -285,9 +295,7 @@ def report_page(path: Path, out: Path) -> tuple[str, str]:
               "cost), `collision_rate` and `min_clearance` (m). See "
               "{doc}`../guides/studies`."]
     if meta.get("tuned_gains"):
-        g = meta["tuned_gains"]
-        lines.append(f"- `baseline_tuned`: k_c = {g['kc']:g}, k_v = {g['kv']:g}; `baseline`: "
-                     "the paper's k_c = k_v = 10")
+        lines.append(_gains_line(rep, meta["tuned_gains"]))
     if meta.get("env_kwargs"):
         lines.append(f"- env kwargs: `{json.dumps(meta['env_kwargs'])}`")
     training = {k: v for k, v in (meta.get("training") or {}).items()
