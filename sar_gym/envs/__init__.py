@@ -73,8 +73,7 @@ ENV_IDS = {
                               **SAFE_DEFAULTS["safe_fold_3d"]},
     "sar_gym/SwingUp-v0": {"task": "swing_up", "action_mode": "joint_torque",
                            "reward_weights": (1.0, 0.01, 0.01)},
-    "sar_gym/Reorient-v0": {"task": "reorient", "action_mode": "joint_torque",
-                            "leader_force": "none"},
+    "sar_gym/Reorient-v0": {"task": "reorient", "action_mode": "joint_torque"},  # f_l = 0
 }
 # The Safe ids: collisions between the robot's parts are their cost (issue 20).
 SAFE_IDS = ("sar_gym/SafeFold-v0", "sar_gym/SafeFold3D-v0")
