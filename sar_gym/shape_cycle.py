@@ -29,7 +29,8 @@ from sar_gym.envs.spec import ObsLayout
 from sar_gym.model import JOINT_TORQUE, Trace, edge_inputs, exogenous
 from sar_gym.scenarios import REORIENT
 
-__all__ = ["REORIENT_CYCLE", "CycleRun", "ShapeCycleController", "net_turn", "shape_angles"]
+__all__ = ["REORIENT_CYCLE", "CycleRun", "ShapeCycleController", "net_turn",
+           "orientation_error", "shape_angles"]
 
 Array = NDArray[np.float64]
 
@@ -220,6 +221,20 @@ def _at_rest(system: SARSystem, alpha: Array) -> Array:
         Q[i] = Q[system.tree.parents[i]] + system.lengths[i - 1] * np.array(
             [np.cos(theta[i - 1]), np.sin(theta[i - 1])])
     return Q - system.masses @ Q / system.total_mass
+
+
+def orientation_error(system: SARSystem, Q: ArrayLike, Q_target: ArrayLike) -> Array | float:
+    """|φ|, the angle of the mass-weighted best rotation (2D Procrustes/Kabsch, as
+    :func:`net_turn` measures its turn) that takes the shape ``Q_target`` onto ``Q``, each about
+    its centre of mass: φ = atan2(Σ m_i y_i × x_i, Σ m_i y_i · x_i), in [0, π]. Reorient-v0's
+    final orientation error is that of the final nodes against the reference's (the start
+    shape turned by the target). Q, Q_target (..., n, 2)."""
+    m = system.masses
+    X, Y = (np.asarray(A, dtype=float) for A in (Q, Q_target))
+    X = X - np.einsum("i,...id->...d", m, X)[..., None, :] / system.total_mass
+    Y = Y - np.einsum("i,...id->...d", m, Y)[..., None, :] / system.total_mass
+    phi = np.abs(np.arctan2(_cross(Y, X) @ m, np.sum(Y * X, axis=-1) @ m))
+    return float(phi) if np.ndim(phi) == 0 else phi
 
 
 def net_turn(system: SARSystem, controller: ShapeCycleController, seconds: float,
