@@ -34,9 +34,21 @@ class ObservationPolicy:
     (B, action size), with SB3's ``predict``: the analytic laws' shared face."""
 
     observation_size: int
+    n_edges: int
 
     def actions(self, obs: NDArray) -> NDArray[np.float32]:
         raise NotImplementedError
+
+    def _gain(self, name: str, k: Any) -> NDArray:
+        """A gain k_c or k_v, one per rod, from a scalar or a (n-1,) array; ValueError else."""
+        try:
+            g = np.broadcast_to(np.asarray(k, dtype=float), (self.n_edges,)).copy()
+        except ValueError:
+            raise ValueError(f"{name} must be a scalar or have shape ({self.n_edges},), "
+                             f"got {k!r}") from None
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"{name} must be finite, got {k!r}")
+        return g
 
     def predict(self, observation: NDArray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
@@ -88,16 +100,6 @@ class DecentralizedController(ObservationPolicy):
         self.kc = self._gain("kc", spec.kc if kc is None else kc)
         self.kv = self._gain("kv", spec.kv if kv is None else kv)
         self.observation_size = spec.obs.size
-
-    def _gain(self, name: str, k: Any) -> NDArray:
-        try:
-            g = np.broadcast_to(np.asarray(k, dtype=float), (self.n_edges,)).copy()
-        except ValueError:
-            raise ValueError(f"{name} must be a scalar or have shape ({self.n_edges},), "
-                             f"got {k!r}") from None
-        if not np.all(np.isfinite(g)):
-            raise ValueError(f"{name} must be finite, got {k!r}")
-        return g
 
     def edge_inputs(self, obs: NDArray) -> NDArray:
         """U, (B, n-1, d), from a batch of observations (B, obs size)."""

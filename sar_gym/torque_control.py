@@ -144,16 +144,6 @@ class _JointTorqueController(ObservationPolicy):
         self.layout = layout
         self.observation_size = layout.size
 
-    def _gain(self, name: str, k: Any) -> Array:
-        try:
-            g = np.broadcast_to(np.asarray(k, dtype=float), (self.n_edges,)).copy()
-        except ValueError:
-            raise ValueError(f"{name} must be a scalar or have shape ({self.n_edges},), "
-                             f"got {k!r}") from None
-        if not np.all(np.isfinite(g)):
-            raise ValueError(f"{name} must be finite, got {k!r}")
-        return g
-
     # -- array level ---------------------------------------------------------------------------
     def _edge_arrays(self, *arrays: ArrayLike) -> list[Array]:
         out = []
