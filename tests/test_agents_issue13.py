@@ -142,6 +142,7 @@ def test_issue13_no_eval_or_raw_pickle_in_the_training_side():
         assert not bad, f"{path.name} calls {bad}"
 
 
+@pytest.mark.slow
 def test_issue13_vecnormalize_read_by_sb3_loader(two_run, monkeypatch):
     """PPOPolicy.load reads vecnormalize.pkl through VecNormalize.load with a venv of the env's
     spaces (old code: a raw pickle.load, no venv)."""

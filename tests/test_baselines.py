@@ -267,6 +267,7 @@ def saturation_fraction(env_id: str, episodes: int = 20) -> float:
     return saturated / total
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["sar_gym/TwoLink-v0", "sar_gym/FiveLink-v0"])
 def test_measure_saturation_from_random_starts(env_id):
     """Saturated-step fraction, 20 random starts (measured: TwoLink 0.0, FiveLink 0.0001)."""

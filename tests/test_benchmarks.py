@@ -67,6 +67,7 @@ def test_run_suite_json_medians_and_table(monkeypatch, tmp_path):
     assert row in table
 
 
+@pytest.mark.slow
 def test_wrong_result_and_crash_set_the_exit_status(monkeypatch):
     """A failed correctness row gives exit status 1; a crashing benchmark becomes an error row
     (the others still run) and status 2."""
@@ -109,6 +110,7 @@ def test_reference_table_lives_in_one_module():
     assert {t for _, t in reference.ROOT_Y} <= set(reference.TIMES)
 
 
+@pytest.mark.slow
 def test_spatial_benchmark_runs_on_a_tiny_budget(monkeypatch):
     """benchmarks.spatial times the same tree in space and in the plane and reports 3D/2D."""
     from benchmarks import spatial
@@ -123,6 +125,7 @@ def test_spatial_benchmark_runs_on_a_tiny_budget(monkeypatch):
     assert row.details["3d"]["sim_dt"] == row.details["2d"]["sim_dt"]
 
 
+@pytest.mark.slow
 def test_joint_torque_benchmark_runs_on_a_tiny_budget(monkeypatch):
     """benchmarks.joint_torques times a joint-torque step against the tangential one, both
     stepping actions of their own action spaces."""
@@ -154,6 +157,7 @@ def test_first_step_benchmark_times_fresh_processes(monkeypatch):
     assert "benchmarks.first_step" in suite.SUITE and "benchmarks.first_step" in suite.NOT_QUICK
 
 
+@pytest.mark.slow
 def test_floor_counts_the_kernels_flops():
     """The flop counter compiles the kernel's source and counts the same flops for every RK4
     substep of FiveLink; an env step is its 2 substeps and one more right-hand side."""

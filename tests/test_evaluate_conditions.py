@@ -188,6 +188,7 @@ def test_evaluate_cli_sweeps(tmp_path):
     assert (out / "robustness.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_robustness_plot_has_a_panel_per_sweep(tmp_path):
     probe = episodes.make_eval_env(ENV, 1)
     pols = {"baseline": baseline_policy(probe), "baseline_tuned": baseline_policy(probe, *TUNED)}

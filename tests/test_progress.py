@@ -48,6 +48,7 @@ def test_tune_gains_prints_its_phase_and_progress_to_stderr_only(capsys, fast_lo
     assert any(re.search(r" [1-5]/6 ", line) for line in lines[1:-1]), err
 
 
+@pytest.mark.slow
 def test_a_log_gets_a_line_per_interval_while_nothing_moves(monkeypatch, capsys):
     """The heartbeat: a bar that does not move still writes a line about every interval (not
     one per redraw chance), and a phase shorter than the interval writes none."""

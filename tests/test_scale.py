@@ -107,6 +107,7 @@ def test_thousand_link_envs_step(env_id):
         assert info["constraint_residual"] < 1e-12
 
 
+@pytest.mark.slow
 def test_deep_chain_env_runs_from_the_paper_start_at_the_default_substeps():
     """A 1000-rod chain whips: the default step (h <= 2.5 ms at this depth, so 8 substeps at
     dt = 0.02 s) keeps it on its rods for 100 control steps, idle or under the paper's law."""
