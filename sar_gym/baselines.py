@@ -25,8 +25,26 @@ from sar_gym.model import LAW, edge_inputs
 if TYPE_CHECKING:
     from sar_gym.safety_filter import SafetyFilter
 
-__all__ = ["DecentralizedController", "ObservationPolicy", "SafetyFilter",
-           "analytic_controller"]
+__all__ = ["LAW_FIELDS", "DecentralizedController", "ObservationPolicy", "SafetyFilter",
+           "analytic_controller", "law_edge_inputs"]
+
+
+# The observation fields the paper's law reads, in the order of law_edge_inputs' arguments.
+LAW_FIELDS = ("direction", "rate", "desired_direction", "desired_rate", "desired_acceleration")
+
+
+def law_edge_inputs(Qe: NDArray, Qe_dot: NDArray, Rd: NDArray, Rd_dot: NDArray,
+                    Rd_ddot: NDArray, kc: NDArray, kv: NDArray, lengths: NDArray) -> NDArray:
+    """U (B, n-1, d) of eq. (proposed_future_control), u_j = P_j(−k_c e_c,j − k_v e_v,j +
+    r̈_ej,d), by the kernel's own edge law (LAW mode), for a batch of edge states (B, n-1, d)
+    and per-rod gains and lengths (n-1,)."""
+    B, ne, d = np.shape(Qe)
+    inputs = edge_inputs(LAW, ne, d, kc=np.broadcast_to(kc, (B, ne)),
+                         kv=np.broadcast_to(kv, (B, ne)), Rd=Rd[:, None],
+                         Rd_dot=Rd_dot[:, None], Rd_ddot=Rd_ddot[:, None], batch=(B,))
+    U = np.empty((B, ne, d))
+    kernel.edge_inputs(inputs, Qe, Qe_dot, lengths, U)
+    return U
 
 
 class ObservationPolicy:
@@ -105,22 +123,12 @@ class DecentralizedController(ObservationPolicy):
         """U, (B, n-1, d), from a batch of observations (B, obs size)."""
         layout = self.spec.obs
         o = layout.rods(np.asarray(obs, dtype=float).reshape(-1, layout.size))
-        B = o.shape[0]
         # The law is linear in the lengths (P_j depends on r_ej's direction only): with the
         # tree's fields, apply it per unit length and scale each rod's u_j by its own ℓ_j.
         ell = self.lengths[:, None] if not layout.tree else 1.0
         lengths = self.lengths if not layout.tree else np.ones(self.n_edges)
-        Qe, Qe_dot, Rd, Rd_dot, Rd_ddot = (
-            np.ascontiguousarray(o[..., layout.slice(name)] * ell)
-            for name in ("direction", "rate", "desired_direction", "desired_rate",
-                         "desired_acceleration"))
-        inputs = edge_inputs(LAW, self.n_edges, layout.dim,
-                             kc=np.broadcast_to(self.kc, (B, self.n_edges)),
-                             kv=np.broadcast_to(self.kv, (B, self.n_edges)),
-                             Rd=Rd[:, None], Rd_dot=Rd_dot[:, None], Rd_ddot=Rd_ddot[:, None],
-                             batch=(B,))
-        U = np.empty((B, self.n_edges, layout.dim))
-        kernel.edge_inputs(inputs, Qe, Qe_dot, lengths, U)
+        U = law_edge_inputs(*(np.ascontiguousarray(o[..., layout.slice(name)] * ell)
+                              for name in LAW_FIELDS), self.kc, self.kv, lengths)
         if layout.tree:
             U *= o[..., layout.slice("action_scale")] * self.u_max  # ℓ_j of this episode
         return U

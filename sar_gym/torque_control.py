@@ -35,19 +35,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sar_gym import kernel
-from sar_gym.baselines import ObservationPolicy
+from sar_gym.baselines import LAW_FIELDS, ObservationPolicy, law_edge_inputs
 from sar_gym.dynamics import SARSystem
 from sar_gym.envs.spec import ObsLayout, SARSpec
-from sar_gym.model import LAW, edge_inputs
 
 __all__ = ["ComputedTorqueController", "TorqueMappedController"]
 
 Array = NDArray[np.float64]
-
-# The observation fields the law reads, in the order of the array-level methods' arguments.
-_STATE_FIELDS = ("direction", "rate", "desired_direction", "desired_rate",
-                 "desired_acceleration")
-
 
 def _perp_basis(Qe: Array) -> Array:
     """(..., n-1, d-1, d): an orthonormal basis of the torques that act on each rod, the
@@ -147,7 +141,7 @@ class _JointTorqueController(ObservationPolicy):
     # -- array level ---------------------------------------------------------------------------
     def _edge_arrays(self, *arrays: ArrayLike) -> list[Array]:
         out = []
-        for name, X in zip(_STATE_FIELDS, arrays, strict=True):
+        for name, X in zip(LAW_FIELDS, arrays, strict=True):
             A = np.asarray(X, dtype=float)
             if A.ndim != 3 or A.shape[1:] != (self.n_edges, self.dim):
                 raise ValueError(f"{name} must have shape (B, {self.n_edges}, {self.dim}), got "
@@ -163,16 +157,8 @@ class _JointTorqueController(ObservationPolicy):
                  Rd_ddot: ArrayLike) -> Array:
         """U (B, n-1, d) of eq. (proposed_future_control), u_j = P_j(−k_c e_c,j − k_v e_v,j +
         r̈_ej,d), by the kernel's own edge law. Every argument is (B, n-1, d), in metres."""
-        Qe, Qe_dot, Rd, Rd_dot, Rd_ddot = self._edge_arrays(Qe, Qe_dot, Rd, Rd_dot, Rd_ddot)
-        B = len(Qe)
-        inputs = edge_inputs(LAW, self.n_edges, self.dim,
-                             kc=np.broadcast_to(self.kc, (B, self.n_edges)),
-                             kv=np.broadcast_to(self.kv, (B, self.n_edges)),
-                             Rd=Rd[:, None], Rd_dot=Rd_dot[:, None], Rd_ddot=Rd_ddot[:, None],
-                             batch=(B,))
-        U = np.empty((B, self.n_edges, self.dim))
-        kernel.edge_inputs(inputs, Qe, Qe_dot, self.lengths, U)
-        return U
+        return law_edge_inputs(*self._edge_arrays(Qe, Qe_dot, Rd, Rd_dot, Rd_ddot), self.kc,
+                               self.kv, self.lengths)
 
     def law_forces(self, U: ArrayLike) -> Array:
         """F_law = M(G + Hᵀ U) (B, n, d), eq. (proposed_controller) with f_l = 0, by the kernel's
@@ -249,7 +235,7 @@ class _JointTorqueController(ObservationPolicy):
         each field times its rod's ℓ_j."""
         o = self.layout.rods(np.asarray(obs, dtype=float).reshape(-1, self.observation_size))
         ell = self.lengths[:, None]
-        Qe, Qe_dot, *desired = (o[..., self.layout.slice(f)] for f in _STATE_FIELDS)
+        Qe, Qe_dot, *desired = (o[..., self.layout.slice(f)] for f in LAW_FIELDS)
         # a noisy (obs_noise) or float32 direction is not a unit vector, nor its rate ⊥ to it:
         # put the rod back on its length and take the rate's part that keeps it there, the state
         # Theorem 1 is defined on (the kernel refuses a rod off its length)
