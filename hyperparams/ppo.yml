@@ -61,10 +61,12 @@ sar_gym/SafeFold3D-v0:
   <<: *defaults
   n_timesteps: !!float 3e5
 
-sar_gym/SwingUp-v0:  # issue 22: the elbow's motor alone swings a double pendulum up (Acrobot)
+sar_gym/SwingUp-v0:  # issue 22: the base's motor alone swings a double pendulum up (the pendubot)
   <<: *defaults
   n_timesteps: !!float 1e6
   gamma: 0.995  # the swing-up pays off seconds after the pumping that earns it
+  # std 1: pumping wants full-swing torques (log_std_init -1.5 ended at 0.88 m, 0 at 0.70 m; 300k)
+  policy_kwargs: "dict(log_std_init=0.0, ortho_init=True, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
 
 sar_gym/Reorient-v0:  # issue 22: the falling cat, a turn by shape cycles alone
   <<: *defaults

@@ -400,9 +400,13 @@ def safe_fold_3d() -> Scenario:
                     Qdot0)
 
 
-# SwingUp (issue 22): Acrobot's double pendulum with point masses: 1 kg at the elbow and at the
-# tip, rods of 0.5 m, hanging from a pin. The elbow's motor may give half the torque that holds
-# the forearm out horizontally (m g l / 2), so that it must pump energy rather than lift.
+# SwingUp (issue 22): a double pendulum with point masses, 1 kg at the elbow and at the tip, rods
+# of 0.5 m, hanging from a pin. Only the base has a motor (the pendubot), and it may give half the
+# torque that holds the arm out horizontally, g (m_1 l_1 + m_2 (l_1 + l_2)) / 2, so that it must
+# pump energy rather than lift. The elbow-only motor (Acrobot, ``actuated=(False, True)``) is
+# harder to hold: at half the forearm's holding torque its linearised balance (LQR, clipped)
+# catches only starts within ~0.03 rad of upright, the pendubot's within 0.1 rad (issue 22's
+# closing note).
 SWING_UP = {"masses": (1.0, 1.0, 1.0), "lengths": (0.5, 0.5), "gravity": 9.81,
             "torque_fraction": 0.5}
 # Reorient (issue 22): a free chain of three rods in zero gravity, to turn by ``target`` rad.
@@ -413,9 +417,10 @@ REORIENT = {"masses": (1.0, 1.0, 1.0, 1.0), "lengths": (0.5, 0.5, 0.5),
 # The joint-torque tasks' motors when action_mode="joint_torque" (the env's defaults for
 # ``actuated`` and ``torque_max`` there; every other task: every joint, tasks.default_torque_max).
 TORQUE_DEFAULTS = {
-    "swing_up": {"actuated": (False, True),
-                 "torque_max": SWING_UP["torque_fraction"] * SWING_UP["masses"][2]
-                 * SWING_UP["gravity"] * SWING_UP["lengths"][1]},
+    "swing_up": {"actuated": (True, False),
+                 "torque_max": SWING_UP["torque_fraction"] * SWING_UP["gravity"]
+                 * (SWING_UP["masses"][1] * SWING_UP["lengths"][0]
+                    + SWING_UP["masses"][2] * sum(SWING_UP["lengths"]))},
     "reorient": {"actuated": None, "torque_max": REORIENT["torque_max"]},
 }
 
@@ -426,10 +431,11 @@ def swing_up(dim: int = 2) -> Scenario:
     Tree([-1, 0, 1]) pinned at node 0, point masses of 1 kg at the elbow and the tip, rods of
     0.5 m (:data:`SWING_UP`), gravity 9.81. It starts hanging straight down at rest; the
     reference is both rods straight up, held (phi_d = pi/2, no motion). Driven by joint torques,
-    with the base joint passive and a motor at the elbow only, as Acrobot (Gymnasium's
-    ``Acrobot-v1``) with point masses: the paper's law, which needs a force on every mass, has no
-    counterpart, and the motor's torque limit (:data:`TORQUE_DEFAULTS`) is below what lifts the
-    forearm, so it must pump energy first. Gains 10, 10 (the paper's) for the analytic laws.
+    with a motor at the base only and the elbow passive, the pendubot (``actuated=(False, True)``
+    puts the one motor at the elbow instead, Acrobot, Gymnasium's ``Acrobot-v1`` with point
+    masses): the paper's law, which needs a force on every mass, has no counterpart, and the
+    motor's torque limit (:data:`TORQUE_DEFAULTS`) is half what holds the arm out, so it must pump
+    energy first. Gains 10, 10 (the paper's) for the analytic laws.
     """
     dim = _dim(dim)
     p = SWING_UP

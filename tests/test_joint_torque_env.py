@@ -181,18 +181,19 @@ def test_the_papers_law_refuses_joint_torques():
 
 def test_torque_ids():
     swing = gym.make("sar_gym/SwingUp-v0").unwrapped
-    assert swing.sar_spec.root == "pinned" and swing.sar_spec.actuated_rods == (1,)
+    assert swing.sar_spec.root == "pinned" and swing.sar_spec.actuated_rods == (0,)  # pendubot
     assert swing.action_space.shape == (1,)
     sys_s = swing.config.scenario.system
-    # half the torque that holds the forearm out: it must pump energy, not lift
+    m, ell = sys_s.masses, sys_s.lengths
+    # half the torque that holds the whole arm out from the pin: it must pump energy, not lift
     assert swing.sar_spec.torque_max == pytest.approx(
-        0.5 * sys_s.masses[2] * sys_s.gravity * sys_s.lengths[1])
+        0.5 * sys_s.gravity * (m[1] * ell[0] + m[2] * (ell[0] + ell[1])))
     obs, _ = swing.reset(seed=0)
     up = swing.sar_spec.obs.field(obs[None], "desired_direction")[0]
     np.testing.assert_allclose(up, [[0.0, 1.0], [0.0, 1.0]], atol=1e-7)
-    # the base joint is passive: a motor mask may put one there instead (the pendubot)
-    pendubot = gym.make("sar_gym/SwingUp-v0", actuated=[True, False]).unwrapped
-    assert pendubot.sar_spec.actuated_rods == (0,)
+    # the elbow is passive: a motor mask may put the one motor there instead (Acrobot)
+    acrobot = gym.make("sar_gym/SwingUp-v0", actuated=[False, True]).unwrapped
+    assert acrobot.sar_spec.actuated_rods == (1,)
 
     cat = gym.make("sar_gym/Reorient-v0").unwrapped
     system = cat.config.scenario.system
@@ -204,15 +205,22 @@ def test_torque_ids():
 
 
 def test_joint_torque_on_an_unactuated_mask_gives_the_passive_joint_no_torque():
-    """SwingUp's base joint is passive: the forces the step applies have no couple at the base,
-    so the torque of the applied forces about the pin is the elbow couple's reaction-free
-    part only (the elbow's couple is internal to the tree: its torque about the pin is 0)."""
-    env = gym.make("sar_gym/SwingUp-v0").unwrapped
+    """With the base joint passive (Acrobot's mask on SwingUp) the forces the step applies have
+    no couple at the base: the elbow's couple is internal to the tree, so the torque of the
+    applied forces about the pin is 0. With the base's motor (the pendubot, SwingUp's default)
+    it is the motor's torque."""
+    env = gym.make("sar_gym/SwingUp-v0", actuated=[False, True]).unwrapped
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
     F, Q = info["forces"], info["node_positions"]
     assert abs(np.sum(Q[:, 0] * F[:, 1] - Q[:, 1] * F[:, 0])) < 1e-12
     assert np.linalg.norm(F) > 0.1
+    pendubot = gym.make("sar_gym/SwingUp-v0").unwrapped
+    pendubot.reset(seed=0)
+    _, _, _, _, info = pendubot.step(np.array([0.5], dtype=np.float32))
+    F, Q = info["forces"], info["node_positions"]
+    assert np.sum(Q[:, 0] * F[:, 1] - Q[:, 1] * F[:, 0]) == pytest.approx(
+        0.5 * pendubot.sar_spec.torque_max, rel=1e-9)
 
 
 @pytest.mark.parametrize("env_id", TORQUE_IDS)

@@ -89,7 +89,7 @@ def test_the_torque_policies_are_the_laws_at_their_gains():
         np.testing.assert_array_equal(pols[name].kv, TUNED["kv"])
     obs, _ = env.reset(seed=3)  # they act: distinct laws give distinct torques here
     a = {k: p.predict(obs)[0] for k, p in pols.items()}
-    assert a["torque_mapped"].shape == (1, *env.single_action_space.shape) == (1, 1)  # the elbow
+    assert a["torque_mapped"].shape == (1, *env.single_action_space.shape) == (1, 1)  # one motor
     assert not np.allclose(a["torque_mapped"], a["torque_mapped_tuned"])
     assert not np.allclose(a["torque_mapped_tuned"], a["computed_torque"])
     thrust = analytic_policies(make_eval_env("sar_gym/TwoLink-v0", 1), TUNED)
@@ -227,14 +227,14 @@ def test_residual_gates_each_motor_by_the_rod_it_drives():
 
 
 def test_residual_on_swingup_corrects_the_mapped_law_through_the_sb3_batch():
-    """On SwingUp's one motor (the elbow, rod 1) through SB3's adapter of the native batch (the
-    training env): zero correction is the mapped law; the gate is rod 1's."""
+    """On SwingUp's one motor (the base's, rod 0) through SB3's adapter of the native batch (the
+    training env): zero correction is the mapped law; the gate is rod 0's."""
     venv = SB3VecEnv(SWING, num_envs=3, seed=0)
     obs = venv.reset()
     residual = Residual(venv, ResidualSettings(scale=1.0, kc=40.0, kv=20.0, gate=0.1))
     law, _ = TorqueMappedController(make_eval_env(SWING, 1), 40.0, 20.0).predict(obs)
     np.testing.assert_array_equal(residual.action(obs, np.zeros((3, 1))), law)
-    w = error_gate(obs, venv.sar_spec.obs, 0.1)[:, 1]
+    w = error_gate(obs, venv.sar_spec.obs, 0.1)[:, 0]
     np.testing.assert_allclose(residual.action(obs, np.full((3, 1), -0.5))[:, 0],
                                np.clip(law[:, 0] - 0.5 * w, -1, 1), rtol=1e-6, atol=1e-7)
 

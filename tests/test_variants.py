@@ -3,13 +3,22 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
 import train
 from agents.training.ppo import load_config
-from agents.training.variants import LEARNED, RESIDUAL, ROBUST_TRAINING, variant_name, variant_setup
+from agents.training.residual import ResidualSettings
+from agents.training.variants import (
+    LEARNED,
+    RESIDUAL,
+    RESIDUAL_BY_ENV,
+    ROBUST_TRAINING,
+    variant_name,
+    variant_setup,
+)
 from sar_gym.conditions import CONDITIONS
 
 ENV = "sar_gym/TwoLink-v0"
@@ -30,6 +39,18 @@ def test_variant_setup_builds_each_variant():
     with pytest.raises(ValueError, match="unknown variant"):
         variant_setup(cfg, "ppo_magic")
     assert set(LEARNED) == {"ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded"}
+
+
+def test_residual_settings_per_env():
+    """Reorient's residual rides on the tuned mapped law; a config's own settings still win."""
+    cfg = load_config("sar_gym/Reorient-v0")
+    residual, _ = variant_setup(cfg, "ppo_residual")
+    assert residual.residual == RESIDUAL_BY_ENV["sar_gym/Reorient-v0"] != RESIDUAL
+    assert (residual.residual.kc, residual.residual.kv) == (640.0, 80.0)
+    own = ResidualSettings(scale=0.25)
+    mine, _ = variant_setup(dataclasses.replace(cfg, residual=own), "ppo_residual")
+    assert mine.residual == own
+    assert variant_setup(cfg, "ppo")[0].residual is None
 
 
 @pytest.mark.parametrize(("flag", "value"), [

@@ -57,6 +57,14 @@ ROBUST_TRAINING: dict[str, Any] = {"mass_range": (0.9, 1.1), "leader_feedforward
                                    "obs_noise": 0.05, "push_force": 1.0, "push_prob": 0.05}
 # The residual option's settings when the config names none (those of the committed results).
 RESIDUAL = ResidualSettings(scale=1.0)
+# ... and where an env's own differ: on Reorient-v0 the correction rides on the tuned mapped law
+# (torque_mapped_tuned, at the gains its study tuned: results/study-Reorient-v0), which already
+# turns the chain in a third of the episodes; on the paper's gains the law turns it in none, and
+# PPO then has to learn the cycle itself (measured, issue 22: 56-70 mm at 300k steps on the tuned
+# law, P(improvement) 0.90-0.93, against 107 mm on the paper's).
+RESIDUAL_BY_ENV: dict[str, ResidualSettings] = {
+    "sar_gym/Reorient-v0": ResidualSettings(scale=1.0, kc=640.0, kv=80.0),
+}
 # ppo_shielded's SafetyShield kwargs: the filter's own defaults (those of safety_filter)
 SHIELD: dict[str, Any] = {}
 
@@ -76,7 +84,8 @@ def variant_setup(cfg: PPOConfig, variant: str | None,
                   cost_penalty: float | None = None) -> tuple[PPOConfig, dict[str, Any]]:
     """(the PPO config, the training env's kwargs) of ``variant`` on top of ``cfg`` and the
     user's ``env_kwargs`` (task kwargs, used for evaluation too). ``None`` keeps the config as
-    it is. ``ppo_residual`` uses the config's residual settings, or :data:`RESIDUAL`;
+    it is. ``ppo_residual`` uses the config's residual settings, else the env's in
+    :data:`RESIDUAL_BY_ENV`, else :data:`RESIDUAL`;
     ``ppo_lagrangian`` OmniSafe's settings with ``cost_limit`` (None:
     :data:`agents.training.lagrangian.DEFAULT_COST_LIMIT`); ``ppo_shielded`` :data:`SHIELD`.
     ``cost_penalty`` (None: the config's) is the w of r − w c where the env has costs.
@@ -96,7 +105,8 @@ def variant_setup(cfg: PPOConfig, variant: str | None,
     if variant not in LEARNED:
         raise ValueError(f"unknown variant {variant!r}; the learned variants are {LEARNED}")
     if variant == "ppo_residual":
-        return dataclasses.replace(cfg, residual=cfg.residual or RESIDUAL), env_kwargs
+        residual = cfg.residual or RESIDUAL_BY_ENV.get(cfg.env_id, RESIDUAL)
+        return dataclasses.replace(cfg, residual=residual), env_kwargs
     cfg = dataclasses.replace(cfg, residual=None)
     if variant == "ppo_robust":
         return cfg, {**ROBUST_TRAINING, **env_kwargs}

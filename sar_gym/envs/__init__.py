@@ -16,7 +16,7 @@
 | | under its belly; the paper's law cuts them through the hub | (``"cost"``) |
 | ``sar_gym/SafeFold3D-v0`` | the bird in space with a fuselage across the fold | as SafeFold |
 | ``sar_gym/SwingUp-v0`` | a pinned double pendulum swings up and holds upright, | joint |
-| | its elbow's motor alone, as Acrobot | torques |
+| | its base's motor alone (the pendubot) | torques |
 | ``sar_gym/Reorient-v0`` | the falling cat: a free chain in zero gravity turns by | joint |
 | | 90° with internal torques and ends in its starting shape | torques |
 

@@ -51,7 +51,7 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | `sar_gym/SafeFold-v0` | a pinned bird folds its wings under its belly; collisions cost | 4 |
     | `sar_gym/SafeFold3D-v0` | the bird in space, with a fuselage across the fold | 6 |
     | `sar_gym/SwingUp-v0` | joint torques: a pinned double pendulum swings up from hanging | 2 |
-    | | and holds upright, its elbow's motor alone (as Acrobot) | |
+    | | and holds upright, its base's motor alone (the pendubot) | |
     | `sar_gym/Reorient-v0` | joint torques: a free chain in zero gravity turns by 90° and | 3 |
     | | ends in its starting shape (the falling cat) | |
 
@@ -240,8 +240,8 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     a mask of the wrong length, or with no motor, raises `ValueError`. `torque_max` defaults to
     the torque that holds the subtree beyond the worst joint straight out against gravity and
     gives it the paper's PD angular acceleration at a 2 rad error, max_j Σ_i m_i d_i (g + 2 k_c d_i)
-    (`sar_gym.envs.tasks.default_torque_max`); SwingUp's elbow gets half the torque that holds
-    the forearm out (2.45 N m, so it must pump), Reorient 8 N m (`scenarios.TORQUE_DEFAULTS`).
+    (`sar_gym.envs.tasks.default_torque_max`); SwingUp's base motor gets half the torque that
+    holds the arm out (7.36 N m, so it must pump), Reorient 8 N m (`scenarios.TORQUE_DEFAULTS`).
     Per-episode trees (`tree_seed=None`) and `leader_feedforward` other than `"exact"` are
     refused with it.
 
