@@ -85,6 +85,26 @@ def test_probability_of_improvement_dominated_dominating_and_tie():
     assert "p_improvement" not in v["baseline_tuned"]["conditions"]["c"]
 
 
+def test_p_improvement_over_every_analytic_policy():
+    """Against each analytic policy, for the learned ones only; study.md's table lists the worst:
+    a variant that beats one law on every episode and ties another is only as good as the tie."""
+    from agents.studies.study_report import _every_law_lines
+
+    rng = np.random.default_rng(2)
+    weak = rng.uniform(0.5, 0.6, size=(1, 6))
+    strong = rng.uniform(0.01, 0.02, size=(1, 6))
+    learned = np.tile(strong, (2, 1))  # ties the strong law, beats the weak one everywhere
+    scores = {"law_weak": {"c": weak}, "law_strong": {"c": strong}, "ppo": {"c": learned}}
+    v = study.aggregate(scores, reference="law_weak", reps=REPS,
+                        analytic=("law_weak", "law_strong"))["variants"]
+    assert v["ppo"]["conditions"]["c"]["p_improvement_over"] == {"law_weak": 1.0,
+                                                                "law_strong": 0.5}
+    assert "p_improvement_over" not in v["law_strong"]["conditions"]["c"]
+    lines = _every_law_lines(v)
+    assert lines[-1] == "| ppo | c | 1.00 | 0.50 | 0.50 |"
+    assert _every_law_lines(study.aggregate(scores, reps=REPS)["variants"]) == []
+
+
 def test_aggregate_schema_profiles_and_determinism():
     rng = np.random.default_rng(1)
     scores = {name: {c: rng.uniform(0.01, 0.1, size=shape) for c in ("nominal", "noise")}

@@ -14,6 +14,8 @@ computes
 - ``per_seed``: each seed's mean score over the episodes (one entry for an analytic policy);
 - ``p_improvement_safety_filter``: the same against ``safety_filter``, where a study has it (the
   Safe tasks, issue 20);
+- ``p_improvement_over``: for a learned policy, the same against each analytic policy of the
+  study ({name: P}; issue 22's target asks the best learned variant to beat every one);
 - ``p_improvement``: P(the policy's score < the reference's on the same episode), rliable's
   probability of improvement on the negated scores, averaged over episodes (0.5: a tie); the
   reference is ``baseline_tuned`` (on joint torques ``torque_mapped_tuned``,
@@ -100,11 +102,13 @@ SAFE_REFERENCE = "safety_filter"  # the analytic safe baseline of the Safe tasks
 
 
 def aggregate(scores: Mapping[str, Mapping[str, NDArray]], reference: str = REFERENCE,
-              reps: int = REPS, level: float = 0.95, seed: int = 0) -> dict[str, Any]:
+              reps: int = REPS, level: float = 0.95, seed: int = 0,
+              analytic: Sequence[str] = ()) -> dict[str, Any]:
     """The study's statistics from scores[policy][preset], each (seeds, episodes) of scores
     (RMS or final edge errors, :func:`score_metric`: m, lower is better; the same episode
-    columns for every policy). See the module docstring for each figure. Returns {"variants":
-    {policy: {"conditions": {preset: {"iqm", "ci", "per_seed", "mean", "p_improvement"?}}}},
+    columns for every policy; ``analytic`` names the analytic ones). See the module docstring for
+    each figure. Returns {"variants": {policy: {"conditions": {preset: {"iqm", "ci", "per_seed",
+    "mean", "p_improvement"?, "p_improvement_over"?}}}},
     "profiles": {preset: {"tau", "policies": {policy: {"fraction", "ci_low", "ci_high"}}}},
     "reference", "reps", "confidence"}."""
     arrays = {p: {c: np.atleast_2d(np.asarray(v, dtype=float)) for c, v in by.items()}
@@ -127,6 +131,12 @@ def aggregate(scores: Mapping[str, Mapping[str, NDArray]], reference: str = REFE
                 # on a Safe task: against the analytic safe baseline too (issue 20's target)
                 entry["p_improvement_safety_filter"] = float(
                     metrics.probability_of_improvement(-x, -safe))
+            if p not in analytic:
+                over = {a: float(metrics.probability_of_improvement(-x, -arrays[a][c]))
+                        for a in analytic if c in arrays.get(a, {})
+                        and arrays[a][c].shape[1] == x.shape[1]}
+                if over:
+                    entry["p_improvement_over"] = over
             variants[p]["conditions"][c] = entry
     profiles: dict[str, Any] = {}
     for c in presets:

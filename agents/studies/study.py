@@ -348,7 +348,7 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace,
     for name in analytic:
         scores[name] = {c: runs[c][name].metrics[metric][None, :] for c in conditions}
     pg.phase(f"study: aggregating (rliable, {args.reps} bootstrap resamples)")
-    stats = aggregate(scores, names.tuned, args.reps)
+    stats = aggregate(scores, names.tuned, args.reps, analytic=tuple(analytic))
     costed = config.cost_limit is not None
     if costed:  # the episode cost and the collision rate beside the score, same bootstrap
         costs: dict[str, dict[str, NDArray]] = {

@@ -38,6 +38,25 @@ def score_words(study: Mapping[str, Any]) -> tuple[str, str, str]:
                                     f"each episode's {metric} (agents/evaluation/episodes.py)"))
 
 
+def _every_law_lines(variants: Mapping[str, Any]) -> list[str]:
+    """The table of each learned variant's P(improvement) over every analytic policy, and the
+    worst of them (``p_improvement_over``, :func:`agents.studies.aggregate.aggregate`)."""
+    rows = [(name, c, e["p_improvement_over"]) for name, v in variants.items()
+            for c, e in v["conditions"].items() if "p_improvement_over" in e]
+    if not rows:
+        return []
+    laws = list(dict.fromkeys(a for *_, over in rows for a in over))
+    lines = ["", "## P(improvement over every analytic policy)", "",
+             "The same against each analytic policy; worst: the smallest of them (beating every "
+             "law asks it to be high).", "",
+             "| variant | condition | " + " | ".join(laws) + " | worst |",
+             "|" + "---|" * (len(laws) + 3)]
+    for name, c, over in rows:
+        cells = [f"{over[a]:.2f}" if a in over else "–" for a in laws]
+        lines.append(f"| {name} | {c} | " + " | ".join(cells) + f" | {min(over.values()):.2f} |")
+    return lines
+
+
 def markdown(study: Mapping[str, Any]) -> str:
     """study.md: the IQM table, the P(improvement) table and the times to beat the paper."""
     variants, meta = study["variants"], study["meta"]
@@ -77,6 +96,7 @@ def markdown(study: Mapping[str, Any]) -> str:
                          if "p_improvement_safety_filter" in e else "–"
                          for e in v["conditions"].values()]
                 lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += _every_law_lines(variants)
     lines += cost_lines(study, presets, head, rule)
     lines += ["", "## Time to first beat the paper gains", "",
               "The first training-time evaluation (validation episodes) below the paper-gain "
