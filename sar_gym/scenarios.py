@@ -405,8 +405,8 @@ def safe_fold_3d() -> Scenario:
 # torque that holds the arm out horizontally, g (m_1 l_1 + m_2 (l_1 + l_2)) / 2, so that it must
 # pump energy rather than lift. The elbow-only motor (Acrobot, ``actuated=(False, True)``) is
 # harder to hold: at half the forearm's holding torque its linearised balance (LQR, clipped)
-# catches only starts within ~0.03 rad of upright, the pendubot's within 0.1 rad (issue 22's
-# closing note).
+# catches only starts within about 0.02 rad of upright (2 of 10 within 0.1 rad), the pendubot's
+# every start within 0.1 rad (tests/test_swing_up_balance.py).
 SWING_UP = {"masses": (1.0, 1.0, 1.0), "lengths": (0.5, 0.5), "gravity": 9.81,
             "torque_fraction": 0.5}
 # Reorient (issue 22): a free chain of three rods in zero gravity, to turn by ``target`` rad.

@@ -201,6 +201,16 @@ def study_page(path: Path, out: Path) -> tuple[str, str]:
         lines += [f"## P(improvement over `{ref}`)", "",
                   f"P(a policy's score beats `{ref}`'s on the same episode), rliable's "
                   "probability of improvement; 0.5 is a tie.", "", *p_imp, ""]
+    def over(e: dict[str, Any]) -> str:
+        if "p_improvement_over" not in e:
+            return "–"
+        p = e["p_improvement_over"]
+        return ", ".join(f"{a} {x:.2f}" for a, x in p.items()) + f"; worst {min(p.values()):.2f}"
+
+    worst = _cell_table(variants, columns, over)
+    if worst:
+        lines += ["## P(improvement over every analytic policy)", "",
+                  "The same against each analytic policy, and the worst of them.", "", *worst, ""]
     success = _cell_table(variants, columns,
                           lambda e: f"{100 * e['success']:.0f}%" if "success" in e else "–")
     if success:

@@ -316,7 +316,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       `root`, `FiveLink3D-v0`, `RandomTree3D-v0` and `CartPendulums-v0`; `collisions`,
       `rod_radius`, `obstacles` and the Safe ids `SafeFold-v0`, `SafeFold3D-v0`;
       `action_mode="joint_torque"`, `actuated`, `torque_max` and the torque ids `SwingUp-v0`,
-      `Reorient-v0`.
+      `Reorient-v0`. SwingUp-v0 first had its motor at the elbow (Acrobot, now
+      `actuated=[False, True]`); before any release it moved to the base (the pendubot), whose
+      upright a learned policy can reach.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
