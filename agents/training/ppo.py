@@ -59,6 +59,33 @@ DEFAULT_COST_PENALTY = 1.0
 
 
 @dataclass(frozen=True)
+class LinearSchedule:
+    """rl-zoo3's ``lin_<value>`` (a learning rate or clip range in the yml): ``value`` times
+    SB3's progress remaining, from ``value`` at the start of training to 0 at its end. A class,
+    not a closure, so that configs compare equal and models pickle by value."""
+
+    initial: float
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.initial
+
+
+SCHEDULED = ("learning_rate", "clip_range")  # the keys that may be lin_<value>, as in rl-zoo3
+
+
+def _schedule(key: str, value: Any) -> Any:
+    if not (isinstance(value, str) and value.startswith("lin_")):
+        return value
+    try:
+        initial = float(value.removeprefix("lin_"))
+    except ValueError:
+        initial = float("nan")
+    if not (np.isfinite(initial) and initial > 0):
+        raise ValueError(f"{key}: a schedule is lin_<a number > 0> (rl-zoo3's), got {value!r}")
+    return LinearSchedule(initial)
+
+
+@dataclass(frozen=True)
 class PPOConfig:
     """One env's entry of the hyperparameter file, split into what we build and what PPO takes."""
 
@@ -110,6 +137,9 @@ def load_config(env_id: str, path: str | Path | None = None) -> PPOConfig:
     residual = _residual(hp.pop("env_wrapper", None))
     if isinstance(hp.get("policy_kwargs"), str):
         hp["policy_kwargs"] = parse_policy_kwargs(hp["policy_kwargs"])
+    for key in SCHEDULED:
+        if key in hp:
+            hp[key] = _schedule(key, hp[key])
     return PPOConfig(env_id, n_envs, n_timesteps, policy,
                      None if normalize in (False, None) else dict(normalize), residual, hp, raw)
 
