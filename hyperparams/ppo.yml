@@ -70,7 +70,5 @@ sar_gym/SwingUp-v0:  # issue 22: the base's motor alone swings a double pendulum
 
 sar_gym/Reorient-v0:  # issue 22: the falling cat, a turn by shape cycles alone
   <<: *defaults
-  n_timesteps: !!float 6e5
+  n_timesteps: !!float 3e5  # its study's; at 1M one residual seed fell from P(improvement) 0.90 to 0.63
   gamma: 0.995
-  # decaying to 0: at a constant rate a residual seed fell from P(improvement) 0.90 (300k) to 0.63 (1M)
-  learning_rate: lin_3e-4

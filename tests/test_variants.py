@@ -86,18 +86,19 @@ def test_robust_variant_trains_under_the_conditions_and_records_it(tmp_path):
 def test_linear_schedules_as_rl_zoo3_writes_them(tmp_path):
     """``lin_<value>`` in the yml is a schedule from value to 0 over training (rl-zoo3's), for
     the learning rate and the clip range; other strings and non-positive values are refused.
-    Reorient-v0's entry uses one, and PPO takes it as its learning-rate schedule."""
+    PPO takes it as its learning-rate schedule."""
     from agents.training.ppo import LinearSchedule, make_model, make_vec_env
 
-    cfg = load_config("sar_gym/Reorient-v0")
+    table = tmp_path / "ppo.yml"
+    table.write_text(f"{ENV}:\n  n_envs: 2\n  learning_rate: lin_3e-4\n")
+    cfg = load_config(ENV, table)
     lr = cfg.ppo_kwargs["learning_rate"]
     assert lr == LinearSchedule(3e-4) and lr(1.0) == 3e-4 and lr(0.25) == 0.75e-4
-    assert cfg == load_config("sar_gym/Reorient-v0")  # by value, not a fresh closure each time
-    venv = make_vec_env(dataclasses.replace(cfg, n_envs=2), 2, seed=0)
+    assert cfg == load_config(ENV, table)  # by value, not a fresh closure each time
+    venv = make_vec_env(cfg, 2, seed=0)
     model = make_model(cfg, venv, seed=0, device="cpu")
     assert model.lr_schedule(0.5) == 1.5e-4
     venv.close()
-    table = tmp_path / "ppo.yml"
     for bad in ("lin_-1", "lin_x", "lin_0"):
         table.write_text(f"{ENV}:\n  learning_rate: {bad}\n")
         with pytest.raises(ValueError, match="lin_<a number > 0>"):

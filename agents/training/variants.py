@@ -61,11 +61,11 @@ RESIDUAL = ResidualSettings(scale=1.0)
 # (torque_mapped_tuned, at the gains its study tuned: results/study-Reorient-v0), which already
 # turns the chain in a third of the episodes; on the paper's gains the law turns it in none, and
 # PPO then has to learn the cycle itself (measured, issue 22: 56-70 mm at 300k steps on the tuned
-# law, P(improvement) 0.90-0.93, against 107 mm on the paper's). The gate fades the correction
-# near the target, where the tuned law alone is already precise (with the yml's decaying
-# learning rate, P 0.80 on the weakest seed against 0.70 without either).
+# law, P(improvement) 0.90-0.93, against 107 mm on the paper's). A gate (0.1) with a learning
+# rate decaying over 600k steps lifted the weakest seed (0.70 to 0.80) but lowered the study's
+# P from 0.83 to 0.77 (5 seeds each): not used.
 RESIDUAL_BY_ENV: dict[str, ResidualSettings] = {
-    "sar_gym/Reorient-v0": ResidualSettings(scale=1.0, kc=640.0, kv=80.0, gate=0.1),
+    "sar_gym/Reorient-v0": ResidualSettings(scale=1.0, kc=640.0, kv=80.0),
 }
 # ppo_shielded's SafetyShield kwargs: the filter's own defaults (those of safety_filter)
 SHIELD: dict[str, Any] = {}
