@@ -135,6 +135,20 @@ def test_evaluate_refuses_an_analytic_name_the_env_does_not_have(env_id, policy,
     assert f"--policy {policy} does not apply" in err and names in err
 
 
+def test_evaluate_under_all_conditions_names_the_presets_it_skips(tmp_path):
+    """``agents.evaluate --conditions all`` on joint torques runs the presets the env takes and
+    names the others, with the env's reason, in the report's ``meta.conditions_skipped``."""
+    out = tmp_path / "ev"
+    evaluate.main(["--env", SWING, "--policy", "torque_mapped", "--conditions", "all",
+                   "--episodes", "1", "--no-sweeps", "--no-plots", "--out", str(out)])
+    report = json.loads((out / "report.json").read_text())
+    skipped = report["meta"]["conditions_skipped"]
+    assert set(skipped) == set(FEEDFORWARD)
+    assert all("leader_feedforward" in why for why in skipped.values())
+    kept, _ = applicable_conditions(SWING, presets())
+    assert list(report["conditions"]) == list(kept) and "nominal" in kept
+
+
 @pytest.mark.parametrize("gains", ['{"kc": -1, "kv": 2}', '{"kc": 1}', '[1, 2]',
                                    '{"kc": 1, "kv": 2, "ki": 3}', '{"kc": true, "kv": 2}'])
 def test_study_refuses_bad_tuned_gains(gains, tmp_path, capsys):
