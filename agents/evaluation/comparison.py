@@ -163,6 +163,12 @@ def applicable_conditions(env_id: str, conditions: Mapping[str, Mapping[str, Any
     return kept, refused
 
 
+def refused_text(skipped: Mapping[str, str]) -> str:
+    """The refused presets of :func:`applicable_conditions` with the env's reasons, for a CLI's
+    usage error."""
+    return "; ".join(f"{k} ({why})" for k, why in skipped.items())
+
+
 def compare_conditions(env_id: str, policies: dict[str, Any],
                        conditions: Mapping[str, Mapping[str, Any]], episodes: int = 50,
                        seed: int = EVAL_SEED, env_kwargs: dict[str, Any] | None = None,

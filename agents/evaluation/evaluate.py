@@ -51,6 +51,7 @@ from agents.evaluation.comparison import (
     applicable_conditions,
     parse_conditions,
     parse_env_kwargs,
+    refused_text,
     run_comparison,
     run_conditions_report,
 )
@@ -173,8 +174,7 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str
     if conditions is not None:  # 'all' on joint torques: the presets the env takes
         conditions, skipped = applicable_conditions(args.env, conditions, env_kwargs)
         if skipped and (args.conditions.strip() != "all" or not conditions):
-            parser.error(f"--conditions: {args.env} refuses "
-                         + "; ".join(f"{k} ({why})" for k, why in skipped.items()))
+            parser.error(f"--conditions: {args.env} refuses {refused_text(skipped)}")
     if args.policy in POLICY_NAMES and args.policy not in ("ppo", "safety_filter", *names.names):
         parser.error(f"--policy {args.policy} does not apply to --env {args.env} ("
                      + ("joint torques" if names.joint_torque else "thrust on the rods")

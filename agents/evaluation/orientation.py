@@ -62,19 +62,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--tolerance-deg", type=float, default=10.0)
     p.add_argument("--out", type=Path, default=None, help="default: <study>/orientation.json")
     args = p.parse_args(argv)
-    from agents.evaluation.policies import PPOPolicy, analytic_names, baseline_policy
+    from agents.evaluation.policies import PPOPolicy, analytic_policies
 
     study = json.loads((args.study / "study.json").read_text())
     env_id, meta = study["env_id"], study["meta"]
     episodes = args.episodes or int(meta["budgets"]["episodes"])
-    gains = meta.get("tuned_gains") or {}
-    names = analytic_names(gym.make(env_id))
     out: dict[str, Any] = {"env_id": env_id, "episodes": episodes, "eval_seed": EVAL_SEED,
                            "tolerance_deg": args.tolerance_deg, "policies": {}}
-    probe = gym.make(env_id)
-    laws = {names.paper: baseline_policy(probe)}
-    if gains:
-        laws[names.tuned] = baseline_policy(probe, gains["kc"], gains["kv"])
+    # the study's analytic policies, at the gains it ran them at
+    laws = analytic_policies(gym.make(env_id), meta.get("tuned_gains") or None)
     rows = []
     for name, entry in study["variants"].items():
         if entry.get("kind") != "learned":

@@ -81,6 +81,7 @@ from agents.evaluation.comparison import (
     parse_conditions,
     parse_env_kwargs,
     parse_json_object,
+    refused_text,
 )
 from agents.evaluation.episodes import SUCCESS_FRACTION, make_eval_env
 from agents.evaluation.policies import AnalyticNames, analytic_names, checks_collisions
@@ -226,11 +227,9 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[st
     # the presets this env takes: on joint torques no leader thrust feed-forward to remove
     conditions, skipped = applicable_conditions(args.env, conditions, env_kwargs)
     if skipped and args.conditions.strip() != "all":
-        parser.error(f"--conditions: {args.env} refuses "
-                     + "; ".join(f"{k} ({why})" for k, why in skipped.items()))
+        parser.error(f"--conditions: {args.env} refuses {refused_text(skipped)}")
     if not conditions:
-        parser.error(f"--conditions: {args.env} takes none of them: "
-                     + "; ".join(f"{k} ({why})" for k, why in skipped.items()))
+        parser.error(f"--conditions: {args.env} takes none of them: {refused_text(skipped)}")
     cost_limit = None
     if args.cost_limit is not None and not costed:
         parser.error(f"--cost-limit needs an env that checks collisions; {args.env} with env "
