@@ -22,9 +22,11 @@ infinite mass absorbs. Such a tree is always solved by the O(n) tree elimination
 root's articulated inverse mass changes (``root_inverse`` in solve.hpp).
 
 The kernel is the C++ of ``sar_gym/_native`` (``solve.hpp``: the solves with J; ``integrate.hpp``:
-Theorem 1, the force structure and the projected RK4; ``step.hpp``: the env step;
-``trajectories.hpp``), built at install time by scikit-build-core with nanobind into the extension
-``sar_gym._core``, so that a fresh process steps at once instead of compiling for a minute. It
+Theorem 1, the force structure and the projected RK4, which on a planar free tree moved by
+internal forces alone also restores the angular momentum after every step; ``step.hpp``: the
+env step; ``trajectories.hpp``), built at install time by scikit-build-core with nanobind into
+the extension ``sar_gym._core``, so that a fresh process steps at once instead of compiling for a
+minute. It
 mirrors the former numba kernel function by function (same names, same order of operations), and
 this module keeps its entry points as thin wrappers. Its arithmetic differs from numba's in the
 last bits only (no FMA contraction on a generic x86-64 target, another libm): the rollouts of

@@ -455,12 +455,14 @@ def test_free_root_torques_are_internal(seed, n, dim):
         assert np.abs(_moment(Q, F) - expect).max() < 1e-13 * scale * np.abs(Q).max()
 
 
-def integrate(system: SARSystem, Q, Qdot, w, h, n_steps, frame=None) -> Trace:
-    """The compiled RK4 kernel in JOINT_TORQUE mode, no leader force, every step recorded."""
+def integrate(system: SARSystem, Q, Qdot, w, h, n_steps, frame=None, f_l=None) -> Trace:
+    """The compiled RK4 kernel in JOINT_TORQUE mode, a constant leader force f_l (default none),
+    every step recorded."""
     n, d = system.n_nodes, system.dim
     inputs = edge_inputs(JOINT_TORQUE, n - 1, d, w=np.asarray(w, dtype=float)[None],
                          frame=None if frame is None else np.asarray(frame)[None], batch=(1,))
-    exo = exogenous(np.zeros((1, 2 * n_steps + 1, d)), n)
+    leader = np.zeros(d) if f_l is None else np.asarray(f_l, dtype=float)
+    exo = exogenous(np.broadcast_to(leader, (1, 2 * n_steps + 1, d)).copy(), n)
     trace = Trace(*(np.zeros((1, n_steps + 1, n, d)) for _ in range(3)),
                   np.zeros((1, n_steps + 1, n - 1)))
     status = np.zeros(1, dtype=np.int64)
@@ -502,6 +504,45 @@ def test_free_planar_tree_conserves_momenta_through_the_kernel(parents):
         np.testing.assert_allclose(trace.F[0, r], system.joint_forces(trace.Q[0, r],
                                                                       w[system.joints, 0]),
                                    rtol=0, atol=1e-12 * np.abs(w).max())
+
+
+def test_free_planar_tree_keeps_its_momentum_at_a_coarse_step():
+    """At the envs' 10 ms substep RK4 alone keeps L only to O(h⁴) (8.5e-8 relative on Reorient);
+    the kernel restores it after every step, a rigid rotation about the centre of mass that
+    leaves the rod constraints and the linear momentum as they were."""
+    rng = np.random.default_rng(5)
+    system = random_system(rng, [-1, 0, 1, 1, 0, 4], 2, "free", gravity=9.81)
+    Q, Qdot = random_state(system, rng)
+    w = np.zeros((system.n_edges, 1))
+    w[system.joints, 0] = 3.0 * rng.normal(size=len(system.joints))
+    trace = integrate(system, Q, Qdot, w, 1e-2, 200)
+    P, L, scale = momenta(system, trace)
+    assert np.abs(L - L[0]).max() < 1e-10 * scale  # uniform gravity has no moment about c
+    assert np.abs(P[:, 0] - P[0, 0]).max() < 1e-10 * scale  # and no horizontal part
+    r = trace.Q[0][:, 1:] - trace.Q[0][:, system.tree.parents[1:]]
+    assert np.abs(np.linalg.norm(r, axis=-1) - system.lengths).max() < 1e-12
+    # ... and the integrator stays fourth order: over 0.5 s, against h = 1/8000 s
+    ref = integrate(system, Q, Qdot, w, 0.5 / 4000, 4000).Q[0, -1]
+    err = [np.abs(integrate(system, Q, Qdot, w, 0.5 / k, k).Q[0, -1] - ref).max()
+           for k in (50, 100)]
+    assert err[0] < 1e-5 and err[0] / err[1] > 8  # measured: 9.3e-7, 16x
+
+
+def test_the_momentum_projection_stays_off_under_an_external_force():
+    """A leader force has a moment about the centre of mass, so L is no invariant and must change
+    as the force makes it: d L / dt = (q_0 − c) × f_l, integrated against the fine run."""
+    rng = np.random.default_rng(6)
+    system = random_system(rng, [-1, 0, 1, 1], 2, "free", gravity=0.0)
+    Q, Qdot = random_state(system, rng)
+    w = np.zeros((system.n_edges, 1))
+    w[system.joints, 0] = rng.normal(size=len(system.joints))
+    f_l = np.array([2.0, -1.0])
+    coarse = integrate(system, Q, Qdot, w, 1e-2, 100, f_l=f_l)
+    fine = integrate(system, Q, Qdot, w, 1e-3, 1000, f_l=f_l)
+    _, L, scale = momenta(system, coarse)
+    _, L_fine, _ = momenta(system, fine)
+    assert abs(L[-1] - L[0]) > 1e-2 * scale  # the force did turn it
+    assert abs(L[-1] - L_fine[-1]) < 1e-6 * scale
 
 
 def test_free_spatial_tree_through_the_kernel():

@@ -105,13 +105,15 @@ def test_moving_alpha_1_alone_turns_only_by_the_tracking_error(system, cycle):
 
 
 def test_momenta_over_the_run(system, cycle):
-    """The centre of mass and the linear momentum are kept exactly; |L| stays at the RK4
-    truncation error (L is quadratic, RK4 keeps only linear invariants), O(h⁴)."""
+    """The centre of mass and the linear momentum are kept exactly by RK4 (linear invariants);
+    the angular momentum L, quadratic, RK4 keeps only to O(h⁴), and the kernel restores it after
+    every substep (integrate.hpp's momentum_projection), so it holds to rounding at the env's own
+    step as at a fine one, and the projection's rotation changes the turn by no more than the
+    step's truncation error."""
     assert cycle.com_drift < 1e-10 and cycle.linear_momentum < 1e-10  # measured: 5e-15
-    assert cycle.angular_momentum < 1e-6 * cycle.angular_momentum_scale  # 8.5e-8 relative
+    assert cycle.angular_momentum < 1e-10 * cycle.angular_momentum_scale  # 1e-15 (8.5e-8 unkept)
     fine = net_turn(system, ShapeCycleController(system), 8.0, substeps=16)
-    assert fine.angular_momentum < 1e-10 * fine.angular_momentum_scale  # 2.5e-11 relative
-    assert cycle.angular_momentum / fine.angular_momentum > 8 ** 4 / 2  # h⁴: 3200x
+    assert fine.angular_momentum < 1e-10 * fine.angular_momentum_scale
     assert fine.turn == pytest.approx(cycle.turn, abs=1e-5)
 
 

@@ -285,6 +285,63 @@ inline int64_t project_one(const Model& model, double* Q, double* Qdot, int64_t 
     return OK;
 }
 
+// Angular momentum about the centre of mass, L_c = Σ_i m_i (q_i - c) × (q̇_i - ċ), in the plane;
+// the polar moment of inertia about c into *inertia, and c into com (2 floats).
+inline double planar_momentum(const Model& model, const double* Q, const double* Qdot,
+                              double* com, double* inertia) {
+    const int64_t n = model.n;
+    double mass = 0.0, cx = 0.0, cy = 0.0, vx = 0.0, vy = 0.0;
+    for (int64_t i = 0; i < n; ++i) {
+        mass += model.m[i];
+        cx += model.m[i] * Q[2 * i];
+        cy += model.m[i] * Q[2 * i + 1];
+        vx += model.m[i] * Qdot[2 * i];
+        vy += model.m[i] * Qdot[2 * i + 1];
+    }
+    cx /= mass, cy /= mass, vx /= mass, vy /= mass;
+    double L = 0.0, I = 0.0;
+    for (int64_t i = 0; i < n; ++i) {
+        const double x = Q[2 * i] - cx, y = Q[2 * i + 1] - cy;
+        L += model.m[i] * (x * (Qdot[2 * i + 1] - vy) - y * (Qdot[2 * i] - vx));
+        I += model.m[i] * (x * x + y * y);
+    }
+    com[0] = cx, com[1] = cy;
+    *inertia = I;
+    return L;
+}
+
+// True if, over this call, every force on a planar free tree is internal or uniform gravity: joint
+// torques or none (their couples cancel in pairs), no leader force, no push. Then L_c is an
+// invariant of the motion, and momentum_projection may restore it.
+inline bool conserves_planar_momentum(const Model& plant, const EdgeInputs& inputs,
+                                      const Exogenous& exo, int64_t d, int64_t n_steps) {
+    if (d != 2 || plant.root != ROOT_FREE) return false;
+    if (inputs.mode != JOINT_TORQUE && inputs.mode != PASSIVE) return false;
+    for (int64_t i = 0; i < plant.n * d; ++i)
+        if (exo.push[i] != 0.0) return false;
+    if (inputs.mode == JOINT_TORQUE)
+        for (int64_t i = 0; i < (2 * n_steps + 1) * d; ++i)
+            if (exo.f_l[i] != 0.0) return false;
+    return true;
+}
+
+// Restore the angular momentum L0 about the centre of mass after a step (a projection onto an
+// invariant, Hairer, Lubich & Wanner, Geometric Numerical Integration, IV.4): RK4 keeps the
+// linear momentum exactly but the angular one, quadratic, only to O(h^4), and the position
+// projection moves Q without Q̇. The smallest correction in the kinetic-energy metric is a rigid
+// rotation about c, q̇_i += ω J (q_i - c) with I ω = L0 - L_c: it keeps every velocity
+// constraint r_ej · ṙ_ej = 0 and the linear momentum exactly.
+inline void momentum_projection(const Model& model, const double* Q, double* Qdot, double L0) {
+    double com[2], inertia;
+    const double L = planar_momentum(model, Q, Qdot, com, &inertia);
+    if (!(inertia > 0.0)) return;
+    const double omega = (L0 - L) / inertia;
+    for (int64_t i = 0; i < model.n; ++i) {
+        Qdot[2 * i] -= omega * (Q[2 * i + 1] - com[1]);
+        Qdot[2 * i + 1] += omega * (Q[2 * i] - com[0]);
+    }
+}
+
 // The right-hand side at stage sample idx: the force law (the controller's model), then
 // Theorem 1 (the plant's).
 inline bool rhs(const Model& plant, const Model& ctrl, const EdgeInputs& inputs,
@@ -296,7 +353,8 @@ inline bool rhs(const Model& plant, const Model& ctrl, const EdgeInputs& inputs,
     return accelerations_from_edges(plant, sc.Qe, sc.Qe_dot, sc.F, d, sc.S, sc.lam, Qddot);
 }
 
-// Advance one system n_steps RK4 steps of size h, projecting after each step (kernel.py's integrate_one).
+// Advance one system n_steps RK4 steps of size h, projecting after each step (kernel.py's integrate_one),
+// and, where the angular momentum is an invariant (conserves_planar_momentum), restoring it.
 //
 // plant moves; ctrl is the model the force structure compensates. Exogenous inputs are sampled
 // at the RK4 stage times: index 2k is t_k, 2k+1 is t_k + h/2. Every record_every steps (and at the
@@ -309,6 +367,9 @@ inline int64_t integrate_one(const Model& plant, const Model& ctrl, const EdgeIn
     const int64_t n = plant.n, nd = n * d, ne = n - 1;
     const Scratch sc = scratch(work, n, d);
     double *K_Q = sc.K_Q, *K_Qdot = sc.K_Qdot, *Qs = sc.Q_stage, *Qdots = sc.Qdot_stage;
+    const bool keep_L = conserves_planar_momentum(plant, inputs, exo, d, n_steps);
+    double com[2], inertia;
+    const double L0 = keep_L ? planar_momentum(plant, Q, Qdot, com, &inertia) : 0.0;
     int64_t r = 0;
     for (int64_t step = 0; step <= n_steps; ++step) {
         const int64_t idx = 2 * step;
@@ -352,6 +413,7 @@ inline int64_t integrate_one(const Model& plant, const Model& ctrl, const EdgeIn
         if (!(all_finite(Qs, nd) && all_finite(Qdots, nd))) return NONFINITE;
         const int64_t code = project_one(plant, Qs, Qdots, d, sc);
         if (code != OK) return code;
+        if (keep_L) momentum_projection(plant, Qs, Qdots, L0);
         if (!(all_finite(Qs, nd) && all_finite(Qdots, nd))) return NONFINITE;
         copy_into(Q, Qs, nd);
         copy_into(Qdot, Qdots, nd);

@@ -94,7 +94,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     τ > 0 turns the rod counter-clockwise, in space τ_j = `torque_max` (a_j1 P_j b_j +
     a_j2 r̂_j × b_j) on the rod's frame, as the tangential input is. Then F is f_l at the leader
     plus the couples: gravity is not compensated, and at a free root the torques are internal, so
-    they move neither the centre of mass nor, in the plane, the angular momentum. `actuated`
+    they move neither the centre of mass nor, in the plane, the angular momentum (which the
+    kernel restores after every substep, where it is an invariant, against RK4's O(h⁴) drift;
+    `docs/guides/torques.md`). `actuated`
     (one bool per joint) says which joints have a motor; the action has entries for those only,
     in rod order (`sar_spec.actuated_rods`). The paper's law needs a force on every mass, so its
     analytic counterparts here are `sar_gym.torque_control.TorqueMappedController` (the law's
@@ -318,7 +320,9 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       `action_mode="joint_torque"`, `actuated`, `torque_max` and the torque ids `SwingUp-v0`,
       `Reorient-v0`. SwingUp-v0 first had its motor at the elbow (Acrobot, now
       `actuated=[False, True]`); before any release it moved to the base (the pendubot), whose
-      upright a learned policy can reach.
+      upright a learned policy can reach. On planar free trees under joint torques the kernel
+      then began to restore the angular momentum after each substep (it had drifted at RK4's
+      O(h⁴), up to 1.5e-5 of its scale over a random episode of Reorient-v0).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
