@@ -63,7 +63,9 @@ RESIDUAL = ResidualSettings(scale=1.0)
 # PPO then has to learn the cycle itself (measured, issue 22: 56-70 mm at 300k steps on the tuned
 # law, P(improvement) 0.90-0.93, against 107 mm on the paper's). A gate (0.1) with a learning
 # rate decaying over 600k steps lifted the weakest seed (0.70 to 0.80) but lowered the study's
-# P from 0.83 to 0.77 (5 seeds each): not used.
+# P from 0.83 to 0.77 (5 seeds each): not used. Training on the RMS edge error itself (linear,
+# not squared) moved single seeds both ways (0.70 to 0.80, 0.90 to 0.40): not used either. (All
+# measured before the kernel restored the angular momentum; the committed study, after: 0.73.)
 RESIDUAL_BY_ENV: dict[str, ResidualSettings] = {
     "sar_gym/Reorient-v0": ResidualSettings(scale=1.0, kc=640.0, kv=80.0),
 }
