@@ -142,6 +142,11 @@ class SARBatch:
                               (self.num, acts[0].size): acts.reshape(self.num, -1)}
         if self.num == 1:
             self._action_views[(acts[0].size,)] = acts.reshape(-1)
+        # joint torques on consecutive rods (a free root's: every rod but the first): a view of
+        # their rows, which a copy fills at half the cost of a scatter
+        m = self._motors
+        self._motor_view = (acts[:, m[0]:m[-1] + 1] if m is not None and len(m)
+                            and np.array_equal(m, np.arange(m[0], m[-1] + 1)) else None)
         # Threads step disjoint ranges of the batch (the compiled step releases the GIL).
         workers = min(threads(), self.num) if self.parallel else 1
         self._ranges = [(self.num * k // workers, self.num * (k + 1) // workers)
@@ -149,7 +154,7 @@ class SARBatch:
 
     # A bound step holds pointers into these records, which neither copy nor pickle: rebind.
     def __getstate__(self) -> dict[str, Any]:
-        skip = ("_step", "_place", "_action_views")
+        skip = ("_step", "_place", "_action_views", "_motor_view")
         return {k: v for k, v in self.__dict__.items() if k not in skip}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -292,6 +297,9 @@ class SARBatch:
             raise ValueError(f"action must have shape {shape}, got {a.shape}")
         if a.dtype.kind not in "iuf":
             raise ValueError(f"action must hold real numbers, got dtype {a.dtype}: {a!r}")
+        if self._motor_view is not None:
+            np.copyto(self._motor_view, a.reshape(self._motor_view.shape))
+            return
         if self._motors is not None:
             self.buf.actions[:, self._motors] = a.reshape(self.num, len(self._motors), -1)
             return
