@@ -102,11 +102,15 @@ class SARBatch:
                                                                          TANGENTIAL)
         k = d - 1 if mode == JOINT_TORQUE else spec.action_shape[0] // ne
         # joint torques: the action has a row per motor, the step's buffer one per rod (zeros
-        # where a rod's tail has no motor)
+        # where a rod's tail has no motor); a slice where the motors sit on consecutive rods (a
+        # free root's: every rod but the first), assigned at half the cost of a scatter
         motors = np.array(spec.actuated_rods, dtype=np.intp)
-        self._motors = (motors if mode == JOINT_TORQUE and not np.array_equal(motors,
-                                                                             np.arange(ne))
-                        else None)
+        self._motors: slice | NDArray[np.intp] | None = None
+        if mode == JOINT_TORQUE and not np.array_equal(motors, np.arange(ne)):
+            consecutive = len(motors) and np.array_equal(motors, np.arange(motors[0],
+                                                                           motors[-1] + 1))
+            self._motors = slice(motors[0], motors[-1] + 1) if consecutive else motors
+        self._n_motors = len(motors)
         self.buf = S.Buffers(
             np.zeros((num, ne, k)), edge_inputs(mode, ne, d, batch=(num,)),
             Trace(np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)), np.zeros((num, 2, n, d)),
@@ -142,11 +146,6 @@ class SARBatch:
                               (self.num, acts[0].size): acts.reshape(self.num, -1)}
         if self.num == 1:
             self._action_views[(acts[0].size,)] = acts.reshape(-1)
-        # joint torques on consecutive rods (a free root's: every rod but the first): a view of
-        # their rows, which a copy fills at half the cost of a scatter
-        m = self._motors
-        self._motor_view = (acts[:, m[0]:m[-1] + 1] if m is not None and len(m)
-                            and np.array_equal(m, np.arange(m[0], m[-1] + 1)) else None)
         # Threads step disjoint ranges of the batch (the compiled step releases the GIL).
         workers = min(threads(), self.num) if self.parallel else 1
         self._ranges = [(self.num * k // workers, self.num * (k + 1) // workers)
@@ -154,7 +153,7 @@ class SARBatch:
 
     # A bound step holds pointers into these records, which neither copy nor pickle: rebind.
     def __getstate__(self) -> dict[str, Any]:
-        skip = ("_step", "_place", "_action_views", "_motor_view")
+        skip = ("_step", "_place", "_action_views")
         return {k: v for k, v in self.__dict__.items() if k not in skip}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -297,11 +296,8 @@ class SARBatch:
             raise ValueError(f"action must have shape {shape}, got {a.shape}")
         if a.dtype.kind not in "iuf":
             raise ValueError(f"action must hold real numbers, got dtype {a.dtype}: {a!r}")
-        if self._motor_view is not None:
-            np.copyto(self._motor_view, a.reshape(self._motor_view.shape))
-            return
         if self._motors is not None:
-            self.buf.actions[:, self._motors] = a.reshape(self.num, len(self._motors), -1)
+            self.buf.actions[:, self._motors] = a.reshape(self.num, self._n_motors, -1)
             return
         view = self._action_views.get(shape)
         np.copyto(self.buf.actions.reshape(shape) if view is None else view, a)
