@@ -11,6 +11,8 @@
   and a named preset the env refuses (the leader's thrust feed-forward, on joint torques; ``all``
   keeps the others);
   train.py's closing line names the laws of the actuation (the thrust's line as it always was).
+- The training-time evaluation (CompareCallback) logs and prints the env's score beside the RMS
+  error: the final edge error on the torque ids, nothing more where the score is the RMS.
 - The residual rule on joint torques gates each motor's correction by the rod it drives
   (``actuated_rods``), checked on an observation where only one rod is on target.
 - One tiny study on ``sar_gym/SwingUp-v0`` (2 seeds of ppo and ppo_residual, 1024 steps, 2
@@ -319,3 +321,30 @@ def test_swingup_study_scores_are_the_final_errors_of_the_episodes(swing_study):
     for name, run in runs.items():
         assert data["variants"][name]["conditions"]["nominal"]["mean"] == pytest.approx(
             run.metrics["final_edge_error"].mean())
+
+
+@pytest.mark.parametrize("env_id, logged", [("sar_gym/Reorient-v0", True),
+                                             ("sar_gym/TwoLink-v0", False)])
+def test_the_learning_curve_logs_the_envs_score(env_id, logged, capsys):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.training.callbacks import CompareCallback
+
+    model = PPO("MlpPolicy", DummyVecEnv([lambda: gym.make(env_id)]), n_steps=64, seed=0)
+    model.set_logger(Logger(None, []))
+    cb = CompareCallback(env_id, {"law": {}}, eval_freq=1000, episodes=2, verbose=1)
+    cb.init_callback(model)
+    point = cb.evaluate_now()
+    logged_values = model.logger.name_to_value
+    assert logged_values["eval/ppo_rms_edge_error"] == point["rms_edge_error"]
+    assert ("eval/ppo_final_edge_error" in logged_values) is logged
+    assert ("eval/law_final_edge_error" in logged_values) is logged
+    printed = capsys.readouterr().out
+    if logged:
+        assert logged_values["eval/ppo_final_edge_error"] == point["final_edge_error"]
+        assert f"PPO final edge error {point['final_edge_error']:.4f} m" in printed
+        assert f"law {cb.baselines['law']['final_edge_error']:.4f} m" in printed
+    else:
+        assert f"PPO rms {point['rms_edge_error']:.4f} m" in printed

@@ -9,7 +9,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.evaluation.episodes import make_eval_env, run_episodes
+from agents.evaluation.episodes import make_eval_env, run_episodes, score_metric
 from agents.evaluation.policies import PPOPolicy
 from agents.seeds import VALIDATION_SEED
 from agents.training.residual import Residual, ResidualSettings
@@ -20,7 +20,9 @@ class CompareCallback(BaseCallback):
     """Every ``eval_freq`` environment steps, evaluate the current PPO policy (deterministic) on
     ``episodes`` fixed validation episodes (seeded from VALIDATION_SEED) and log it next to the
     analytic controllers' scores on the very same episodes (``eval/<policy>_<metric>`` in
-    TensorBoard); keeps the points for the learning-curve plot.
+    TensorBoard: the return, the RMS edge error, the env's score where it is another, as the
+    final edge error on the joint-torque ids (:func:`score_metric`), and the success); keeps
+    the points for the learning-curve plot.
 
     Args:
         analytic: name -> gains (``{}`` for the paper's, ``{"kc": .., "kv": ..}`` otherwise).
@@ -38,6 +40,7 @@ class CompareCallback(BaseCallback):
                  shield: dict[str, Any] | None = None) -> None:
         super().__init__(verbose)
         self.env_id = env_id
+        self.score = score_metric(env_id)
         self.eval_freq = int(eval_freq)
         self.env = make_eval_env(env_id, episodes, env_kwargs)
         self.residual = Residual(self.env, residual) if residual is not None else None
@@ -63,14 +66,14 @@ class CompareCallback(BaseCallback):
                  "wall_time_s": round(time.perf_counter() - self._t0, 2),
                  **{k: float(np.mean(v)) for k, v in m.items()}}
         self.points.append(point)
-        for key in ("return", "rms_edge_error", "success"):
+        for key in dict.fromkeys(("return", "rms_edge_error", self.score, "success")):
             self.logger.record(f"eval/ppo_{key}", point[key])
             for name, scores in self.baselines.items():
                 self.logger.record(f"eval/{name}_{key}", scores[key])
         if self.verbose:
-            print(f"[{self.num_timesteps:>8d} steps] PPO rms {point['rms_edge_error']:.4f} m, "
-                  + ", ".join(f"{n} {s['rms_edge_error']:.4f} m"
-                              for n, s in self.baselines.items()))
+            what = "rms" if self.score == "rms_edge_error" else self.score.replace("_", " ")
+            print(f"[{self.num_timesteps:>8d} steps] PPO {what} {point[self.score]:.4f} m, "
+                  + ", ".join(f"{n} {s[self.score]:.4f} m" for n, s in self.baselines.items()))
         return point
 
     def _on_training_start(self) -> None:
