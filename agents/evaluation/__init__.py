@@ -13,6 +13,6 @@ metrics, the gain search, the fair comparison, reports, the robustness figure.
 | | figure) |
 | :mod:`agents.evaluation.tuning` | the small documented gain search behind ``baseline_tuned`` |
 | :mod:`agents.evaluation.evaluate` | its CLI for a saved run (``python -m agents.evaluate``) |
-| :mod:`agents.evaluation.orientation` | Reorient-v0's final orientation error per episode |
+| :mod:`agents.evaluation.orientation` | Reorient-v0's final orientation error and settle time |
 | | (``python -m agents.evaluation.orientation``) |
 """
