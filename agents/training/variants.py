@@ -66,6 +66,10 @@ RESIDUAL = ResidualSettings(scale=1.0)
 # P from 0.83 to 0.77 (5 seeds each): not used. Training on the RMS edge error itself (linear,
 # not squared) moved single seeds both ways (0.70 to 0.80, 0.90 to 0.40): not used either. (All
 # measured before the kernel restored the angular momentum; the committed study, after: 0.73.)
+# After it, on the weakest seed (2, 0.67): a clock in the observation (t/T, and sin and cos at
+# 1 and 2 s: time-varying feedback, which Brockett's obstruction asks for; docs/guides/
+# torques.md) 0.43, and 0.37 at 600k; t/T alone at 600k 0.77, as without it; 256-unit layers
+# at 600k 0.67; the best-validation checkpoint of 300k 0.63: none used.
 RESIDUAL_BY_ENV: dict[str, ResidualSettings] = {
     "sar_gym/Reorient-v0": ResidualSettings(scale=1.0, kc=640.0, kv=80.0),
 }
