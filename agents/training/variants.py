@@ -69,7 +69,10 @@ RESIDUAL = ResidualSettings(scale=1.0)
 # After it, on the weakest seed (2, 0.67): a clock in the observation (t/T, and sin and cos at
 # 1 and 2 s: time-varying feedback, which Brockett's obstruction asks for; docs/guides/
 # torques.md) 0.43, and 0.37 at 600k; t/T alone at 600k 0.77, as without it; 256-unit layers
-# at 600k 0.67; the best-validation checkpoint of 300k 0.63: none used.
+# at 600k 0.67; the best-validation checkpoint of 300k 0.63: none used. What helped most: the
+# signed orientation error (the mass-weighted best rotation from the reference to the shape)
+# appended to the observation, seeds 0/1/2 at 300k 0.80/0.80/0.77 (IQM 44/41/90 mm), 0.77 at
+# 600k; not adopted yet (it changes Reorient-v0's observation and wants a 5-seed study).
 RESIDUAL_BY_ENV: dict[str, ResidualSettings] = {
     "sar_gym/Reorient-v0": ResidualSettings(scale=1.0, kc=640.0, kv=80.0),
 }
