@@ -71,8 +71,8 @@ RESIDUAL = ResidualSettings(scale=1.0)
 # torques.md) 0.43, and 0.37 at 600k; t/T alone at 600k 0.77, as without it; 256-unit layers
 # at 600k 0.67; the best-validation checkpoint of 300k 0.63: none used. What helped most: the
 # signed orientation error (the mass-weighted best rotation from the reference to the shape)
-# appended to the observation, seeds 0/1/2 at 300k 0.80/0.80/0.77 (IQM 44/41/90 mm), 0.77 at
-# 600k; not adopted yet (it changes Reorient-v0's observation and wants a 5-seed study).
+# appended to the observation, seeds 0-4 at 300k 0.80/0.80/0.77/0.80/0.67 (mean 0.77, against
+# 0.72 without it; IQM 44/41/90/88/121 mm); not adopted (it changes Reorient-v0's observation).
 RESIDUAL_BY_ENV: dict[str, ResidualSettings] = {
     "sar_gym/Reorient-v0": ResidualSettings(scale=1.0, kc=640.0, kv=80.0),
 }
