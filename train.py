@@ -44,7 +44,9 @@ On an env that checks collisions (a ``sar_gym/Safe*`` id, or ``--env-kwargs
 ppo_lagrangian``, which trains against ``--cost-limit`` (default: 25 per 1000 steps of episode,
 as agents.study), and ``--variant ppo_shielded`` acts through the CBF-QP filter in training and
 in the comparison. report.json's ``meta.training`` records the cost limit, the penalty, the
-final multiplier and the training episodes' mean cost.
+final multiplier and the training episodes' mean cost. On SwingUp-v0 ``--variant ppo_balanced``
+acts through an LQR that takes over near the upright (:mod:`agents.training.balance`), in
+training and in the comparison.
 """
 
 from __future__ import annotations
@@ -139,8 +141,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p.add_argument("--variant", choices=LEARNED, default=None,
                    help="ppo: plain PPO; ppo_residual: the residual option; ppo_robust: plain PPO "
                         "trained under the 'all' conditions; ppo_lagrangian: PPO-Lagrangian "
-                        "against --cost-limit; ppo_shielded: PPO through the CBF-QP filter "
-                        "(default: the config as it is)")
+                        "against --cost-limit; ppo_shielded: PPO through the CBF-QP filter; "
+                        "ppo_balanced: PPO through an LQR catch near a held upright "
+                        "(SwingUp-v0) (default: the config as it is)")
     p.add_argument("--cost-limit", type=float, default=None,
                    help="ppo_lagrangian: the allowed mean episode cost (default: 25 per 1000 "
                         "steps of episode, Safety-Gymnasium's)")
@@ -295,7 +298,8 @@ def _main(args: Args) -> dict:
     safety = {k: v for k, v in (
         ("cost_limit", cfg.lagrangian.cost_limit if cfg.lagrangian else None),
         ("lagrangian", cfg.lagrangian.kwargs() if cfg.lagrangian else None),
-        ("cost_penalty", penalty), ("shield", cfg.shield)) if v is not None}
+        ("cost_penalty", penalty), ("shield", cfg.shield), ("balance", cfg.balance))
+        if v is not None}
     if safety:
         print("safe RL: " + ", ".join(f"{k} {v}" for k, v in safety.items()
                                       if k != "lagrangian"))
@@ -303,7 +307,8 @@ def _main(args: Args) -> dict:
     def compare() -> CompareCallback:
         return CompareCallback(args.env, {names.paper: {}, names.tuned: tuned},
                                eval_freq=eval_freq, residual=cfg.residual, verbose=1,
-                               env_kwargs=eval_kwargs, shield=cfg.shield)
+                               env_kwargs=eval_kwargs, shield=cfg.shield,
+                               balance=cfg.balance)
 
     run = json.loads(json.dumps(
         {"env_id": args.env, "variant": variant, "policy": args.policy, "seed": args.seed,
@@ -348,7 +353,8 @@ def _main(args: Args) -> dict:
     if isinstance(venv, VecNormalize):
         venv.save(str(out / VECNORMALIZE_FILE))
     write_meta(out, args.env, cfg.residual, tuned, cfg.raw, args.seed, variant=variant,
-               env_kwargs=eval_kwargs, train_env_kwargs=train_kwargs, policy=args.policy)
+               env_kwargs=eval_kwargs, train_env_kwargs=train_kwargs, policy=args.policy,
+               balance=cfg.balance)
 
     # -- 4. the fair comparison on held-out episodes of the raw env
     # (agents/evaluation/comparison.py)

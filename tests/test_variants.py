@@ -38,7 +38,8 @@ def test_variant_setup_builds_each_variant():
     assert variant_setup(cfg, None) == (cfg, {})
     with pytest.raises(ValueError, match="unknown variant"):
         variant_setup(cfg, "ppo_magic")
-    assert set(LEARNED) == {"ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded"}
+    assert set(LEARNED) == {"ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded",
+                            "ppo_balanced"}
 
 
 def test_residual_settings_per_env():

@@ -9,7 +9,8 @@ the paper's law, at the paper's gains, as its nominal controller; a PPO run trai
 filter (``ppo_shielded``: a ``shield`` in its ``policy.json``) acts through it too. Both read
 the state of the env they act on, so they are ``acts_through_env`` policies:
 :func:`agents.evaluation.episodes.bind_policy` binds them (``bind(env)``) to each single env they
-act on.
+act on. A PPO run trained through the LQR's catch (``ppo_balanced``: a ``balance`` in its
+``policy.json``; issue 22) acts through the same catch, which reads only the observation.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from agents.training.artifacts import (
     SavedRun,
     find_run,
 )
+from agents.training.balance import Catch
 from agents.training.residual import Residual
 from sar_gym.baselines import analytic_controller
 from sar_gym.envs.spec import SARSpec
@@ -52,15 +54,19 @@ class PPOPolicy:
         vecnormalize: the VecNormalize it was trained under (its observation statistics are
             applied, never updated); None: the model saw raw observations.
         residual: the baseline it corrects, for the residual option.
+        shield: ``ppo_shielded``'s CBF-QP filter settings (it acts through its env's state).
+        balance: ``ppo_balanced``'s catch (:class:`agents.training.balance.Catch`), applied
+            last, as in training.
     """
 
     def __init__(self, model: PPO, vecnormalize: VecNormalize | None = None,
-                 residual: Residual | None = None, shield: dict[str, Any] | None = None
-                 ) -> None:
+                 residual: Residual | None = None, shield: dict[str, Any] | None = None,
+                 balance: Catch | None = None) -> None:
         self.model = model
         self.vecnormalize = vecnormalize
         self.residual = residual
         self.shield = shield
+        self.balance = balance
 
     @property
     def acts_through_env(self) -> bool:
@@ -72,8 +78,8 @@ class PPOPolicy:
         run's ``shield`` settings, this policy (unshielded) as its nominal one."""
         if self.shield is None:
             return self
-        return safety_filter_policy(env, PPOPolicy(self.model, self.vecnormalize, self.residual),
-                                    **self.shield)
+        return safety_filter_policy(env, PPOPolicy(self.model, self.vecnormalize, self.residual,
+                                                   balance=self.balance), **self.shield)
 
     def normalize(self, obs: NDArray) -> NDArray[np.float32]:
         if self.vecnormalize is None:
@@ -88,6 +94,8 @@ class PPOPolicy:
         a, _ = self.model.predict(self.normalize(observation), deterministic=deterministic)
         if self.residual is not None:
             a = self.residual.action(observation, a)
+        if self.balance is not None:
+            a = self.balance.action(observation, a)
         return np.asarray(a, dtype=np.float32), None
 
     @classmethod
@@ -112,7 +120,7 @@ class PPOPolicy:
             except ValueError as e:
                 raise ModelEnvMismatch(str(e)) from e
             residual = Residual(probe, run.residual) if run.residual is not None else None
-            return cls(model, None, residual, _shield(run))
+            return cls(model, None, residual, _shield(run), _balance(run, probe))
         if run.vecnormalize is None and run.norm_obs:  # raw observations would be silently wrong
             raise FileNotFoundError(
                 f"{run.folder / VECNORMALIZE_FILE} is missing: the model was trained on "
@@ -136,7 +144,7 @@ class PPOPolicy:
                                  f"({type(e).__name__}: {e})") from e
             vn.training = False
         residual = Residual(probe, run.residual) if run.residual is not None else None
-        return cls(model, vn, residual, _shield(run))
+        return cls(model, vn, residual, _shield(run), _balance(run, probe))
 
 
 def _shield(run: SavedRun) -> dict[str, Any] | None:
@@ -155,6 +163,27 @@ def _shield(run: SavedRun) -> dict[str, Any] | None:
         raise ValueError(f"{run.folder / META_FILE}: shield must be an object of SafetyFilter "
                          f"settings, got {shield!r}")
     return dict(shield)
+
+
+def _balance(run: SavedRun, env: Any) -> Catch | None:
+    """The LQR catch a ``ppo_balanced`` run trained through, bound to ``env``: its
+    ``policy.json``'s ``balance``, or for a run of variant ``ppo_balanced`` without one the
+    variant's (:data:`agents.training.variants.BALANCE`); None for any other run. ValueError
+    naming the file if ``balance`` is not an object of the catch's settings."""
+    balance = run.meta.get("balance")
+    if balance is None and run.meta.get("variant") == "ppo_balanced":
+        from agents.training.variants import BALANCE
+
+        balance = BALANCE
+    if balance is None:
+        return None
+    if not isinstance(balance, dict):
+        raise ValueError(f"{run.folder / META_FILE}: balance must be an object of the catch's "
+                         f"settings, got {balance!r}")
+    try:
+        return Catch(env, balance)
+    except ValueError as e:
+        raise ValueError(f"{run.folder / META_FILE}: {e}") from e
 
 
 def _check_fits(run: SavedRun, env_id: str, model: PPO, env: gym.Env) -> None:

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 POLICY_LABELS = {"ppo": "PPO", "ppo_residual": "PPO (residual)",
                  "ppo_robust": "PPO (robust: domain-randomised)",
                  "ppo_lagrangian": "PPO-Lagrangian", "ppo_shielded": "PPO (shielded)",
+                 "ppo_balanced": "PPO + LQR catch",
                  "baseline": "paper controller (paper gains)",
                  "baseline_tuned": "paper controller (tuned gains)",
                  "safety_filter": "CBF-QP safety filter (paper law nominal)",
@@ -30,6 +31,7 @@ POLICY_LABELS = {"ppo": "PPO", "ppo_residual": "PPO (residual)",
                  "computed_torque": "computed torque (tuned gains)"}
 POLICY_COLORS = {"ppo": "tab:blue", "ppo_residual": "tab:purple", "ppo_robust": "tab:red",
                  "ppo_lagrangian": "tab:cyan", "ppo_shielded": "tab:olive",
+                 "ppo_balanced": "tab:gray",
                  "baseline": "tab:orange", "baseline_tuned": "tab:green",
                  "safety_filter": "tab:brown", "torque_mapped": "tab:orange",
                  "torque_mapped_tuned": "tab:green", "computed_torque": "tab:pink"}

@@ -7,8 +7,9 @@ robust, Lagrangian), the per-rod policy, checkpoints, a run's files.
 | | factory |
 | :mod:`agents.training.residual` | the residual option (:class:`ResidualSettings`): baseline + |
 | | correction |
-| :mod:`agents.training.variants` | ppo, ppo_residual, ppo_robust: what train.py ``--variant`` |
-| | trains |
+| :mod:`agents.training.balance` | ``ppo_balanced``'s LQR catch near a held upright (SwingUp) |
+| :mod:`agents.training.variants` | ppo, ppo_residual, ppo_robust, ...: what train.py |
+| | ``--variant`` trains |
 | :mod:`agents.training.lagrangian` | PPO-Lagrangian: PPO under a bound on the expected episode |
 | | cost, as OmniSafe's PPOLag |
 | :mod:`agents.training.callbacks` | the evaluation during training, beside the analytic |

@@ -12,7 +12,8 @@ trusted files only) |
 
 ``policy.json`` holds ``env_id``, the residual settings (``residual_scale``, ``residual_gains``,
 ``residual_gate``: :meth:`ResidualSettings.to_meta`), ``tuned_gains``, ``config``, ``seed`` and
-``policy`` (``"mlp"``, or ``"rod"``: a per-rod model, which acts on any tree). A run whose
+``policy`` (``"mlp"``, or ``"rod"``: a per-rod model, which acts on any tree), and for
+``ppo_balanced`` ``balance`` (the LQR catch's settings). A run whose
 ``config`` normalised the observations (``norm_obs``) cannot be evaluated without its
 ``vecnormalize.pkl`` (:attr:`SavedRun.norm_obs`).
 """
@@ -148,15 +149,18 @@ def is_rllib_run(path: str | Path) -> bool:
 def write_meta(folder: Path, env_id: str, residual: ResidualSettings | None,
                tuned_gains: dict[str, Any] | None, config: dict[str, Any], seed: int,
                variant: str | None = None, env_kwargs: dict[str, Any] | None = None,
-               train_env_kwargs: dict[str, Any] | None = None, policy: str = "mlp") -> Path:
+               train_env_kwargs: dict[str, Any] | None = None, policy: str = "mlp",
+               balance: dict[str, Any] | None = None) -> Path:
     """``policy.json``: what evaluating the run's model needs besides the model itself, and
     what it was trained as (``variant``, ``policy``, the task's ``env_kwargs``, the training
-    env's)."""
+    env's; ``balance``: the LQR catch a ``ppo_balanced`` run acts through, only where set)."""
     residual_keys = (residual.to_meta() if residual is not None else
                      {"residual_scale": None, "residual_gains": {}, "residual_gate": None})
     meta = {"env_id": env_id, **residual_keys, "tuned_gains": tuned_gains, "config": config,
             "seed": seed, "variant": variant, "env_kwargs": env_kwargs or {},
             "train_env_kwargs": train_env_kwargs or {}, "policy": policy}
+    if balance is not None:
+        meta["balance"] = dict(balance)
     path = Path(folder) / META_FILE
     path.write_text(json.dumps(meta, indent=2))
     return path

@@ -12,6 +12,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from agents.evaluation.episodes import make_eval_env, run_episodes, score_metric
 from agents.evaluation.policies import PPOPolicy
 from agents.seeds import VALIDATION_SEED
+from agents.training.balance import Catch
 from agents.training.residual import Residual, ResidualSettings
 from sar_gym.baselines import analytic_controller
 
@@ -30,6 +31,8 @@ class CompareCallback(BaseCallback):
         shield: the CBF-QP filter's settings a ``ppo_shielded`` run trains behind (None:
             none): the policy is evaluated through the same filter, as it acts.
         env_kwargs: the task's kwargs (the nominal task: no conditions of a robust run).
+        balance: the LQR catch's settings a ``ppo_balanced`` run trains through (None: none):
+            the policy is evaluated through it, as it acts.
 
     Each point has ``timesteps``, ``wall_time_s`` (since training started) and the metrics.
     """
@@ -37,7 +40,8 @@ class CompareCallback(BaseCallback):
     def __init__(self, env_id: str, analytic: dict[str, dict[str, Any]], eval_freq: int,
                  episodes: int = 10, residual: ResidualSettings | None = None,
                  verbose: int = 0, env_kwargs: dict[str, Any] | None = None,
-                 shield: dict[str, Any] | None = None) -> None:
+                 shield: dict[str, Any] | None = None,
+                 balance: dict[str, Any] | None = None) -> None:
         super().__init__(verbose)
         self.env_id = env_id
         self.score = score_metric(env_id)
@@ -45,6 +49,7 @@ class CompareCallback(BaseCallback):
         self.env = make_eval_env(env_id, episodes, env_kwargs)
         self.residual = Residual(self.env, residual) if residual is not None else None
         self.shield = None if shield is None else dict(shield)
+        self.balance = None if balance is None else Catch(self.env, balance)
         self.baselines: dict[str, dict[str, float]] = {}
         for name, gains in analytic.items():
             policy = analytic_controller(self.env, gains.get("kc"), gains.get("kv"))
@@ -58,7 +63,7 @@ class CompareCallback(BaseCallback):
     def _policy(self) -> PPOPolicy:
         venv = self.model.get_env()
         vn = venv if isinstance(venv, VecNormalize) else None
-        return PPOPolicy(self.model, vn, self.residual, self.shield)
+        return PPOPolicy(self.model, vn, self.residual, self.shield, self.balance)
 
     def evaluate_now(self) -> dict[str, float]:
         m = run_episodes(self.env, self._policy(), VALIDATION_SEED).metrics

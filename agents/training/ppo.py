@@ -18,6 +18,10 @@ not in the yml, which stays rl-zoo3's; ``train.py`` and :mod:`agents.training.va
 | | settings |
 | ``shield`` | ``ppo_shielded``: every action through the CBF-QP filter |
 | | (:class:`sar_gym.safety_filter.SafetyShield`, these kwargs) on each training env |
+
+On a held upright (issue 22, SwingUp-v0) ``balance`` is ``ppo_balanced``'s: PPO acts through the
+LQR's catch in evaluation, and with ``train`` in training too
+(:class:`agents.training.balance.BalanceCatchVecEnv`, these kwargs).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 import sar_gym  # noqa: F401  (registers the envs)
+from agents.training.balance import BalanceCatchVecEnv, trains_through
 from agents.training.kwargs_parser import parse_policy_kwargs
 from agents.training.lagrangian import LagrangianSettings, PPOLagrangian, episode_costs
 from agents.training.residual import ResidualSettings, ResidualVecEnv
@@ -101,6 +106,7 @@ class PPOConfig:
     cost_penalty: float = DEFAULT_COST_PENALTY  # w of r - w c; not with ppo_lagrangian
     lagrangian: LagrangianSettings | None = None  # ppo_lagrangian: PPOLagrangian's settings
     shield: dict[str, Any] | None = None  # ppo_shielded: SafetyShield's kwargs
+    balance: dict[str, Any] | None = None  # ppo_balanced: the LQR catch's kwargs (BalanceCatch)
 
     def __post_init__(self) -> None:
         w = self.cost_penalty
@@ -231,7 +237,8 @@ def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, A
                  normalize: bool = True) -> VecEnv:
     """The training env: the native batch through its SB3 adapter (``ppo_shielded``: single
     envs, each behind its CBF-QP shield, in a DummyVecEnv, sub-env i seeded ``seed + i`` as the
-    batch's), the residual option if the config asks for it, episode statistics (VecMonitor),
+    batch's), the LQR catch (``balance`` with ``train``) and the residual option if the config
+    asks for them, episode statistics (VecMonitor),
     the cost penalty where the env has costs (:meth:`PPOConfig.penalty`; VecMonitor's returns
     stay the task's) and VecNormalize where configured."""
     kwargs = dict(env_kwargs or {})
@@ -242,6 +249,8 @@ def make_vec_env(cfg: PPOConfig, n_envs: int, seed: int, env_kwargs: dict[str, A
         venv.seed(seed)
     else:
         venv = SB3VecEnv(cfg.env_id, num_envs=n_envs, seed=seed, **kwargs)
+    if trains_through(cfg.balance):  # under the residual: the catch sees the action sent
+        venv = BalanceCatchVecEnv(venv, cfg.balance)
     if cfg.residual is not None:
         venv = ResidualVecEnv(venv, cfg.residual)
     venv = VecMonitor(venv)

@@ -1,4 +1,4 @@
-"""The policies a study compares: five learned variants and three analytic ones (three others on
+"""The policies a study compares: six learned variants and three analytic ones (three others on
 joint torques).
 
 | variant | what it is |
@@ -10,6 +10,9 @@ joint torques).
 | | multiplier as OmniSafe's PPOLag (:mod:`agents.training.lagrangian`); needs an env with costs |
 | ``ppo_shielded`` | plain PPO acting through the CBF-QP filter, in training and evaluation |
 | | (:class:`sar_gym.safety_filter.SafetyShield`, the filter's defaults: :data:`SHIELD`) |
+| ``ppo_balanced`` | plain PPO whose action an LQR replaces near a held upright, in evaluation: |
+| | PPO swings up, the LQR holds (:mod:`agents.training.balance`, |
+| | :class:`sar_gym.balance.UprightBalance`; SwingUp-v0, a planar pinned root: :data:`BALANCE`) |
 | ``baseline`` | the paper's controller with the paper's gains |
 | ``baseline_tuned`` | the paper's controller, gains tuned for the reward |
 | | (:mod:`agents.evaluation.tuning`) |
@@ -42,7 +45,8 @@ from agents.training.lagrangian import DEFAULT_COST_LIMIT, LagrangianSettings
 from agents.training.ppo import PPOConfig
 from agents.training.residual import ResidualSettings
 
-LEARNED = ("ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded")
+LEARNED = ("ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded",
+           "ppo_balanced")
 ANALYTIC = ("baseline", "baseline_tuned", "safety_filter")  # safety_filter: with collisions on
 # on joint torques (agents.evaluation.policies.analytic_names); computed_torque: a held root only
 TORQUE_ANALYTIC = ("torque_mapped", "torque_mapped_tuned", "computed_torque")
@@ -78,15 +82,22 @@ RESIDUAL_BY_ENV: dict[str, ResidualSettings] = {
 }
 # ppo_shielded's SafetyShield kwargs: the filter's own defaults (those of safety_filter)
 SHIELD: dict[str, Any] = {}
+# ppo_balanced's catch: sar_gym.balance's defaults (the LQR's weights, CATCH_LEVEL), in
+# evaluation only (agents/training/balance.py says why). Why it is there (issue 22): SwingUp-v0's
+# PPO, trained 1M-3M steps with any of the settings tried (the torques guide), swings up and
+# whirls through the top, but holds in no episode.
+BALANCE: dict[str, Any] = {}
 
 
 def variant_name(cfg: PPOConfig) -> str:
-    """The variant a config trains: ``ppo_lagrangian`` or ``ppo_shielded`` where it has their
-    settings, ``ppo_residual`` with an ``env_wrapper``, else ``ppo``."""
+    """The variant a config trains: ``ppo_lagrangian``, ``ppo_shielded`` or ``ppo_balanced``
+    where it has their settings, ``ppo_residual`` with an ``env_wrapper``, else ``ppo``."""
     if cfg.lagrangian is not None:
         return "ppo_lagrangian"
     if cfg.shield is not None:
         return "ppo_shielded"
+    if cfg.balance is not None:
+        return "ppo_balanced"
     return "ppo_residual" if cfg.residual is not None else "ppo"
 
 
@@ -98,7 +109,8 @@ def variant_setup(cfg: PPOConfig, variant: str | None,
     it is. ``ppo_residual`` uses the config's residual settings, else the env's in
     :data:`RESIDUAL_BY_ENV`, else :data:`RESIDUAL`;
     ``ppo_lagrangian`` OmniSafe's settings with ``cost_limit`` (None:
-    :data:`agents.training.lagrangian.DEFAULT_COST_LIMIT`); ``ppo_shielded`` :data:`SHIELD`.
+    :data:`agents.training.lagrangian.DEFAULT_COST_LIMIT`); ``ppo_shielded`` :data:`SHIELD`;
+    ``ppo_balanced`` :data:`BALANCE`.
     ``cost_penalty`` (None: the config's) is the w of r − w c where the env has costs.
 
     Raises:
@@ -127,4 +139,6 @@ def variant_setup(cfg: PPOConfig, variant: str | None,
             env_kwargs
     if variant == "ppo_shielded":
         return dataclasses.replace(cfg, shield=dict(SHIELD)), env_kwargs
+    if variant == "ppo_balanced":
+        return dataclasses.replace(cfg, balance=dict(BALANCE)), env_kwargs
     return cfg, env_kwargs

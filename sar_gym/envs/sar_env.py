@@ -101,7 +101,10 @@ class SAREnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     in rod order (`sar_spec.actuated_rods`). The paper's law needs a force on every mass, so its
     analytic counterparts here are `sar_gym.torque_control.TorqueMappedController` (the law's
     forces projected onto what the motors can produce) and, on a held root,
-    `ComputedTorqueController` (inverse dynamics through Theorem 1).
+    `ComputedTorqueController` (inverse dynamics through Theorem 1). On a planar pinned tree
+    with a held rest point (SwingUp's upright) `sar_gym.balance.UprightBalance` is the discrete
+    LQR of the linearised dynamics, and `sar_gym.balance.BalanceCatch` hands a swing-up policy's
+    state to it near the top.
 
     Actions are held over the control period `dt`. Entries outside [-1, 1] are clipped; a wrong
     shape, a complex or non-numeric dtype, or a NaN raises `ValueError`. An action keeps its dtype
