@@ -300,7 +300,7 @@ def test_swingup_study_names_the_torque_laws_and_scores_the_final_error(swing_st
         for s in t["per_seed"]:
             assert s["metric"] == "final_edge_error" and s["paper_score"] > 0
     md = (out / "study.md").read_text()
-    assert "## IQM of the final edge error [m]" in md
+    assert "## IQM of the final edge error [m]" in md and "## Success" in md
     assert "P(improvement over torque_mapped_tuned)" in md and "| computed_torque |" in md
 
 

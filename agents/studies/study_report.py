@@ -1,5 +1,5 @@
-"""The study's outputs: ``study.md`` (the IQM table, the P(improvement) table, the times to
-beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs),
+"""The study's outputs: ``study.md`` (the IQM table, the success table, the P(improvement)
+table, the times to beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs),
 each in the words of the study's score (``score.metric``: the RMS edge error, or on the
 joint-torque ids the final edge error, :data:`SCORE_WORDS`).
 A study with collisions (its ``cost`` block, issue 20) adds the episode-cost and collision-rate
@@ -58,7 +58,8 @@ def _every_law_lines(variants: Mapping[str, Any]) -> list[str]:
 
 
 def markdown(study: Mapping[str, Any]) -> str:
-    """study.md: the IQM table, the P(improvement) table and the times to beat the paper."""
+    """study.md: the IQM table, the success table, the P(improvement) table and the times to
+    beat the paper."""
     variants, meta = study["variants"], study["meta"]
     score, short, definition = score_words(study)
     presets = list(next(iter(variants.values()))["conditions"])
@@ -76,6 +77,14 @@ def markdown(study: Mapping[str, Any]) -> str:
         cells = [f"{e['iqm']:.4g} [{e['ci'][0]:.4g}, {e['ci'][1]:.4g}]"
                  for e in v["conditions"].values()]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if all("success" in e for v in variants.values() for e in v["conditions"].values()):
+        lines += ["", "## Success", "",
+                  f"The fraction of episodes (over seeds × episodes) that ran their full length "
+                  f"with every rod's RMS edge error over the last second below "
+                  f"{100 * meta['success_fraction']:.0f}% of its length.", "", head, rule]
+        for name, v in variants.items():
+            cells = [f"{100 * e['success']:.0f}%" for e in v["conditions"].values()]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", f"## P(improvement over {study['score']['reference']})", "",
               f"P(the policy's {score} < the tuned controller's on the same episode), "
               "averaged over episodes (rliable's probability of improvement; 0.5 is a tie).", "",
