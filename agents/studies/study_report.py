@@ -1,7 +1,7 @@
 """The study's outputs: ``study.md`` (the IQM table, the success table, the P(improvement)
-table, the times to beat the paper gains), ``study.json`` and the figures (performance profiles, per-preset IQMs),
-each in the words of the study's score (``score.metric``: the RMS edge error, or on the
-joint-torque ids the final edge error, :data:`SCORE_WORDS`).
+table, the times to beat the paper gains), ``study.json`` and the figures (performance
+profiles, per-preset IQMs), each in the words of the study's score (``score.metric``: the RMS
+edge error, or on the joint-torque ids the final edge error, :data:`SCORE_WORDS`).
 A study with collisions (its ``cost`` block, issue 20) adds the episode-cost and collision-rate
 tables to study.md and ``pareto.png``: per preset, every policy's IQM RMS edge error against its
 mean episode cost, with the 95% CIs of both as error bars, the non-dominated policies joined,
