@@ -195,3 +195,31 @@ def test_bad_system_and_observation(system):
         net_turn(chain(), ShapeCycleController(system), 1.0)
     with pytest.raises(ValueError, match="observation must have shape"):
         ShapeCycleController(system).predict(np.zeros(7))
+
+
+def test_the_cycle_is_an_analytic_policy_of_reorient_only():
+    """Reorient's studies and comparisons include the cycle (a time-varying law) among the
+    analytic policies; a task or a motor set it was not made for does not."""
+    from agents.evaluation.policies import analytic_names, analytic_policies
+
+    assert "shape_cycle" in analytic_names(gym.make("sar_gym/Reorient-v0")).extra
+    assert "shape_cycle" not in analytic_names(
+        gym.make("sar_gym/Reorient-v0", actuated=[True, False])).extra
+    assert "shape_cycle" not in analytic_names(gym.make("sar_gym/SwingUp-v0")).extra
+    policies = analytic_policies(gym.make("sar_gym/Reorient-v0"), {"kc": 640.0, "kv": 80.0})
+    assert isinstance(policies["shape_cycle"], ShapeCycleController)
+    assert "shape_cycle" not in analytic_names(gym.make("sar_gym/Reorient-v0")).needs_tuning
+
+
+def test_run_episodes_restarts_the_cycles_clock():
+    """run_episodes passes episode_start, so a second run of the same episodes with the same
+    cycle object is the first again, not the cycle's continuation (its clock restarts)."""
+    from agents.evaluation.episodes import make_eval_env, run_episodes
+    from agents.evaluation.policies import shape_cycle_policy
+
+    env = make_eval_env("sar_gym/Reorient-v0", 3)
+    cycle = shape_cycle_policy(env)
+    first = run_episodes(env, cycle, 7).metrics["final_edge_error"]
+    again = run_episodes(env, cycle, 7).metrics["final_edge_error"]
+    np.testing.assert_array_equal(first, again)
+    assert np.all(first < 0.25)  # it turns each of them most of the way (idle: 90° off, ~0.7 m)

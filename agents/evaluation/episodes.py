@@ -36,6 +36,7 @@ holds it within 5% of its length through the last second does.
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -193,6 +194,16 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
             env.close()
 
 
+def _takes_episode_start(policy: Any) -> bool:
+    """Whether ``policy.predict`` has SB3's ``episode_start`` (a bare ``predict(obs,
+    deterministic)`` of a user's policy has not, and is called without it)."""
+    try:
+        params = inspect.signature(policy.predict).parameters
+    except (TypeError, ValueError):
+        return False
+    return "episode_start" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
+
+
 def _run_episodes(env: Any, policy: Any, seed: int) -> Episodes:
     spec = env.unwrapped.sar_spec
     B = env.num_envs
@@ -219,8 +230,12 @@ def _run_episodes(env: Any, policy: Any, seed: int) -> Episodes:
         trace["Qe_desired"].append(spec.obs.field(obs, "desired_direction") * ell[0, :, None])
 
     record(obs[0], info["t"][0])
+    # SB3's episode_start, for the policies that take it: one with a clock restarts it
+    starts = {"episode_start": np.ones(B, dtype=bool)} if _takes_episode_start(policy) else {}
     for k in range(1, spec.max_episode_steps + 1):
-        actions, _ = policy.predict(obs, deterministic=True)
+        actions, _ = policy.predict(obs, deterministic=True, **starts)
+        if starts:
+            starts = {"episode_start": np.zeros(B, dtype=bool)}
         chosen = action_effort(spec, obs, actions)
         obs, reward, terminated, truncated, info = env.step(actions)
         live = alive.copy()

@@ -42,7 +42,7 @@ from sar_gym.envs.spec import SARSpec
 # The analytic policies' names by actuation: the paper's law on the rods' thrust, and on joint
 # torques (issue 22) the law mapped onto the motors and, on a held root, computed torque.
 PAPER_NAMES = ("baseline", "baseline_tuned")
-TORQUE_NAMES = ("torque_mapped", "torque_mapped_tuned", "computed_torque")
+TORQUE_NAMES = ("torque_mapped", "torque_mapped_tuned", "computed_torque", "shape_cycle")
 POLICY_NAMES = ("ppo", *PAPER_NAMES, "safety_filter", *TORQUE_NAMES)
 
 
@@ -253,8 +253,9 @@ class AnalyticNames:
             the paper is measured against.
         tuned: the same law at the tuned gains (:mod:`agents.evaluation.tuning`): the study's
             reference for P(improvement).
-        extra: the other analytic laws the env admits (``computed_torque`` on joint torques at
-            a pinned or railed root), at the tuned gains.
+        extra: the other analytic laws the env admits: ``computed_torque`` on joint torques at
+            a pinned or railed root, at the tuned gains; ``shape_cycle`` on Reorient, the
+            hand-made cycle of :mod:`sar_gym.shape_cycle`, which has no gains to tune.
         joint_torque: whether the env's action is joint torques.
     """
 
@@ -271,7 +272,7 @@ class AnalyticNames:
     @property
     def needs_tuning(self) -> tuple[str, ...]:
         """The names whose policy is built at the tuned gains."""
-        return (self.tuned, *self.extra)
+        return (self.tuned, *(e for e in self.extra if e != "shape_cycle"))
 
 
 def _spec(env: Any) -> SARSpec:
@@ -293,13 +294,30 @@ def analytic_names(env: Any) -> AnalyticNames:
     :class:`sar_gym.torque_control.ComputedTorqueController` at the tuned gains (those the
     search found for the mapped law: one search for both laws, so computed torque competes at
     the strongest gains found, not at the paper's 10 and 10; a free root has no computed-torque
-    law, internal torques not moving the centre of mass).
+    law, internal torques not moving the centre of mass). On Reorient (the task ``reorient``,
+    every joint driven) also ``shape_cycle``: :class:`sar_gym.shape_cycle.ShapeCycleController`,
+    the hand-made loop of shapes that shows the turn reachable, an open-loop reference tracked by
+    a joint PD. It is a time-varying law, which the mapped laws are not.
     """
     spec = _spec(env)
     if spec.action_mode != "joint_torque":
         return AnalyticNames(*PAPER_NAMES)
-    extra = ("computed_torque",) if spec.root in ("pinned", "rail") else ()
+    extra: tuple[str, ...] = ("computed_torque",) if spec.root in ("pinned", "rail") else ()
+    if spec.task == "reorient" and len(spec.actuated_rods) == spec.n_edges - 1:
+        extra += ("shape_cycle",)
     return AnalyticNames("torque_mapped", "torque_mapped_tuned", extra, joint_torque=True)
+
+
+def shape_cycle_policy(env: Any) -> Any:
+    """Reorient's hand-made shape cycle (:class:`sar_gym.shape_cycle.ShapeCycleController` at
+    its defaults) on ``env``'s motors and control period. It keeps a clock per row, restarted by
+    ``episode_start`` (:func:`agents.evaluation.episodes.run_episodes` passes it)."""
+    from sar_gym.shape_cycle import ShapeCycleController
+
+    spec = _spec(env)
+    system = getattr(getattr(getattr(getattr(env, "unwrapped", env), "config", None),
+                             "scenario", None), "system", None)
+    return ShapeCycleController(system, torque_max=float(spec.u_max), dt=float(spec.dt))
 
 
 def analytic_policies(env: Any, tuned: dict[str, Any] | None,
@@ -318,6 +336,8 @@ def analytic_policies(env: Any, tuned: dict[str, Any] | None,
             from sar_gym.torque_control import ComputedTorqueController
 
             policies["computed_torque"] = ComputedTorqueController(env, tuned["kc"], tuned["kv"])
+    if "shape_cycle" in names.extra:
+        policies["shape_cycle"] = shape_cycle_policy(env)
     if checks_collisions(env) if safety is None else safety:
         policies["safety_filter"] = SafetyFilterPolicy()
     return policies

@@ -1,5 +1,5 @@
-"""The policies a study compares: six learned variants and three analytic ones (three others on
-joint torques).
+"""The policies a study compares: six learned variants and three analytic ones (on joint
+torques three others, and a fourth on Reorient).
 
 | variant | what it is |
 |---|---|
@@ -24,6 +24,8 @@ joint torques).
 | ``torque_mapped_tuned`` | on joint torques, for ``baseline_tuned``: the same, tuned gains |
 | ``computed_torque`` | on joint torques at a pinned or railed root: inverse dynamics |
 | | (:class:`sar_gym.torque_control.ComputedTorqueController`), tuned gains |
+| ``shape_cycle`` | on Reorient: the hand-made loop of shapes, tracked by a joint PD |
+| | (:class:`sar_gym.shape_cycle.ShapeCycleController`), a time-varying law |
 
 Every variant is evaluated on the same nominal (or preset) episodes; ``ppo_robust`` differs from
 ``ppo`` only in its training env's kwargs. On an env that checks collisions (issue 20: a
@@ -49,7 +51,7 @@ LEARNED = ("ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded"
            "ppo_balanced")
 ANALYTIC = ("baseline", "baseline_tuned", "safety_filter")  # safety_filter: with collisions on
 # on joint torques (agents.evaluation.policies.analytic_names); computed_torque: a held root only
-TORQUE_ANALYTIC = ("torque_mapped", "torque_mapped_tuned", "computed_torque")
+TORQUE_ANALYTIC = ("torque_mapped", "torque_mapped_tuned", "computed_torque", "shape_cycle")
 # ppo_robust's training distribution: the disturbances that are drawn per episode or step
 # (masses, the uncommunicated leader force, noise, pushes) around the nominal task, milder than
 # the `all` preset. Measured on TwoLink at 300k steps (plain PPO's settings): under the whole
