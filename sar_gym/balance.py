@@ -14,7 +14,7 @@ physics kernel:
 2. The env holds each action over its period dt, so the discrete plant is the zero-order hold
    [A B; 0 I] = exp([A_c B_c; 0 0] dt).
 3. The gain K of the discrete LQR minimises Σ δxᵀ Q δx + aᵀ R a; P solves the discrete
-   algebraic Riccati equation, found by iterating it (no SciPy): a = clip(−K δx, −1, 1).
+   algebraic Riccati equation, by doubling (no SciPy): a = clip(−K δx, −1, 1).
 4. :meth:`UprightBalance.catch`: where the cost-to-go δxᵀ P δx is below ``level`` the LQR's
    action replaces the policy's. The switch is memoryless, a function of the observation, so a
    policy with its catch is still a policy of the observation (it batches, and SB3 can train
@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from sar_gym.baselines import ObservationPolicy
 from sar_gym.dynamics import SARSystem
 from sar_gym.envs.spec import ObsLayout, SARSpec
+from sar_gym.wrappers import ObservedActionWrapper
 
 __all__ = ["CATCH_LEVEL", "HELD_LEVEL", "BalanceCatch", "UprightBalance", "discrete_lqr",
            "zero_order_hold"]
@@ -71,28 +72,38 @@ def zero_order_hold(Ac: ArrayLike, Bc: ArrayLike, dt: float) -> tuple[Array, Arr
     return E[:n, :n], E[:n, n:]
 
 
-def discrete_lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, tol: float = 1e-12,
-                 max_iter: int = 200_000) -> tuple[Array, Array]:
-    """(K, P) of the discrete LQR: P = Q + AᵀPA − AᵀPB (R + BᵀPB)⁻¹ BᵀPA iterated from P = Q
-    to a relative change below ``tol``, K = (R + BᵀPB)⁻¹ BᵀPA.
+def discrete_lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, tol: float = 1e-13,
+                 max_iter: int = 100) -> tuple[Array, Array]:
+    """(K, P) of the discrete LQR: P solves P = Q + AᵀPA − AᵀPB (R + BᵀPB)⁻¹ BᵀPA, by the
+    structure-preserving doubling algorithm (Chu, Fan and Lin, 2005), which converges
+    quadratically where iterating the equation itself can crawl; K = (R + BᵀPB)⁻¹ BᵀPA.
+
+    A_0 = A, G_0 = B R⁻¹ Bᵀ, H_0 = Q, W = I + G_k H_k, then A_{k+1} = A_k W⁻¹ A_k,
+    G_{k+1} = G_k + A_k W⁻¹ G_k A_kᵀ, H_{k+1} = H_k + A_kᵀ H_k W⁻¹ A_k, and H_k → P.
 
     Raises:
-        ValueError: when the iteration does not settle (the pair (A, B) is not stabilisable).
+        ValueError: when it does not settle (the pair (A, B) is not stabilisable).
     """
     A, B, Q, R = (np.asarray(X, dtype=float) for X in (A, B, Q, R))
-    P = Q.copy()
-    for _ in range(max_iter):
-        BtPA = B.T @ P @ A
-        with np.errstate(over="ignore", invalid="ignore"):  # an unstabilisable P grows without end
-            P_next = Q + A.T @ P @ A - BtPA.T @ np.linalg.solve(R + B.T @ P @ B, BtPA)
-            P_next = (P_next + P_next.T) / 2
-        if not np.all(np.isfinite(P_next)):
-            break
-        if np.abs(P_next - P).max() <= tol * max(1.0, np.abs(P_next).max()):
-            K = np.linalg.solve(R + B.T @ P_next @ B, B.T @ P_next @ A)
-            return K, P_next
-        P = P_next
-    raise ValueError("the discrete Riccati iteration did not settle: the linearised plant "
+    Ak, G, H = A.copy(), B @ np.linalg.solve(R, B.T), Q.copy()
+    eye = np.eye(len(A))
+    with np.errstate(over="ignore", invalid="ignore"):  # an unstabilisable H grows without end
+        for _ in range(max_iter):
+            W = eye + G @ H
+            try:
+                WA, WG = np.linalg.solve(W, Ak), np.linalg.solve(W, G)
+            except np.linalg.LinAlgError:
+                break
+            H_next = H + Ak.T @ H @ WA
+            G, Ak = G + Ak @ WG @ Ak.T, Ak @ WA
+            H_next = (H_next + H_next.T) / 2
+            if not np.all(np.isfinite(H_next)):
+                break
+            done = np.abs(H_next - H).max() <= tol * max(1.0, np.abs(H_next).max())
+            H = H_next
+            if done:
+                return np.linalg.solve(R + B.T @ H @ B, B.T @ H @ A), H
+    raise ValueError("the discrete Riccati equation did not settle: the linearised plant "
                      "is not stabilisable with these motors")
 
 
@@ -216,7 +227,7 @@ class UprightBalance(ObservationPolicy):
         return out.reshape(a.shape), (caught[0] if obs.ndim == 1 else caught)
 
 
-class BalanceCatch(gym.Wrapper):
+class BalanceCatch(ObservedActionWrapper):
     """A single env whose actions the LQR replaces near the reference
     (:meth:`UprightBalance.catch`); ``info["balance_caught"]`` says whether it did this step.
 
@@ -234,17 +245,7 @@ class BalanceCatch(gym.Wrapper):
         super().__init__(env)
         self.balance = UprightBalance(env, state_weights, effort_weight)
         self.level = float(level)
-        self._obs: NDArray | None = None
 
-    def reset(self, **kwargs: Any):
-        obs, info = self.env.reset(**kwargs)
-        self._obs = obs
-        return obs, info
-
-    def step(self, action: NDArray):
-        if self._obs is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
-        a, caught = self.balance.catch(self._obs, action, self.level)
-        obs, reward, terminated, truncated, info = self.env.step(a)
-        self._obs = obs
-        return obs, reward, terminated, truncated, {**info, "balance_caught": bool(caught)}
+    def act(self, obs: NDArray, action: NDArray) -> tuple[NDArray, dict[str, Any]]:
+        a, caught = self.balance.catch(obs, action, self.level)
+        return a, {"balance_caught": bool(caught)}

@@ -17,6 +17,11 @@ the env. :class:`SafetyVectorStep` is the same for a Gymnasium vector env
     env = SafetyStep(gym.make("sar_gym/FiveLink-v0", collisions="cost"))
     obs, info = env.reset(seed=0)
     obs, reward, cost, terminated, truncated, info = env.step(env.action_space.sample())
+
+:class:`ObservedActionWrapper` is the other kind of step wrapper here: one whose action depends
+on the observation it answers (Gymnasium's ``ActionWrapper`` does not see it). The LQR catch
+(:class:`sar_gym.balance.BalanceCatch`) and the residual option
+(``agents.training.residual.ResidualActionWrapper``) are two.
 """
 
 from __future__ import annotations
@@ -25,8 +30,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ["SafetyStep", "SafetyVectorStep"]
+__all__ = ["ObservedActionWrapper", "SafetyStep", "SafetyVectorStep"]
 
 NO_COST = ("the env reports no info['cost']: make it with collisions='cost' (or 'terminate'), "
            "e.g. gym.make('sar_gym/FiveLink-v0', collisions='cost'); the sar_gym/Safe* ids "
@@ -92,3 +98,29 @@ class SafetyVectorStep(gym.vector.VectorWrapper):
         except KeyError as e:
             raise ValueError(f"SafetyVectorStep: {NO_COST}") from e
         return obs, rewards, costs, terminations, truncations, infos
+
+
+class ObservedActionWrapper(gym.Wrapper):
+    """A wrapper whose action is a function of the policy's action and of the observation it
+    answers: subclasses define ``act(obs, action) -> (the env's action, keys to add to info)``.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._obs: NDArray | None = None
+
+    def act(self, obs: NDArray, action: NDArray) -> tuple[NDArray, dict[str, Any]]:
+        raise NotImplementedError
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action: NDArray):
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a, extra = self.act(self._obs, action)
+        obs, reward, terminated, truncated, info = self.env.step(a)
+        self._obs = obs
+        return obs, reward, terminated, truncated, {**info, **extra} if extra else info

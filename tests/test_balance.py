@@ -78,9 +78,9 @@ def test_zero_order_hold_is_scipys_matrix_exponential(seed, n, m, dt):
     np.testing.assert_allclose(B, E[:n, n:], rtol=1e-10, atol=1e-12)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(1, 2))
-def test_the_riccati_iteration_is_scipys_solution(seed, n, m):
+def test_the_riccati_solution_is_scipys(seed, n, m):
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((n, n)) * 0.8
     B = rng.standard_normal((n, m)) + np.eye(n, m)
@@ -96,7 +96,7 @@ def test_the_riccati_iteration_is_scipys_solution(seed, n, m):
 def test_an_unstabilisable_plant_is_refused():
     A = np.diag([1.5, 0.5])  # the unstable mode is not driven
     with pytest.raises(ValueError, match="not stabilisable"):
-        discrete_lqr(A, np.array([[0.0], [1.0]]), np.eye(2), np.eye(1), max_iter=2000)
+        discrete_lqr(A, np.array([[0.0], [1.0]]), np.eye(2), np.eye(1))
 
 
 def test_the_plant_is_the_envs_own_step(balance):

@@ -147,39 +147,41 @@ class PPOPolicy:
         return cls(model, vn, residual, _shield(run), _balance(run, probe))
 
 
+def _run_settings(run: SavedRun, key: str, variant: str, default: Any, what: str
+                  ) -> dict[str, Any] | None:
+    """A run's ``policy.json`` settings object ``key``, or for a run of ``variant`` without one
+    ``default()``, the variant's own; None for any other run. ValueError naming the file if the
+    value is not an object (of ``what``)."""
+    value = run.meta.get(key)
+    if value is None and run.meta.get("variant") == variant:
+        value = default()
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise ValueError(f"{run.folder / META_FILE}: {key} must be an object of {what}, "
+                         f"got {value!r}")
+    return dict(value)
+
+
 def _shield(run: SavedRun) -> dict[str, Any] | None:
     """The filter settings a ``ppo_shielded`` run trained behind: its ``policy.json``'s
-    ``shield``, or for a run of variant ``ppo_shielded`` without one the variant's
-    (:data:`agents.training.variants.SHIELD`); None for any other run. ValueError naming the file if
-    ``shield`` is not an object."""
-    shield = run.meta.get("shield")
-    if shield is None and run.meta.get("variant") == "ppo_shielded":
-        from agents.training.variants import SHIELD
+    ``shield``, or the variant's (:data:`agents.training.variants.SHIELD`)."""
+    from agents.training import variants
 
-        shield = SHIELD
-    if shield is None:
-        return None
-    if not isinstance(shield, dict):
-        raise ValueError(f"{run.folder / META_FILE}: shield must be an object of SafetyFilter "
-                         f"settings, got {shield!r}")
-    return dict(shield)
+    return _run_settings(run, "shield", "ppo_shielded", lambda: variants.SHIELD,
+                         "SafetyFilter settings")
 
 
 def _balance(run: SavedRun, env: Any) -> Catch | None:
-    """The LQR catch a ``ppo_balanced`` run trained through, bound to ``env``: its
-    ``policy.json``'s ``balance``, or for a run of variant ``ppo_balanced`` without one the
-    variant's (:data:`agents.training.variants.BALANCE`); None for any other run. ValueError
-    naming the file if ``balance`` is not an object of the catch's settings."""
-    balance = run.meta.get("balance")
-    if balance is None and run.meta.get("variant") == "ppo_balanced":
-        from agents.training.variants import BALANCE
+    """The LQR catch a ``ppo_balanced`` run acts through, bound to ``env``: its
+    ``policy.json``'s ``balance``, or the variant's (:data:`agents.training.variants.BALANCE`);
+    a bad setting is a ValueError naming the file."""
+    from agents.training import variants
 
-        balance = BALANCE
+    balance = _run_settings(run, "balance", "ppo_balanced", lambda: variants.BALANCE,
+                            "the catch's settings")
     if balance is None:
         return None
-    if not isinstance(balance, dict):
-        raise ValueError(f"{run.folder / META_FILE}: balance must be an object of the catch's "
-                         f"settings, got {balance!r}")
     try:
         return Catch(env, balance)
     except ValueError as e:

@@ -31,6 +31,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sar_gym.baselines import analytic_controller
 from sar_gym.envs.spec import ObsLayout
+from sar_gym.wrappers import ObservedActionWrapper
 
 GATE_RATE = 10.0  # rad/s of rate error that weigh like one rod length of position error
 
@@ -139,7 +140,7 @@ class Residual:
         return np.clip(base + s.scale * c, -1.0, 1.0).astype(np.float32)
 
 
-class ResidualActionWrapper(gym.Wrapper):
+class ResidualActionWrapper(ObservedActionWrapper):
     """Single-env residual wrapper (rl-zoo3's ``env_wrapper``); kwargs as :class:`ResidualSettings`.
     """
 
@@ -147,18 +148,9 @@ class ResidualActionWrapper(gym.Wrapper):
                  kv: float | None = None, gate: float | None = None) -> None:
         super().__init__(env)
         self.residual = Residual(env, ResidualSettings(scale, kc, kv, gate))
-        self._obs: NDArray | None = None
 
-    def reset(self, **kwargs: Any):
-        obs, info = self.env.reset(**kwargs)
-        self._obs = obs
-        return obs, info
-
-    def step(self, action: NDArray):
-        obs, reward, terminated, truncated, info = self.env.step(
-            self.residual.action(self._obs, action))
-        self._obs = obs
-        return obs, reward, terminated, truncated, info
+    def act(self, obs: NDArray, action: NDArray) -> tuple[NDArray, dict[str, Any]]:
+        return self.residual.action(obs, action), {}
 
 
 class ResidualVecEnv(VecEnvWrapper):
