@@ -45,8 +45,9 @@ ppo_lagrangian``, which trains against ``--cost-limit`` (default: 25 per 1000 st
 as agents.study), and ``--variant ppo_shielded`` acts through the CBF-QP filter in training and
 in the comparison. report.json's ``meta.training`` records the cost limit, the penalty, the
 final multiplier and the training episodes' mean cost. On SwingUp-v0 ``--variant ppo_balanced``
-acts through an LQR that takes over near the upright (:mod:`agents.training.balance`), in
-training and in the comparison.
+acts through an LQR that takes over near the upright (:mod:`agents.training.balance`), in the
+training-time evaluations and the comparison; PPO itself trains as plain PPO unless the
+settings say ``train``.
 """
 
 from __future__ import annotations
@@ -79,6 +80,7 @@ from agents.evaluation.policies import (
 from agents.evaluation.tuning import tune_gains
 from agents.seeds import EVAL_SEED, TRAINING_SEED, check_training_seed
 from agents.training.artifacts import MODEL_FILE, VECNORMALIZE_FILE, portable_path, write_meta
+from agents.training.balance import trains_through
 from agents.training.callbacks import CompareCallback
 from agents.training.lagrangian import PPOLagrangian, as_lagrangian, default_cost_limit
 from agents.training.ppo import (
@@ -294,15 +296,19 @@ def _main(args: Args) -> dict:
         venv = make_vec_env(cfg, n_envs, args.seed, train_kwargs)
     eval_freq = args.eval_freq or max(total // 10, n_envs)
     penalty = cfg.penalty(venv)
-    # the safe-RL settings, where they apply (a run without them keeps its identity as before)
+    # the safe-RL settings and ppo_balanced's catch, where they apply (a run without them keeps
+    # its identity as before)
     safety = {k: v for k, v in (
         ("cost_limit", cfg.lagrangian.cost_limit if cfg.lagrangian else None),
         ("lagrangian", cfg.lagrangian.kwargs() if cfg.lagrangian else None),
         ("cost_penalty", penalty), ("shield", cfg.shield), ("balance", cfg.balance))
         if v is not None}
-    if safety:
-        print("safe RL: " + ", ".join(f"{k} {v}" for k, v in safety.items()
-                                      if k != "lagrangian"))
+    shown = {k: v for k, v in safety.items() if k not in ("lagrangian", "balance")}
+    if shown:
+        print("safe RL: " + ", ".join(f"{k} {v}" for k, v in shown.items()))
+    if cfg.balance is not None:
+        print(f"balance: the LQR catch {cfg.balance} (sar_gym.balance), in evaluation"
+              + (" and training" if trains_through(cfg.balance) else ""))
 
     def compare() -> CompareCallback:
         return CompareCallback(args.env, {names.paper: {}, names.tuned: tuned},

@@ -9,8 +9,8 @@ the paper's law, at the paper's gains, as its nominal controller; a PPO run trai
 filter (``ppo_shielded``: a ``shield`` in its ``policy.json``) acts through it too. Both read
 the state of the env they act on, so they are ``acts_through_env`` policies:
 :func:`agents.evaluation.episodes.bind_policy` binds them (``bind(env)``) to each single env they
-act on. A PPO run trained through the LQR's catch (``ppo_balanced``: a ``balance`` in its
-``policy.json``; issue 22) acts through the same catch, which reads only the observation.
+act on. A ``ppo_balanced`` run (a ``balance`` in its ``policy.json``; issue 22) acts through
+the LQR's catch, which reads only the observation.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ class PPOPolicy:
         residual: the baseline it corrects, for the residual option.
         shield: ``ppo_shielded``'s CBF-QP filter settings (it acts through its env's state).
         balance: ``ppo_balanced``'s catch (:class:`agents.training.balance.Catch`), applied
-            last, as in training.
+            last, after the residual (the training env's order where it trains through it).
     """
 
     def __init__(self, model: PPO, vecnormalize: VecNormalize | None = None,

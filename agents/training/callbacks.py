@@ -31,7 +31,7 @@ class CompareCallback(BaseCallback):
         shield: the CBF-QP filter's settings a ``ppo_shielded`` run trains behind (None:
             none): the policy is evaluated through the same filter, as it acts.
         env_kwargs: the task's kwargs (the nominal task: no conditions of a robust run).
-        balance: the LQR catch's settings a ``ppo_balanced`` run trains through (None: none):
+        balance: the LQR catch's settings a ``ppo_balanced`` run acts through (None: none):
             the policy is evaluated through it, as it acts.
 
     Each point has ``timesteps``, ``wall_time_s`` (since training started) and the metrics.
