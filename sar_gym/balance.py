@@ -208,12 +208,17 @@ class UprightBalance(ObservationPolicy):
 
     def value(self, obs: ArrayLike) -> Array:
         """The LQR's cost-to-go δxᵀ P δx (B,) of each observation."""
-        d = self.deviation(obs)
-        return np.einsum("bi,ij,bj->b", d, self.P, d)
+        return self._value(self.deviation(obs))
 
     def actions(self, obs: ArrayLike) -> NDArray[np.float32]:
         """clip(−K δx, −1, 1) (B, number of motors)."""
-        return np.clip(-self.deviation(obs) @ self.K.T, -1.0, 1.0).astype(np.float32)
+        return self._actions(self.deviation(obs))
+
+    def _value(self, d: Array) -> Array:
+        return np.einsum("bi,ij,bj->b", d, self.P, d)
+
+    def _actions(self, d: Array) -> NDArray[np.float32]:
+        return np.clip(-d @ self.K.T, -1.0, 1.0).astype(np.float32)
 
     def catch(self, obs: ArrayLike, actions: ArrayLike, level: float = CATCH_LEVEL
               ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
@@ -222,8 +227,9 @@ class UprightBalance(ObservationPolicy):
         obs = np.asarray(obs, dtype=float)
         a = np.asarray(actions, dtype=np.float32)
         rows = a.reshape(-1, len(self._motors))
-        caught = self.value(obs) < level
-        out = np.where(caught[:, None], self.actions(obs), rows).astype(np.float32)
+        d = self.deviation(obs)  # once per call: the switch and the LQR's action share it
+        caught = self._value(d) < level
+        out = np.where(caught[:, None], self._actions(d), rows).astype(np.float32)
         return out.reshape(a.shape), (caught[0] if obs.ndim == 1 else caught)
 
 

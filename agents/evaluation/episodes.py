@@ -194,7 +194,7 @@ def run_episodes(env: SARVectorEnv, policy: Any, seed: int) -> Episodes:
             env.close()
 
 
-def _takes_episode_start(policy: Any) -> bool:
+def takes_episode_start(policy: Any) -> bool:
     """Whether ``policy.predict`` has SB3's ``episode_start`` (a bare ``predict(obs,
     deterministic)`` of a user's policy has not, and is called without it)."""
     try:
@@ -231,7 +231,7 @@ def _run_episodes(env: Any, policy: Any, seed: int) -> Episodes:
 
     record(obs[0], info["t"][0])
     # SB3's episode_start, for the policies that take it: one with a clock restarts it
-    starts = {"episode_start": np.ones(B, dtype=bool)} if _takes_episode_start(policy) else {}
+    starts = {"episode_start": np.ones(B, dtype=bool)} if takes_episode_start(policy) else {}
     for k in range(1, spec.max_episode_steps + 1):
         actions, _ = policy.predict(obs, deterministic=True, **starts)
         if starts:

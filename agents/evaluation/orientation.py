@@ -60,18 +60,21 @@ def episode_ends(env_id: str, policy: Any, episodes: int, seed: int = EVAL_SEED,
     termination or truncation in a single env of ``env_id`` (made with ``env_kwargs``), and
     measure each one's end: its final orientation error and its settle time
     (:func:`settle_time` of the RMS edge error over the rods)."""
+    from agents.evaluation.episodes import takes_episode_start
     from sar_gym.shape_cycle import orientation_error
 
     env = gym.make(env_id, **(env_kwargs or {}))
     system = env.unwrapped.system
     layout = env.unwrapped.sar_spec.obs
     angles, settle = [], []
+    clocked = takes_episode_start(policy)  # as run_episodes: SB3's episode_start where taken
     for e in range(episodes):
         obs, info = env.reset(seed=seed + e, options=options)
         t, err = [info["t"]], [np.sqrt(np.mean(info["edge_error"] ** 2))]
         done, start = False, True
         while not done:
-            action = policy.predict(obs, episode_start=np.array([start]))[0]
+            flag = {"episode_start": np.array([start])} if clocked else {}
+            action = policy.predict(obs, **flag)[0]
             obs, _, terminated, truncated, info = env.step(action)
             t.append(info["t"])
             err.append(np.sqrt(np.mean(info["edge_error"] ** 2)))

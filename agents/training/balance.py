@@ -57,7 +57,6 @@ class Catch:
 
     def __init__(self, env: Any, settings: dict[str, Any]) -> None:
         s = check_settings(settings)
-        self.settings = s
         self.level = float(s.get("level", CATCH_LEVEL))
         kwargs = {k: s[k] for k in ("state_weights", "effort_weight") if k in s}
         self.balance = UprightBalance(_task_view(env), **kwargs)
