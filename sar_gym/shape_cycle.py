@@ -29,8 +29,8 @@ from sar_gym.envs.spec import ObsLayout
 from sar_gym.model import JOINT_TORQUE, Trace, edge_inputs, exogenous
 from sar_gym.scenarios import REORIENT
 
-__all__ = ["REORIENT_CYCLE", "CycleRun", "ShapeCycleController", "net_turn",
-           "orientation_error", "shape_angles"]
+__all__ = ["LOOP_SCALE", "REORIENT_CYCLE", "REORIENT_FEEDBACK", "CycleRun", "ShapeCycleController",
+           "net_turn", "orientation_error", "shape_angles"]
 
 Array = NDArray[np.float64]
 
@@ -43,6 +43,11 @@ REORIENT_CYCLE: dict[str, Any] = {
     "start": tuple(np.diff(REORIENT["start"])), "center": (1.3, 1.3), "amplitude": (1.25, 1.25),
     "phase0": -1.3, "lag": 3 * np.pi / 4, "direction": -1, "cycles": 3, "seconds": 8.0,
     "transfer": 0.75, "kp": 60.0, "kd": 2.5, "torque_max": 8.0}
+# The closed loop's gain g (``feedback``), per rad of predicted turn error; chosen on validation
+# episodes (tests/test_shape_cycle.py measures the held-out ones).
+REORIENT_FEEDBACK = 4.0
+# The loop's scale 1 − g ê w is kept within these bounds (a wild start cannot fold the loop).
+LOOP_SCALE = (0.25, 1.75)
 
 
 def _ease(u: Array) -> tuple[Array, Array]:
@@ -102,7 +107,8 @@ class ShapeCycleController:
                  cycles: int = REORIENT_CYCLE["cycles"], seconds: float = REORIENT_CYCLE["seconds"],
                  transfer: float = REORIENT_CYCLE["transfer"], kp: float = REORIENT_CYCLE["kp"],
                  kd: float = REORIENT_CYCLE["kd"],
-                 torque_max: float = REORIENT_CYCLE["torque_max"], dt: float = 0.02) -> None:
+                 torque_max: float = REORIENT_CYCLE["torque_max"], feedback: float = 0.0,
+                 dt: float = 0.02) -> None:
         if not isinstance(system, SARSystem) or system.dim != 2 or len(system.joints) == 0:
             raise ValueError(f"system must be a planar SARSystem with a joint, got {system!r}")
         k = len(system.joints)
@@ -124,7 +130,7 @@ class ShapeCycleController:
             raise ValueError(f"direction must be +1 or -1, got {direction!r}")
         if int(cycles) != cycles or cycles < 0:
             raise ValueError(f"cycles must be a whole number >= 0, got {cycles!r}")
-        for name, x in (("transfer", transfer), ("kp", kp), ("kd", kd)):
+        for name, x in (("transfer", transfer), ("kp", kp), ("kd", kd), ("feedback", feedback)):
             if not (np.isfinite(x) and x >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {x!r}")
         if not (np.isfinite(seconds) and seconds > 2 * transfer):
@@ -135,11 +141,42 @@ class ShapeCycleController:
         self.system, self.direction, self.cycles = system, int(direction), int(cycles)
         self.seconds, self.transfer = float(seconds), float(transfer)
         self.kp, self.kd, self.torque_max, self.dt = float(kp), float(kd), float(torque_max), dt
+        self.feedback = float(feedback)
         self.layout = ObsLayout(system.n_edges, 2)
         self._clock = np.zeros(0)
+        self._nominal: Array | None = None
 
-    def desired(self, t: float) -> tuple[Array, Array]:
-        """α_d(t) and α̇_d(t), (n_joints,) each."""
+    def nominal(self) -> Array:
+        """Q_nom(k dt), (K + 1, n, 2) for k = 0 .. K = round(seconds / dt): the open loop's nodes
+        from rest in ``start`` (centre of mass at 0, the first rod along x), period by period
+        through the kernel as :func:`net_turn` runs it; computed once."""
+        if self._nominal is None:
+            steps = round(self.seconds / self.dt)
+            Q = [_at_rest(self.system, self.start)]
+            Q += [q.copy() for _, q, _, _ in _rollout(self.system, self, steps, self.dt, 2)]
+            self._nominal = np.array(Q)
+            self._nominal.flags.writeable = False
+        return self._nominal
+
+    def predicted_error(self, Qe: ArrayLike, Qe_desired: ArrayLike, t: float) -> float:
+        """ê(t) = φ(Q_nom(t) → Q) + φ(Q_d → Q_nom(T)), rad: the signed turn error the open loop
+        would end with from here. The body is φ(Q_nom(t) → Q) off the nominal run now; with the
+        angular momentum zero the rest of the loop turns it as it turns the nominal, so it ends
+        that far off the nominal end, which lies φ(Q_d → Q_nom(T)) off the reference. Both terms
+        are rotations in the plane, so ê does not depend on the frame of the nominal run.
+        Qe, Qe_desired: the edge coordinates (n-1, 2) in metres and the held reference's."""
+        tree, nominal = self.system.tree, self.nominal()
+        Q, Q_d = tree.nodes_from_edges(Qe), tree.nodes_from_edges(Qe_desired)
+        k = min(max(round(t / self.dt), 0), len(nominal) - 1)
+        return float(_signed_turn(self.system, nominal[k], Q)
+                     + _signed_turn(self.system, Q_d, nominal[-1]))
+
+    def desired(self, t: float, turn_error: float = 0.0) -> tuple[Array, Array]:
+        """α_d(t) and α̇_d(t), (n_joints,) each. With ``feedback`` g > 0 and a predicted turn
+        error ê (:meth:`predicted_error`), the loop is scaled about its centre by
+        ρ = clip(1 − g σ_turn ê sin²(π u), LOOP_SCALE), σ_turn the sign of the open loop's turn:
+        a larger loop encloses more area and turns further (the geometric phase), and the window
+        sin²(π u) leaves the loop's two ends, where it joins the moves, unchanged."""
         T0, T1 = self.transfer, self.seconds - self.transfer
         if t < T0 or t >= T1:  # the move out, the move back, the hold
             u = 1.0 if T0 == 0 else (t - T1 if t >= T1 else t) / T0
@@ -148,20 +185,48 @@ class ShapeCycleController:
                 s, ds = 1.0 - s, -ds
             gap = self.first - self.start
             return self.start + s * gap, (ds / T0 if T0 > 0 else 0.0) * gap
-        s, ds = _ease(np.array((t - T0) / (T1 - T0)))
+        u = (t - T0) / (T1 - T0)
+        s, ds = _ease(np.array(u))
         turns = 2 * np.pi * self.cycles * self.direction
         phi, dphi = self.phase0 + turns * s, turns * ds / (T1 - T0)
-        return (self.center + self.amplitude * np.cos(phi - self._psi),
-                -self.amplitude * np.sin(phi - self._psi) * dphi)
+        rho = 1.0
+        if self.feedback > 0 and turn_error != 0:
+            sign = np.sign(self.open_loop_turn())
+            rho = float(np.clip(1.0 - self.feedback * sign * turn_error * np.sin(np.pi * u) ** 2,
+                                *LOOP_SCALE))
+        return (self.center + rho * self.amplitude * np.cos(phi - self._psi),
+                -rho * self.amplitude * np.sin(phi - self._psi) * dphi)
 
-    def _pd(self, Qe: ArrayLike, Qe_dot: ArrayLike, t: float) -> Array:
+    def open_loop_turn(self) -> float:
+        """φ(Q_nom(0) → Q_nom(T)), rad: the open loop's turn (REORIENT_CYCLE: +92°)."""
+        nominal = self.nominal()
+        return float(_signed_turn(self.system, nominal[0], nominal[-1]))
+
+    def _pd(self, Qe: ArrayLike, Qe_dot: ArrayLike, t: float,
+            Qe_desired: ArrayLike | None = None) -> Array:
+        """The PD's torques before the clip; the closed loop where ``feedback`` > 0 and the
+        reference ``Qe_desired`` is given, else the open loop."""
         a, a_dot = shape_angles(self.system, Qe, Qe_dot)
-        a_d, a_d_dot = self.desired(t)
+        e = 0.0
+        if self.feedback > 0 and Qe_desired is not None:
+            e = self.predicted_error(Qe, Qe_desired, t)
+        a_d, a_d_dot = self.desired(t, e)
         return self.kp * np.angle(np.exp(1j * (a_d - a))) + self.kd * (a_d_dot - a_dot)
 
-    def torques(self, Qe: ArrayLike, Qe_dot: ArrayLike, t: float) -> Array:
-        """τ (n_joints,), N m, at time t for edge coordinates Qe and rates Qe_dot (n-1, 2)."""
-        return np.clip(self._pd(Qe, Qe_dot, t), -self.torque_max, self.torque_max)
+    def torques(self, Qe: ArrayLike, Qe_dot: ArrayLike, t: float,
+                Qe_desired: ArrayLike | None = None) -> Array:
+        """τ (n_joints,), N m, at time t for edge coordinates Qe and rates Qe_dot (n-1, 2), in
+        metres; with ``feedback`` > 0 also the held reference's edge coordinates ``Qe_desired``
+        (n-1, 2), which the closed loop steers the turn to.
+
+        Raises:
+            ValueError: ``feedback`` > 0 and no ``Qe_desired``.
+        """
+        if self.feedback > 0 and Qe_desired is None:
+            raise ValueError("the closed loop (feedback > 0) steers the turn to the reference: "
+                             "pass its edge coordinates Qe_desired, shape "
+                             f"({self.system.n_edges}, 2)")
+        return np.clip(self._pd(Qe, Qe_dot, t, Qe_desired), -self.torque_max, self.torque_max)
 
     def reset(self) -> None:
         """Restart :meth:`predict`'s clocks at t = 0."""
@@ -182,8 +247,11 @@ class ShapeCycleController:
             self._clock = np.zeros(len(rows))
         if episode_start is not None:
             self._clock[np.broadcast_to(np.asarray(episode_start, bool), self._clock.shape)] = 0.0
-        Qe, Qe_dot = self.layout.field(rows, "direction"), self.layout.field(rows, "rate")
-        a = np.stack([self.torques(Qe[b], Qe_dot[b], self._clock[b]) for b in range(len(rows))])
+        ell = self.system.lengths[:, None]  # the observation is in rod lengths; Q in metres
+        Qe, Qe_dot, Qe_d = (self.layout.field(rows, f) * ell
+                            for f in ("direction", "rate", "desired_direction"))
+        a = np.stack([self.torques(Qe[b], Qe_dot[b], self._clock[b], Qe_d[b])
+                      for b in range(len(rows))])
         self._clock += self.dt
         a = (a / self.torque_max).astype(np.float32)
         return (a[0] if obs.ndim == 1 else a), None
@@ -229,18 +297,55 @@ def orientation_error(system: SARSystem, Q: ArrayLike, Q_target: ArrayLike) -> A
     its centre of mass: φ = atan2(Σ m_i y_i × x_i, Σ m_i y_i · x_i), in [0, π]. Reorient-v0's
     final orientation error is that of the final nodes against the reference's (the start
     shape turned by the target). Q, Q_target (..., n, 2)."""
+    phi = np.abs(_signed_turn(system, Q_target, Q))
+    return float(phi) if np.ndim(phi) == 0 else phi
+
+
+def _signed_turn(system: SARSystem, Y: ArrayLike, X: ArrayLike) -> Array | float:
+    """φ = atan2(Σ m_i y_i × x_i, Σ m_i y_i · x_i) in (−π, π]: the signed angle of the
+    mass-weighted best rotation taking the nodes Y onto X (..., n, 2), each about its centre of
+    mass."""
     m = system.masses
-    X, Y = (np.asarray(A, dtype=float) for A in (Q, Q_target))
+    X, Y = (np.asarray(A, dtype=float) for A in (X, Y))
     X = X - np.einsum("i,...id->...d", m, X)[..., None, :] / system.total_mass
     Y = Y - np.einsum("i,...id->...d", m, Y)[..., None, :] / system.total_mass
-    phi = np.abs(np.arctan2(_cross(Y, X) @ m, np.sum(Y * X, axis=-1) @ m))
-    return float(phi) if np.ndim(phi) == 0 else phi
+    return np.arctan2(_cross(Y, X) @ m, np.sum(Y * X, axis=-1) @ m)
+
+
+def _rollout(system: SARSystem, controller: ShapeCycleController, steps: int, dt: float,
+             substeps: int):
+    """The open loop from rest in ``controller.start``: per control period k, the PD's torques
+    τ before the clip, held (clipped) over ``substeps`` RK4 steps of
+    :func:`sar_gym.kernel.integrate` (mode JOINT_TORQUE, no leader force) as the envs do; yields
+    (k, Q, Q̇, τ) after the period (Q, Q̇ (n, 2), reused between yields).
+
+    Raises:
+        RuntimeError: if the integration fails (the kernel's status message).
+    """
+    n, ne = system.n_nodes, system.n_edges
+    Q, Qdot = _at_rest(system, controller.start)[None].copy(), np.zeros((1, n, 2))
+    exo = exogenous(np.zeros((1, 2 * substeps + 1, 2)), n)
+    trace = Trace(*(np.zeros((1, 2, n, 2)) for _ in range(3)), np.zeros((1, 2, ne)))
+    status = np.zeros(1, dtype=np.int64)
+    w = np.zeros((1, ne, 1))
+    for k in range(steps):
+        tau = controller._pd(system.edge_coordinates(Q[0]), system.edge_coordinates(Qdot[0]),
+                             k * dt)
+        w[0, system.joints, 0] = np.clip(tau, -controller.torque_max, controller.torque_max)
+        kernel.integrate(system.model, system.model, edge_inputs(JOINT_TORQUE, ne, 2, w=w,
+                                                                 batch=(1,)),
+                         exo, Q, Qdot, dt / substeps, substeps, substeps, trace, status)
+        if status[0] != kernel.OK:
+            raise RuntimeError(f"the shape cycle's integration failed at t = {k * dt:.2f} s: "
+                               f"{kernel.STATUS_MESSAGES[int(status[0])]}")
+        yield k, Q[0], Qdot[0], tau
 
 
 def net_turn(system: SARSystem, controller: ShapeCycleController, seconds: float,
              dt: float = 0.02, substeps: int = 2) -> CycleRun:
-    """Run ``controller`` on ``system`` from rest in its start shape for ``seconds`` and measure
-    the turn.
+    """Run ``controller``'s open loop on ``system`` from rest in its start shape for ``seconds``
+    and measure the turn (the closed loop, ``feedback`` > 0, steers to a task's reference, which
+    this run has not; it runs the loop unscaled).
 
     Each control period holds τ over ``substeps`` RK4 steps of :func:`sar_gym.kernel.integrate`
     (mode JOINT_TORQUE, no leader force), as the envs do. The orientation is the mass-weighted
@@ -258,36 +363,23 @@ def net_turn(system: SARSystem, controller: ShapeCycleController, seconds: float
         raise ValueError(f"dt must be > 0 and seconds >= 0, got dt={dt!r}, seconds={seconds!r}")
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-    n, ne, m = system.n_nodes, system.n_edges, system.masses
+    ne, m = system.n_edges, system.masses
     X0 = _at_rest(system, controller.start)
-    Q, Qdot = X0[None].copy(), np.zeros((1, n, 2))
-    exo = exogenous(np.zeros((1, 2 * substeps + 1, 2)), n)
-    trace = Trace(*(np.zeros((1, 2, n, 2)) for _ in range(3)), np.zeros((1, 2, ne)))
-    status = np.zeros(1, dtype=np.int64)
-    w = np.zeros((1, ne, 1))
+    Q = X0
     phi = L = L_scale = P = drift = 0.0
     saturated, peak = 0, 0.0
     steps = round(seconds / dt)
-    for k in range(steps):
-        tau = controller._pd(system.edge_coordinates(Q[0]), system.edge_coordinates(Qdot[0]),
-                             k * dt)
+    for _, Q, Qdot, tau in _rollout(system, controller, steps, dt, int(substeps)):
         saturated += bool(np.any(np.abs(tau) > controller.torque_max))
         peak = max(peak, float(np.max(np.abs(tau))))
-        w[0, system.joints, 0] = np.clip(tau, -controller.torque_max, controller.torque_max)
-        kernel.integrate(system.model, system.model, edge_inputs(JOINT_TORQUE, ne, 2, w=w,
-                                                                 batch=(1,)),
-                         exo, Q, Qdot, dt / substeps, substeps, substeps, trace, status)
-        if status[0] != kernel.OK:
-            raise RuntimeError(f"net_turn: integration failed at t = {k * dt:.2f} s: "
-                               f"{kernel.STATUS_MESSAGES[int(status[0])]}")
-        c = m @ Q[0] / system.total_mass
-        X, V = Q[0] - c, Qdot[0]
+        c = m @ Q / system.total_mass
+        X, V = Q - c, Qdot
         step = np.arctan2(m @ _cross(X0, X), m @ np.sum(X0 * X, axis=1)) - phi
         phi += np.angle(np.exp(1j * step))  # unwrapped: the turn may exceed π
         L = max(L, abs(m @ _cross(X, V)))
         L_scale = max(L_scale, m @ (np.linalg.norm(X, axis=1) * np.linalg.norm(V, axis=1)))
         P, drift = max(P, np.linalg.norm(m @ V)), max(drift, np.linalg.norm(c))
-    a_end, _ = shape_angles(system, system.edge_coordinates(Q[0]), np.zeros((ne, 2)))
+    a_end, _ = shape_angles(system, system.edge_coordinates(Q), np.zeros((ne, 2)))
     err = np.angle(np.exp(1j * (a_end - controller.start)))
     return CycleRun(float(phi), float(np.max(np.abs(err))), float(L), float(L_scale), float(P),
                     float(drift), saturated / max(steps, 1), peak)

@@ -95,7 +95,8 @@ def test_the_cli_measures_every_learned_trial_and_the_laws(tmp_path, monkeypatch
                           "torque_mapped": {"kind": "analytic"}}}
     (tmp_path / "study.json").write_text(json.dumps(study))
     out = orientation.main(["--study", str(tmp_path)])
-    assert set(out["policies"]) == {"ppo", "torque_mapped", "torque_mapped_tuned", "shape_cycle"}
+    assert set(out["policies"]) == {"ppo", "torque_mapped", "torque_mapped_tuned", "shape_cycle",
+                                    "shape_cycle_feedback"}
     ppo, mapped = out["policies"]["ppo"], out["policies"]["torque_mapped"]
     assert ppo["per_seed"][0] == pytest.approx(mapped["episodes"])  # the same law, episode
     assert ppo["settle_s_per_seed"][0] == pytest.approx(mapped["settle_s"])

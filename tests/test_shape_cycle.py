@@ -17,10 +17,13 @@ import sar_gym  # noqa: F401  (registers the ids)
 from sar_gym import SARSystem
 from sar_gym.scenarios import REORIENT
 from sar_gym.shape_cycle import (
+    LOOP_SCALE,
     REORIENT_CYCLE,
+    REORIENT_FEEDBACK,
     ShapeCycleController,
     _at_rest,
     net_turn,
+    orientation_error,
     shape_angles,
 )
 
@@ -134,7 +137,8 @@ def test_internal_torques_keep_the_momenta(system, alpha, theta, rates, tau):
     F = system.joint_forces(Q, tau)
     Qddot, _ = system.accelerations(Q, Qdot, F)
     m = system.masses
-    scale = m @ (np.linalg.norm(Qddot, axis=1) * (1 + np.linalg.norm(Q, axis=1)))
+    # the floor: a norm squares its entries, so below 1e-154 N m the scale underflows to 0
+    scale = m @ (np.linalg.norm(Qddot, axis=1) * (1 + np.linalg.norm(Q, axis=1))) + 1e-290
     assert np.linalg.norm(m @ Qddot) <= 1e-10 * scale
     assert abs(m @ (Q[:, 0] * Qddot[:, 1] - Q[:, 1] * Qddot[:, 0])) <= 1e-10 * scale
 
@@ -182,6 +186,8 @@ def test_env_face_turns_the_same(cycle):
     ({"seconds": 1.0, "transfer": 0.75}, "seconds must exceed"),
     ({"torque_max": 0.0}, "torque_max"),
     ({"kp": -1.0}, "kp"),
+    ({"feedback": -1.0}, "feedback"),
+    ({"feedback": float("nan")}, "feedback"),
 ])
 def test_bad_arguments_are_named(system, kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -208,7 +214,10 @@ def test_the_cycle_is_an_analytic_policy_of_reorient_only():
     assert "shape_cycle" not in analytic_names(gym.make("sar_gym/SwingUp-v0")).extra
     policies = analytic_policies(gym.make("sar_gym/Reorient-v0"), {"kc": 640.0, "kv": 80.0})
     assert isinstance(policies["shape_cycle"], ShapeCycleController)
-    assert "shape_cycle" not in analytic_names(gym.make("sar_gym/Reorient-v0")).needs_tuning
+    assert policies["shape_cycle"].feedback == 0.0
+    assert policies["shape_cycle_feedback"].feedback == REORIENT_FEEDBACK
+    needs_tuning = analytic_names(gym.make("sar_gym/Reorient-v0")).needs_tuning
+    assert "shape_cycle" not in needs_tuning and "shape_cycle_feedback" not in needs_tuning
 
 
 def test_run_episodes_restarts_the_cycles_clock():
@@ -223,3 +232,66 @@ def test_run_episodes_restarts_the_cycles_clock():
     again = run_episodes(env, cycle, 7).metrics["final_edge_error"]
     np.testing.assert_array_equal(first, again)
     assert np.all(first < 0.25)  # it turns each of them most of the way (idle: 90° off, ~0.7 m)
+
+
+# -- the closed loop ------------------------------------------------------------------------------
+
+def _final_turn_errors(system, ctrl, seeds):
+    """The signed final turn error per episode of Reorient-v0 (random starts) under ``ctrl``,
+    measured by orientation_error's Procrustes on the env's final nodes against the
+    reference's, and the predicted error ê at t = 0 of each."""
+    env = gym.make("sar_gym/Reorient-v0")
+    final, predicted = [], []
+    for s in seeds:
+        obs, info = env.reset(seed=s)
+        layout, ell = ctrl.layout, system.lengths[:, None]
+        predicted.append(ctrl.predicted_error(layout.field(obs, "direction") * ell,
+                                              layout.field(obs, "desired_direction") * ell, 0.0))
+        for k in range(env.spec.max_episode_steps):
+            action, _ = ctrl.predict(obs, episode_start=k == 0)
+            obs, _, terminated, _, info = env.step(action)
+            assert not terminated
+        Q_d = system.tree.nodes_from_edges(layout.field(obs, "desired_direction") * ell)
+        final.append(orientation_error(system, info["node_positions"], Q_d))
+    env.close()
+    return np.array(final), np.array(predicted)
+
+
+def test_the_open_loop_ends_where_its_start_predicts(system):
+    """With L = 0 the open loop turns every start as it turns the task's own: its final
+    orientation error is the predicted error ê(0), the start's rotation off the nominal run plus
+    the nominal's miss (+2°), to the fraction that the random start's other shape changes the
+    phase (measured: 0.45° rms against 8° spread)."""
+    ctrl = ShapeCycleController(system)
+    final, predicted = _final_turn_errors(system, ctrl, range(3000, 3010))
+    assert np.all(np.abs(final - np.abs(predicted)) < np.radians(1.5))
+    assert np.std(predicted) > np.radians(3)  # the starts do differ (else the test is empty)
+    assert ctrl.open_loop_turn() == pytest.approx(np.radians(92), abs=np.radians(0.5))
+
+
+def test_the_closed_loop_steers_every_start_onto_the_target(system):
+    """feedback = REORIENT_FEEDBACK scales the loop by the turn error it would end with: on
+    random starts of Reorient-v0 it ends on the target within 0.01° (measured on the held-out
+    episodes: final edge error at most 0.06 mm), where the open loop misses by several degrees."""
+    ctrl = ShapeCycleController(system, feedback=REORIENT_FEEDBACK)
+    final, predicted = _final_turn_errors(system, ctrl, range(3000, 3010))
+    assert np.max(np.abs(predicted)) > np.radians(3)  # starts the open loop misses by degrees
+    assert np.all(final < np.radians(0.01))
+
+
+def test_the_closed_loop_needs_the_reference_and_bounds_its_loop(system):
+    ctrl = ShapeCycleController(system, feedback=2.0)
+    Qe = system.edge_coordinates(_at_rest(system, np.array(REORIENT_CYCLE["start"])))
+    with pytest.raises(ValueError, match="Qe_desired"):
+        ctrl.torques(Qe, np.zeros((3, 2)), 1.0)
+    t = 0.5 * (ctrl.transfer + ctrl.seconds - ctrl.transfer)  # mid-loop: the window is 1
+    a_open, _ = ctrl.desired(t)
+    for e, rho in ((0.1, 1 - 2.0 * 0.1), (10.0, LOOP_SCALE[0]), (-10.0, LOOP_SCALE[1])):
+        a_d, _ = ctrl.desired(t, e)  # the turn is +: an overshoot (e > 0) shrinks the loop
+        np.testing.assert_allclose(a_d - ctrl.center, rho * (a_open - ctrl.center), atol=1e-12)
+    # at the loop's ends the window closes: the moves join it unchanged
+    np.testing.assert_allclose(ctrl.desired(ctrl.transfer, 0.3)[0], ctrl.desired(ctrl.transfer)[0])
+    # without feedback, torques ignore a reference
+    free = ShapeCycleController(system)
+    np.testing.assert_array_equal(free.torques(Qe, np.zeros((3, 2)), 1.0, Qe),
+                                  free.torques(Qe, np.zeros((3, 2)), 1.0))

@@ -53,8 +53,9 @@ TUNED = {"kc": 40.0, "kv": 20.0}  # given to the study, so it runs no gain searc
     ("sar_gym/TwoLink-v0", {}, ("baseline", "baseline_tuned")),
     ("sar_gym/FiveLink3D-v0", {}, ("baseline", "baseline_tuned")),
     (SWING, {}, ("torque_mapped", "torque_mapped_tuned", "computed_torque")),
-    # free root: no computed torque; Reorient's own hand-made cycle
-    (REORIENT, {}, ("torque_mapped", "torque_mapped_tuned", "shape_cycle")),
+    # free root: no computed torque; Reorient's own hand-made cycle, open and closed loop
+    (REORIENT, {}, ("torque_mapped", "torque_mapped_tuned", "shape_cycle",
+                    "shape_cycle_feedback")),
     ("sar_gym/TwoLink-v0", {"action_mode": "joint_torque", "root": "pinned"},
      ("torque_mapped", "torque_mapped_tuned", "computed_torque")),
     ("sar_gym/TwoLink-v0", {"action_mode": "joint_torque"},  # the paper's free root
@@ -72,7 +73,7 @@ def test_analytic_names_follow_the_actuation_and_the_root(env_id, kwargs, expect
     assert tuple(pols) == expected
     # no tuned gains: the paper's, and the gain-free cycle where there is one
     assert tuple(analytic_policies(env, None)) == (expected[0], *(
-        n for n in expected if n == "shape_cycle"))
+        n for n in expected if n.startswith("shape_cycle")))
 
 
 def test_analytic_names_refuse_what_is_no_sar_gym_env():

@@ -42,7 +42,9 @@ from sar_gym.envs.spec import SARSpec
 # The analytic policies' names by actuation: the paper's law on the rods' thrust, and on joint
 # torques (issue 22) the law mapped onto the motors and, on a held root, computed torque.
 PAPER_NAMES = ("baseline", "baseline_tuned")
-TORQUE_NAMES = ("torque_mapped", "torque_mapped_tuned", "computed_torque", "shape_cycle")
+TORQUE_NAMES = ("torque_mapped", "torque_mapped_tuned", "computed_torque", "shape_cycle",
+                "shape_cycle_feedback")
+CYCLE_NAMES = ("shape_cycle", "shape_cycle_feedback")  # no gains to tune
 POLICY_NAMES = ("ppo", *PAPER_NAMES, "safety_filter", *TORQUE_NAMES)
 
 
@@ -256,8 +258,9 @@ class AnalyticNames:
         tuned: the same law at the tuned gains (:mod:`agents.evaluation.tuning`): the study's
             reference for P(improvement).
         extra: the other analytic laws the env admits: ``computed_torque`` on joint torques at
-            a pinned or railed root, at the tuned gains; ``shape_cycle`` on Reorient, the
-            hand-made cycle of :mod:`sar_gym.shape_cycle`, which has no gains to tune.
+            a pinned or railed root, at the tuned gains; ``shape_cycle`` and
+            ``shape_cycle_feedback`` on Reorient, the hand-made cycle of
+            :mod:`sar_gym.shape_cycle`, open and closed loop, which have no gains to tune.
         joint_torque: whether the env's action is joint torques.
     """
 
@@ -274,7 +277,7 @@ class AnalyticNames:
     @property
     def needs_tuning(self) -> tuple[str, ...]:
         """The names whose policy is built at the tuned gains."""
-        return (self.tuned, *(e for e in self.extra if e != "shape_cycle"))
+        return (self.tuned, *(e for e in self.extra if e not in CYCLE_NAMES))
 
 
 def _spec(env: Any) -> SARSpec:
@@ -299,27 +302,32 @@ def analytic_names(env: Any) -> AnalyticNames:
     law, internal torques not moving the centre of mass). On Reorient (the task ``reorient``,
     every joint driven) also ``shape_cycle``: :class:`sar_gym.shape_cycle.ShapeCycleController`,
     the hand-made loop of shapes that shows the turn reachable, an open-loop reference tracked by
-    a joint PD. It is a time-varying law, which the mapped laws are not.
+    a joint PD, and ``shape_cycle_feedback``, the same loop closed on the turn: scaled as it runs
+    by the turn error it would end with (``feedback`` =
+    :data:`sar_gym.shape_cycle.REORIENT_FEEDBACK`). They are time-varying laws, which the mapped
+    laws are not.
     """
     spec = _spec(env)
     if spec.action_mode != "joint_torque":
         return AnalyticNames(*PAPER_NAMES)
     extra: tuple[str, ...] = ("computed_torque",) if spec.root in ("pinned", "rail") else ()
     if spec.task == "reorient" and len(spec.actuated_rods) == spec.n_edges - 1:
-        extra += ("shape_cycle",)
+        extra += CYCLE_NAMES
     return AnalyticNames("torque_mapped", "torque_mapped_tuned", extra, joint_torque=True)
 
 
-def shape_cycle_policy(env: Any) -> Any:
+def shape_cycle_policy(env: Any, feedback: float = 0.0) -> Any:
     """Reorient's hand-made shape cycle (:class:`sar_gym.shape_cycle.ShapeCycleController` at
-    its defaults) on ``env``'s motors and control period. It keeps a clock per row, restarted by
-    ``episode_start`` (:func:`agents.evaluation.episodes.run_episodes` passes it)."""
+    its defaults) on ``env``'s motors and control period: the open loop, or with ``feedback``
+    g > 0 the loop closed on the turn. It keeps a clock per row, restarted by ``episode_start``
+    (:func:`agents.evaluation.episodes.run_episodes` passes it)."""
     from sar_gym.shape_cycle import ShapeCycleController
 
     spec = _spec(env)
     system = getattr(getattr(getattr(getattr(env, "unwrapped", env), "config", None),
                              "scenario", None), "system", None)
-    return ShapeCycleController(system, torque_max=float(spec.u_max), dt=float(spec.dt))
+    return ShapeCycleController(system, torque_max=float(spec.u_max), feedback=feedback,
+                                dt=float(spec.dt))
 
 
 def analytic_policies(env: Any, tuned: dict[str, Any] | None,
@@ -339,7 +347,10 @@ def analytic_policies(env: Any, tuned: dict[str, Any] | None,
 
             policies["computed_torque"] = ComputedTorqueController(env, tuned["kc"], tuned["kv"])
     if "shape_cycle" in names.extra:
+        from sar_gym.shape_cycle import REORIENT_FEEDBACK
+
         policies["shape_cycle"] = shape_cycle_policy(env)
+        policies["shape_cycle_feedback"] = shape_cycle_policy(env, REORIENT_FEEDBACK)
     if checks_collisions(env) if safety is None else safety:
         policies["safety_filter"] = SafetyFilterPolicy()
     return policies

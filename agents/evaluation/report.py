@@ -29,14 +29,15 @@ POLICY_LABELS = {"ppo": "PPO", "ppo_residual": "PPO (residual)",
                  "torque_mapped": "paper law mapped onto the motors (paper gains)",
                  "torque_mapped_tuned": "paper law mapped onto the motors (tuned gains)",
                  "computed_torque": "computed torque (tuned gains)",
-                 "shape_cycle": "hand-made shape cycle (open loop, joint PD)"}
+                 "shape_cycle": "hand-made shape cycle (open loop, joint PD)",
+                 "shape_cycle_feedback": "hand-made shape cycle closed on the turn"}
 POLICY_COLORS = {"ppo": "tab:blue", "ppo_residual": "tab:purple", "ppo_robust": "tab:red",
                  "ppo_lagrangian": "tab:cyan", "ppo_shielded": "tab:olive",
                  "ppo_balanced": "tab:gray",
                  "baseline": "tab:orange", "baseline_tuned": "tab:green",
                  "safety_filter": "tab:brown", "torque_mapped": "tab:orange",
                  "torque_mapped_tuned": "tab:green", "computed_torque": "tab:pink",
-                 "shape_cycle": "black"}
+                 "shape_cycle": "black", "shape_cycle_feedback": "dimgray"}
 COLUMNS = ("return", "rms_edge_error", "worst_half_rms", "final_edge_error", "effort",
            "peak_lambda", "success")
 COST_COLUMNS = ("cost", "collision_rate", "min_clearance")  # where the env checks collisions

@@ -26,6 +26,8 @@ torques three others, and a fourth on Reorient).
 | | (:class:`sar_gym.torque_control.ComputedTorqueController`), tuned gains |
 | ``shape_cycle`` | on Reorient: the hand-made loop of shapes, tracked by a joint PD |
 | | (:class:`sar_gym.shape_cycle.ShapeCycleController`), a time-varying law |
+| ``shape_cycle_feedback`` | on Reorient: the same loop closed on the turn, scaled as it runs by |
+| | the turn error it would end with (``feedback``; it ends within 0.1 mm) |
 
 Every variant is evaluated on the same nominal (or preset) episodes; ``ppo_robust`` differs from
 ``ppo`` only in its training env's kwargs. On an env that checks collisions (issue 20: a
@@ -51,7 +53,8 @@ LEARNED = ("ppo", "ppo_residual", "ppo_robust", "ppo_lagrangian", "ppo_shielded"
            "ppo_balanced")
 ANALYTIC = ("baseline", "baseline_tuned", "safety_filter")  # safety_filter: with collisions on
 # on joint torques (agents.evaluation.policies.analytic_names); computed_torque: a held root only
-TORQUE_ANALYTIC = ("torque_mapped", "torque_mapped_tuned", "computed_torque", "shape_cycle")
+TORQUE_ANALYTIC = ("torque_mapped", "torque_mapped_tuned", "computed_torque", "shape_cycle",
+                   "shape_cycle_feedback")
 # ppo_robust's training distribution: the disturbances that are drawn per episode or step
 # (masses, the uncommunicated leader force, noise, pushes) around the nominal task, milder than
 # the `all` preset. Measured on TwoLink at 300k steps (plain PPO's settings): under the whole
