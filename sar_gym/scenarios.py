@@ -459,7 +459,7 @@ def reorient(dim: int = 2) -> Scenario:
     geometric phase, by a closed cycle of shapes that encloses area in its two-dimensional shape
     space (two relative angles: with one, a cycle turns nothing). Random starts perturb the angles
     at rest (``rest_start``). :mod:`sar_gym.shape_cycle` gives a hand-made cycle that reaches the
-    target.
+    target, and closed on the turn ends on it within 0.06 mm.
     """
     dim = _dim(dim)
     p = REORIENT

@@ -9,7 +9,12 @@ loop and not by its speed. With one shape angle a loop encloses no area and turn
 
 :class:`ShapeCycleController` tracks such a loop with a joint-space PD; :func:`net_turn` runs it
 through the compiled kernel (:func:`sar_gym.kernel.integrate`, mode JOINT_TORQUE) and measures the
-turn. On the Reorient chain (four 1 kg masses, rods of 0.5 m) curl a is odd in α (a loop about
+turn. Open loop it turns every start by the same angle, so it misses the target by the start's
+own rotation; with ``feedback`` it is closed on the turn: the loop is scaled as it runs by the
+turn error it would end with (:meth:`ShapeCycleController.predicted_error`), and on Reorient-v0
+it then ends within 0.06 mm (:data:`REORIENT_FEEDBACK`).
+
+On the Reorient chain (four 1 kg masses, rods of 0.5 m) curl a is odd in α (a loop about
 the straight chain turns nothing) and largest where both joints bend the same way and the chain
 curls up, so the loop lies in the quadrant α_1, α_2 > 0, short of the fold where the end rods
 would meet. The defaults (:data:`REORIENT_CYCLE`) turn it by +92° in 8 s, from the task's start
@@ -93,6 +98,9 @@ class ShapeCycleController:
         center, amplitude: c and A, rad, one per joint. phase0: φ_0, rad. lag: ψ, rad.
         direction: σ, ±1. cycles: N. seconds: the whole motion, s. transfer: each move, s.
         kp, kd: the PD gains, N m/rad and N m s/rad. torque_max: the clip, N m.
+        feedback: g, per rad of predicted turn error; 0 (default) runs the open loop, g > 0
+            closes it on the turn (:meth:`desired`, :meth:`predicted_error`; Reorient-v0:
+            :data:`REORIENT_FEEDBACK`), which needs the reference (the observation has it).
         dt: the control period of :meth:`predict`'s clock, s.
 
     Raises:

@@ -118,6 +118,10 @@ def test_every_page_has_a_gif_of_the_law_and_of_the_committed_policy(site: Path)
             learned = gifs / f"{name}-learned.gif"
             assert learned.is_file() and learned.stat().st_size < 500 * 1024, learned
             assert f"{name}-learned.gif" in html
+    # Reorient's closed shape cycle has its own GIF on its page (gen_gifs.cycle_policy)
+    cycle = gifs / "Reorient-v0-cycle.gif"
+    assert cycle.is_file() and cycle.stat().st_size < 500 * 1024
+    assert "Reorient-v0-cycle.gif" in (site / "environments" / "Reorient-v0.html").read_text()
 
 
 @pytest.mark.slow

@@ -196,6 +196,7 @@ def _task_doc(task: str) -> tuple[str, str]:
 def _gifs(name: str, learned_label: str | None) -> str:
     law = GIFS / f"{name}.gif"
     learned = GIFS / f"{name}-learned.gif"
+    cycle = GIFS / f"{name}-cycle.gif"
     if not law.exists():
         return ("```{note}\nNo GIF yet: run `python docs/_scripts/gen_gifs.py` and commit "
                 "`docs/_static/gifs/`.\n```")
@@ -204,6 +205,9 @@ def _gifs(name: str, learned_label: str | None) -> str:
     if learned.exists():
         head.append(learned_label or "a learned policy")
         cells.append(f"![{name}, a learned policy](../_static/gifs/{learned.name})")
+    if cycle.exists():
+        head.append("the shape cycle closed on the turn (`shape_cycle_feedback`)")
+        cells.append(f"![{name}, the closed shape cycle](../_static/gifs/{cycle.name})")
     return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head),
                       "| " + " | ".join(cells) + " |"])
 

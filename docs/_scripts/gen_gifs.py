@@ -7,7 +7,9 @@ motors on joint torques) acting on ``gym.make(id, render_mode="rgb_array")`` fro
 start for ``--seconds`` seconds; where a learned policy is committed
 (``results/<Name>/model.zip``), ``<Name>-learned.gif`` shows it on the same episode, loaded by
 ``agents.evaluation.policies.PPOPolicy.load`` as ``agents.evaluate`` does (that needs the
-``train`` extra; without it the learned GIFs are skipped, with a message).
+``train`` extra; without it the learned GIFs are skipped, with a message). Where the id has
+the hand-made shape cycle closed on the turn (Reorient-v0's ``shape_cycle_feedback``,
+:func:`agents.evaluation.policies.analytic_names`), ``<Name>-cycle.gif`` shows it.
 
 Frames are every ``--every``-th control step, ``--size`` pixels square, on one adaptive palette
 per GIF; a GIF over ``--max-kb`` (500 KB) is made again with fewer frames (up to every
@@ -15,6 +17,7 @@ per GIF; a GIF over ``--max-kb`` (500 KB) is made again with fewer frames (up to
 
     python docs/_scripts/gen_gifs.py                     # every id
     python docs/_scripts/gen_gifs.py --ids sar_gym/SafeFold-v0 --seconds 3
+    python docs/_scripts/gen_gifs.py --ids sar_gym/Reorient-v0 --seconds 10 --only cycle
 """
 
 from __future__ import annotations
@@ -84,6 +87,20 @@ def learned_policy(env_id: str) -> Any | None:
     return PPOPolicy.load(run, env_id, device="cpu")
 
 
+def cycle_policy(env: Any) -> Any | None:
+    """The shape cycle closed on the turn where ``env`` has it (Reorient-v0), or None."""
+    try:
+        from agents.evaluation.policies import analytic_names, shape_cycle_policy
+    except ImportError as e:  # the train extra (torch, SB3) is missing
+        print(f"skipping the cycle's GIF: {e}", file=sys.stderr)
+        return None
+    if "shape_cycle_feedback" not in analytic_names(env).extra:
+        return None
+    from sar_gym.shape_cycle import REORIENT_FEEDBACK
+
+    return shape_cycle_policy(env, REORIENT_FEEDBACK)
+
+
 def main(argv: list[str] | None = None) -> int:
     import sar_gym  # noqa: F401  (registers the ids)
     from sar_gym.baselines import analytic_controller
@@ -96,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-kb", type=float, default=500.0)
     p.add_argument("--no-learned", action="store_true", help="the analytic law's GIFs only")
+    p.add_argument("--only", default=None, choices=("law", "learned", "cycle"),
+                   help="make only this id's GIF of that kind")
     args = p.parse_args(argv)
     ids = (args.ids.split(",") if args.ids
            else [i for i in gym.registry if i.startswith("sar_gym/")])
@@ -109,6 +128,12 @@ def main(argv: list[str] | None = None) -> int:
         learned = None if args.no_learned else learned_policy(env_id)
         if learned is not None:
             policies[f"{name}-learned"] = learned
+        cycle = cycle_policy(probe)
+        if cycle is not None:
+            policies[f"{name}-cycle"] = cycle
+        if args.only is not None:
+            stem = name if args.only == "law" else f"{name}-{args.only}"
+            policies = {k: v for k, v in policies.items() if k == stem}
         for stem, policy in policies.items():
             path = OUT / f"{stem}.gif"
             for every in range(args.every, args.every + 3):  # fewer frames until it fits
