@@ -256,9 +256,9 @@ class ShapeCycleController:
         if episode_start is not None:
             self._clock[np.broadcast_to(np.asarray(episode_start, bool), self._clock.shape)] = 0.0
         ell = self.system.lengths[:, None]  # the observation is in rod lengths; Q in metres
-        Qe, Qe_dot, Qe_d = (self.layout.field(rows, f) * ell
-                            for f in ("direction", "rate", "desired_direction"))
-        a = np.stack([self.torques(Qe[b], Qe_dot[b], self._clock[b], Qe_d[b])
+        Qe, Qe_dot, Qe_desired = (self.layout.field(rows, f) * ell
+                                  for f in ("direction", "rate", "desired_direction"))
+        a = np.stack([self.torques(Qe[b], Qe_dot[b], self._clock[b], Qe_desired[b])
                       for b in range(len(rows))])
         self._clock += self.dt
         a = (a / self.torque_max).astype(np.float32)
@@ -321,9 +321,10 @@ def _signed_turn(system: SARSystem, Y: ArrayLike, X: ArrayLike) -> Array | float
 
 
 def _rollout(system: SARSystem, controller: ShapeCycleController, steps: int, dt: float,
-             substeps: int):
-    """The open loop from rest in ``controller.start``: per control period k, the PD's torques
-    τ before the clip, held (clipped) over ``substeps`` RK4 steps of
+             substeps: int, Qe_desired: Array | None = None):
+    """The open loop from rest in ``controller.start`` (closed on the turn to the held reference
+    ``Qe_desired`` where it is given and ``feedback`` > 0): per control period k, the PD's
+    torques τ before the clip, held (clipped) over ``substeps`` RK4 steps of
     :func:`sar_gym.kernel.integrate` (mode JOINT_TORQUE, no leader force) as the envs do; yields
     (k, Q, Q̇, τ) after the period (Q, Q̇ (n, 2), reused between yields).
 
@@ -338,7 +339,7 @@ def _rollout(system: SARSystem, controller: ShapeCycleController, steps: int, dt
     w = np.zeros((1, ne, 1))
     for k in range(steps):
         tau = controller._pd(system.edge_coordinates(Q[0]), system.edge_coordinates(Qdot[0]),
-                             k * dt)
+                             k * dt, Qe_desired)
         w[0, system.joints, 0] = np.clip(tau, -controller.torque_max, controller.torque_max)
         kernel.integrate(system.model, system.model, edge_inputs(JOINT_TORQUE, ne, 2, w=w,
                                                                  batch=(1,)),

@@ -295,3 +295,22 @@ def test_the_closed_loop_needs_the_reference_and_bounds_its_loop(system):
     free = ShapeCycleController(system)
     np.testing.assert_array_equal(free.torques(Qe, np.zeros((3, 2)), 1.0, Qe),
                                   free.torques(Qe, np.zeros((3, 2)), 1.0))
+
+
+@pytest.mark.parametrize("direction", [-1, 1])
+def test_the_closed_loop_steers_either_turn_to_a_reference(system, direction):
+    """Either way round (the turn +92° or −92°) and to a reference 4° short of or past the open
+    loop's end, the closed loop lands on it: the sign of the correction follows the turn's."""
+    from sar_gym.shape_cycle import _rollout, _signed_turn
+
+    ctrl = ShapeCycleController(system, direction=direction, feedback=REORIENT_FEEDBACK)
+    nominal = ctrl.nominal()
+    assert np.sign(ctrl.open_loop_turn()) == -direction
+    for miss in (np.radians(4), -np.radians(4)):
+        c, s = np.cos(miss), np.sin(miss)
+        Q_d = nominal[-1] @ np.array([[c, s], [-s, c]])  # the open loop's end turned by miss
+        Qe_desired = system.edge_coordinates(Q_d)
+        assert _signed_turn(system, Q_d, nominal[-1]) == pytest.approx(-miss)
+        steps = round((ctrl.seconds + 1.0) / ctrl.dt)
+        end = [Q for _, Q, _, _ in _rollout(system, ctrl, steps, ctrl.dt, 2, Qe_desired)][-1]
+        assert orientation_error(system, end, Q_d) < np.radians(0.05)
