@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from sar_gym import kernel
 from sar_gym.dynamics import SARSystem
 from sar_gym.envs.spec import ObsLayout
+from sar_gym.envs.tasks import default_substeps
 from sar_gym.model import JOINT_TORQUE, Trace, edge_inputs, exogenous
 from sar_gym.scenarios import REORIENT
 
@@ -51,8 +52,10 @@ REORIENT_CYCLE: dict[str, Any] = {
 # The closed loop's gain g (``feedback``), per rad of predicted turn error; chosen on validation
 # episodes (tests/test_shape_cycle.py measures the held-out ones).
 REORIENT_FEEDBACK = 4.0
-# The loop's scale 1 − g ê w is kept within these bounds (a wild start cannot fold the loop).
-LOOP_SCALE = (0.25, 1.75)
+# The loop's scale 1 − g ê w is kept within these bounds. Above, a larger loop folds the chain
+# onto itself: on validation episodes a cap of 1.75 let two rods come within 2 mm, 1.5 within
+# 1 mm; at 1.35 they keep 53 mm (the open loop 233 mm), at the same final errors.
+LOOP_SCALE = (0.25, 1.35)
 
 
 def _ease(u: Array) -> tuple[Array, Array]:
@@ -102,6 +105,8 @@ class ShapeCycleController:
             closes it on the turn (:meth:`desired`, :meth:`predicted_error`; Reorient-v0:
             :data:`REORIENT_FEEDBACK`), which needs the reference (the observation has it).
         dt: the control period of :meth:`predict`'s clock, s.
+        substeps: RK4 steps per period of the nominal run (:meth:`nominal`); None: the envs'
+            own, :func:`sar_gym.envs.tasks.default_substeps` (2 at dt = 0.02 s).
 
     Raises:
         ValueError: naming a bad argument.
@@ -116,7 +121,7 @@ class ShapeCycleController:
                  transfer: float = REORIENT_CYCLE["transfer"], kp: float = REORIENT_CYCLE["kp"],
                  kd: float = REORIENT_CYCLE["kd"],
                  torque_max: float = REORIENT_CYCLE["torque_max"], feedback: float = 0.0,
-                 dt: float = 0.02) -> None:
+                 dt: float = 0.02, substeps: int | None = None) -> None:
         if not isinstance(system, SARSystem) or system.dim != 2 or len(system.joints) == 0:
             raise ValueError(f"system must be a planar SARSystem with a joint, got {system!r}")
         k = len(system.joints)
@@ -150,18 +155,26 @@ class ShapeCycleController:
         self.seconds, self.transfer = float(seconds), float(transfer)
         self.kp, self.kd, self.torque_max, self.dt = float(kp), float(kd), float(torque_max), dt
         self.feedback = float(feedback)
+        if substeps is None:
+            substeps = default_substeps(dt, int(system.tree.depth.max()))
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        self.substeps = int(substeps)
         self.layout = ObsLayout(system.n_edges, 2)
         self._clock = np.zeros(0)
         self._nominal: Array | None = None
+        self._turn: float | None = None
 
     def nominal(self) -> Array:
         """Q_nom(k dt), (K + 1, n, 2) for k = 0 .. K = round(seconds / dt): the open loop's nodes
         from rest in ``start`` (centre of mass at 0, the first rod along x), period by period
-        through the kernel as :func:`net_turn` runs it; computed once."""
+        through the kernel as :func:`net_turn` runs it (``substeps`` RK4 steps a period);
+        computed once."""
         if self._nominal is None:
             steps = round(self.seconds / self.dt)
             Q = [_at_rest(self.system, self.start)]
-            Q += [q.copy() for _, q, _, _ in _rollout(self.system, self, steps, self.dt, 2)]
+            Q += [q.copy() for _, q, _, _ in _rollout(self.system, self, steps, self.dt,
+                                                        self.substeps)]
             self._nominal = np.array(Q)
             self._nominal.flags.writeable = False
         return self._nominal
@@ -182,9 +195,11 @@ class ShapeCycleController:
     def desired(self, t: float, turn_error: float = 0.0) -> tuple[Array, Array]:
         """α_d(t) and α̇_d(t), (n_joints,) each. With ``feedback`` g > 0 and a predicted turn
         error ê (:meth:`predicted_error`), the loop is scaled about its centre by
-        ρ = clip(1 − g σ_turn ê sin²(π u), LOOP_SCALE), σ_turn the sign of the open loop's turn:
-        a larger loop encloses more area and turns further (the geometric phase), and the window
-        sin²(π u) leaves the loop's two ends, where it joins the moves, unchanged."""
+        ρ = clip(1 − g σ_turn ê sin²(π u), LOOP_SCALE), σ_turn the sign of the open loop's turn
+        and u the fraction of the loops' time gone: a larger loop encloses more area and turns
+        further (the geometric phase), and the window sin²(π u) leaves the loop's two ends,
+        where it joins the moves, unchanged. The feed-forward α̇_d is the scaled loop's at a
+        fixed ρ (ρ's own rate, slow beside the loop's, is left out)."""
         T0, T1 = self.transfer, self.seconds - self.transfer
         if t < T0 or t >= T1:  # the move out, the move back, the hold
             u = 1.0 if T0 == 0 else (t - T1 if t >= T1 else t) / T0
@@ -199,16 +214,21 @@ class ShapeCycleController:
         phi, dphi = self.phase0 + turns * s, turns * ds / (T1 - T0)
         rho = 1.0
         if self.feedback > 0 and turn_error != 0:
-            sign = np.sign(self.open_loop_turn())
+            sign = np.sign(self.open_loop_turn())  # nonzero: checked when the loop closed
             rho = float(np.clip(1.0 - self.feedback * sign * turn_error * np.sin(np.pi * u) ** 2,
                                 *LOOP_SCALE))
         return (self.center + rho * self.amplitude * np.cos(phi - self._psi),
                 -rho * self.amplitude * np.sin(phi - self._psi) * dphi)
 
     def open_loop_turn(self) -> float:
-        """φ(Q_nom(0) → Q_nom(T)), rad: the open loop's turn (REORIENT_CYCLE: +92°)."""
-        nominal = self.nominal()
-        return float(_signed_turn(self.system, nominal[0], nominal[-1]))
+        """The open loop's turn, rad (REORIENT_CYCLE: +92°): φ(Q_nom(0) → Q_nom(t)) unwrapped
+        period by period, as :func:`net_turn` measures it, so it may exceed π. (Not the sum of
+        the best rotations between successive periods: with L = 0 each of those is nothing to
+        first order, the mass-weighted best rotation of a small motion being L / I.)"""
+        if self._turn is None:
+            nominal = self.nominal()
+            self._turn = float(np.unwrap(_signed_turn(self.system, nominal[0], nominal))[-1])
+        return self._turn
 
     def _pd(self, Qe: ArrayLike, Qe_dot: ArrayLike, t: float,
             Qe_desired: ArrayLike | None = None) -> Array:
@@ -234,6 +254,10 @@ class ShapeCycleController:
             raise ValueError("the closed loop (feedback > 0) steers the turn to the reference: "
                              "pass its edge coordinates Qe_desired, shape "
                              f"({self.system.n_edges}, 2)")
+        if self.feedback > 0 and (self.cycles == 0 or abs(self.open_loop_turn()) < 1e-3):
+            raise ValueError("the closed loop (feedback > 0) scales a loop that turns the body, "
+                             f"but this one turns it by {self.open_loop_turn():.2e} rad "
+                             f"(cycles={self.cycles}): give it cycles >= 1 and an amplitude")
         return np.clip(self._pd(Qe, Qe_dot, t, Qe_desired), -self.torque_max, self.torque_max)
 
     def reset(self) -> None:

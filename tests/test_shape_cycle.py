@@ -22,6 +22,7 @@ from sar_gym.shape_cycle import (
     REORIENT_FEEDBACK,
     ShapeCycleController,
     _at_rest,
+    _signed_turn,
     net_turn,
     orientation_error,
     shape_angles,
@@ -238,8 +239,8 @@ def test_run_episodes_restarts_the_cycles_clock():
 
 def _final_turn_errors(system, ctrl, seeds):
     """The signed final turn error per episode of Reorient-v0 (random starts) under ``ctrl``,
-    measured by orientation_error's Procrustes on the env's final nodes against the
-    reference's, and the predicted error ê at t = 0 of each."""
+    the mass-weighted best rotation from the reference's nodes onto the env's final nodes (whose
+    size is orientation_error's), and the predicted error ê at t = 0 of each."""
     env = gym.make("sar_gym/Reorient-v0")
     final, predicted = [], []
     for s in seeds:
@@ -252,7 +253,9 @@ def _final_turn_errors(system, ctrl, seeds):
             obs, _, terminated, _, info = env.step(action)
             assert not terminated
         Q_d = system.tree.nodes_from_edges(layout.field(obs, "desired_direction") * ell)
-        final.append(orientation_error(system, info["node_positions"], Q_d))
+        final.append(_signed_turn(system, Q_d, info["node_positions"]))
+        assert abs(final[-1]) == pytest.approx(orientation_error(system, info["node_positions"],
+                                                                 Q_d))
     env.close()
     return np.array(final), np.array(predicted)
 
@@ -261,10 +264,11 @@ def test_the_open_loop_ends_where_its_start_predicts(system):
     """With L = 0 the open loop turns every start as it turns the task's own: its final
     orientation error is the predicted error ê(0), the start's rotation off the nominal run plus
     the nominal's miss (+2°), to the fraction that the random start's other shape changes the
-    phase (measured: 0.45° rms against 8° spread)."""
+    phase (measured on the 30 held-out episodes: 0.07° rms, at most 0.26°, against an 8.2°
+    spread)."""
     ctrl = ShapeCycleController(system)
     final, predicted = _final_turn_errors(system, ctrl, range(3000, 3010))
-    assert np.all(np.abs(final - np.abs(predicted)) < np.radians(1.5))
+    assert np.all(np.abs(final - predicted) < np.radians(0.5))
     assert np.std(predicted) > np.radians(3)  # the starts do differ (else the test is empty)
     assert ctrl.open_loop_turn() == pytest.approx(np.radians(92), abs=np.radians(0.5))
 
@@ -276,7 +280,7 @@ def test_the_closed_loop_steers_every_start_onto_the_target(system):
     ctrl = ShapeCycleController(system, feedback=REORIENT_FEEDBACK)
     final, predicted = _final_turn_errors(system, ctrl, range(3000, 3010))
     assert np.max(np.abs(predicted)) > np.radians(3)  # starts the open loop misses by degrees
-    assert np.all(final < np.radians(0.01))
+    assert np.all(np.abs(final) < np.radians(0.01))
 
 
 def test_the_closed_loop_needs_the_reference_and_bounds_its_loop(system):
@@ -301,7 +305,7 @@ def test_the_closed_loop_needs_the_reference_and_bounds_its_loop(system):
 def test_the_closed_loop_steers_either_turn_to_a_reference(system, direction):
     """Either way round (the turn +92° or −92°) and to a reference 4° short of or past the open
     loop's end, the closed loop lands on it: the sign of the correction follows the turn's."""
-    from sar_gym.shape_cycle import _rollout, _signed_turn
+    from sar_gym.shape_cycle import _rollout
 
     ctrl = ShapeCycleController(system, direction=direction, feedback=REORIENT_FEEDBACK)
     nominal = ctrl.nominal()
@@ -312,5 +316,42 @@ def test_the_closed_loop_steers_either_turn_to_a_reference(system, direction):
         Qe_desired = system.edge_coordinates(Q_d)
         assert _signed_turn(system, Q_d, nominal[-1]) == pytest.approx(-miss)
         steps = round((ctrl.seconds + 1.0) / ctrl.dt)
-        end = [Q for _, Q, _, _ in _rollout(system, ctrl, steps, ctrl.dt, 2, Qe_desired)][-1]
+        for _, Q, _, _ in _rollout(system, ctrl, steps, ctrl.dt, 2, Qe_desired):
+            end = Q.copy()  # _rollout reuses its buffers
         assert orientation_error(system, end, Q_d) < np.radians(0.05)
+
+
+def test_the_closed_loop_refuses_a_loop_that_turns_nothing(system):
+    """With no loop to scale (cycles = 0) feedback could not act: it says so, not silently."""
+    ctrl = ShapeCycleController(system, cycles=0, feedback=REORIENT_FEEDBACK)
+    Qe = system.edge_coordinates(_at_rest(system, np.array(REORIENT_CYCLE["start"])))
+    with pytest.raises(ValueError, match="turns the body"):
+        ctrl.torques(Qe, np.zeros((3, 2)), 1.0, Qe)
+
+
+def test_the_nominal_run_takes_the_envs_substeps(system):
+    """The nominal run integrates as the env it predicts does: 2 RK4 steps at Reorient's
+    0.02 s, default_substeps at another period, and an explicit count as given."""
+    from agents.evaluation.policies import shape_cycle_policy
+    from sar_gym.envs.tasks import default_substeps
+
+    env = gym.make("sar_gym/Reorient-v0")
+    assert shape_cycle_policy(env).substeps == env.unwrapped.config.substeps == 2
+    assert ShapeCycleController(system, dt=0.05).substeps == default_substeps(0.05, 3)
+    assert ShapeCycleController(system, substeps=7).substeps == 7
+    with pytest.raises(ValueError, match="substeps"):
+        ShapeCycleController(system, substeps=0)
+
+
+def test_the_closed_loop_does_not_fold_the_chain_onto_itself():
+    """The loop's scale is capped (LOOP_SCALE) so that a start the loop must enlarge for does not
+    fold the chain: on 30 random starts of Reorient-v0 no two rods (as segments) come within
+    4 cm (measured: 53 mm on the validation starts, 54 mm on the held-out; the open loop 233 mm;
+    a cap of 1.75 let them within 2 mm), and the turn is still reached."""
+    from agents.evaluation.episodes import make_eval_env, run_episodes
+    from agents.evaluation.policies import shape_cycle_policy
+
+    env = make_eval_env("sar_gym/Reorient-v0", 30, {"collisions": "cost", "rod_radius": 0.0})
+    m = run_episodes(env, shape_cycle_policy(env, REORIENT_FEEDBACK), 900_000).metrics
+    assert np.min(m["min_clearance"]) > 0.04
+    assert np.max(m["final_edge_error"]) < 1e-4

@@ -324,10 +324,10 @@ def shape_cycle_policy(env: Any, feedback: float = 0.0) -> Any:
     from sar_gym.shape_cycle import ShapeCycleController
 
     spec = _spec(env)
-    system = getattr(getattr(getattr(getattr(env, "unwrapped", env), "config", None),
-                             "scenario", None), "system", None)
+    config = getattr(getattr(env, "unwrapped", env), "config", None)
+    system = getattr(getattr(config, "scenario", None), "system", None)
     return ShapeCycleController(system, torque_max=float(spec.u_max), feedback=feedback,
-                                dt=float(spec.dt))
+                                dt=float(spec.dt), substeps=getattr(config, "substeps", None))
 
 
 def analytic_policies(env: Any, tuned: dict[str, Any] | None,

@@ -23,6 +23,7 @@ per GIF; a GIF over ``--max-kb`` (500 KB) is made again with fewer frames (up to
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 from pathlib import Path
 from typing import Any
@@ -45,11 +46,14 @@ def frames(env_id: str, policy: Any, seed: int, seconds: float, every: int, size
             policy = policy.bind(env)
         obs, _ = env.reset(seed=seed)
         steps = round(seconds / env.unwrapped.sar_spec.dt)
+        # a policy with a clock (the shape cycle) restarts it here, also when a GIF is redone
+        start = "episode_start" in inspect.signature(policy.predict).parameters
         out = []
         for k in range(steps):
             if k % every == 0:
                 out.append(Image.fromarray(env.render()).resize((size, size), Image.LANCZOS))
-            action, _ = policy.predict(obs, deterministic=True)
+            kwargs = {"episode_start": k == 0} if start else {}
+            action, _ = policy.predict(obs, deterministic=True, **kwargs)
             obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 break
