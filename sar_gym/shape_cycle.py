@@ -407,7 +407,7 @@ def net_turn(system: SARSystem, controller: ShapeCycleController, seconds: float
         peak = max(peak, float(np.max(np.abs(tau))))
         c = m @ Q / system.total_mass
         X, V = Q - c, Qdot
-        step = np.arctan2(m @ _cross(X0, X), m @ np.sum(X0 * X, axis=1)) - phi
+        step = _signed_turn(system, X0, Q) - phi
         phi += np.angle(np.exp(1j * step))  # unwrapped: the turn may exceed π
         L = max(L, abs(m @ _cross(X, V)))
         L_scale = max(L_scale, m @ (np.linalg.norm(X, axis=1) * np.linalg.norm(V, axis=1)))

@@ -92,17 +92,14 @@ def learned_policy(env_id: str) -> Any | None:
 
 
 def cycle_policy(env: Any) -> Any | None:
-    """The shape cycle closed on the turn where ``env`` has it (Reorient-v0), or None."""
+    """The shape cycle closed on the turn where ``env`` has it (Reorient-v0), or None: the
+    study's own analytic policy of that name."""
     try:
-        from agents.evaluation.policies import analytic_names, shape_cycle_policy
+        from agents.evaluation.policies import analytic_policies
     except ImportError as e:  # the train extra (torch, SB3) is missing
         print(f"skipping the cycle's GIF: {e}", file=sys.stderr)
         return None
-    if "shape_cycle_feedback" not in analytic_names(env).extra:
-        return None
-    from sar_gym.shape_cycle import REORIENT_FEEDBACK
-
-    return shape_cycle_policy(env, REORIENT_FEEDBACK)
+    return analytic_policies(env, None).get("shape_cycle_feedback")
 
 
 def main(argv: list[str] | None = None) -> int:
